@@ -1,0 +1,136 @@
+//! Adaptive laws [45], [46], [50], integrated once per control period (forward Euler with the
+//! nominal period; section D of the notes found higher-order schemes change nothing measurable).
+//!
+//! ```text
+//! lambda_hat_dot = -c z tau_hat                [45]   (fault-compensating gain, 1/d_i ideally)
+//! h_hat_dot      = gamma_h z                   [46]   (stuck-torque estimate; paper: gamma_h = 1)
+//! W_hat_dot      = Q (z S(Z) - m W_hat)        [50]   (sigma-modification)
+//! ```
+//! The paper gives lambda_hat neither a bound nor a projection (E12) and with [45] it only grows.
+//! F3 clamps one period's change to a fraction of lambda_hat (a violent start otherwise raises it
+//! by ~4 in one tick); an optional projection keeps it in [min, max].
+
+use crate::Real;
+
+/// One Euler step of [45], with the optional F3 clamp and projection.
+#[inline]
+pub fn lambda_step<T: Real>(
+    lambda_hat: T,
+    c: T,
+    z: T,
+    tau_hat: T,
+    dt_s: T,
+    step_frac: Option<T>,
+    range: Option<(T, T)>,
+) -> T {
+    let mut d = -c * z * tau_hat * dt_s;
+    if let Some(fr) = step_frac {
+        let lim = fr * lambda_hat.abs();
+        d = d.max(-lim).min(lim);
+    }
+    let next = lambda_hat + d;
+    match range {
+        Some((lo, hi)) => next.max(lo).min(hi),
+        None => next,
+    }
+}
+
+/// One Euler step of [46].
+#[inline]
+pub fn h_step<T: Real>(h_hat: T, gain: T, z: T, dt_s: T) -> T {
+    h_hat + gain * z * dt_s
+}
+
+/// The NN pass of one period for joint i, fused: returns f_hat_i = W_hat_i^T S(Z) ([48], with
+/// the weights as they were) and performs one Euler step of [50] in place,
+/// `W_hat_i += dt Q_i (z_i S - m_i W_hat_i)`, returning |W_hat_i| after it.
+///
+/// One pass over the weights instead of two: on the MCU the weights are the largest array and
+/// the pass is memory-bound. z does not depend on f_hat, so the update needs nothing the output
+/// computes. Four partial sums break the floating-point dependency chain (the result is
+/// deterministic, but not bit-identical to a naive left-to-right sum).
+#[inline]
+pub fn nn_pass<T: Real, const N: usize>(
+    w: &mut [T; N],
+    s: &[T; N],
+    z: T,
+    nn_gain: T,
+    sigma_mod: T,
+    dt_s: T,
+) -> (T, T) {
+    let a = nn_gain * z * dt_s;
+    let b = T::one() - nn_gain * sigma_mod * dt_s;
+    let mut f = [T::zero(); 4];
+    let mut n2 = [T::zero(); 4];
+    let mut wc = w.chunks_exact_mut(4);
+    let mut sc = s.chunks_exact(4);
+    for (wk, sk) in (&mut wc).zip(&mut sc) {
+        for l in 0..4 {
+            f[l] += wk[l] * sk[l];
+            let v = wk[l] * b + a * sk[l];
+            wk[l] = v;
+            n2[l] += v * v;
+        }
+    }
+    for (wk, sk) in wc.into_remainder().iter_mut().zip(sc.remainder()) {
+        f[0] += *wk * *sk;
+        let v = *wk * b + a * *sk;
+        *wk = v;
+        n2[0] += v * v;
+    }
+    (
+        (f[0] + f[1]) + (f[2] + f[3]),
+        ((n2[0] + n2[1]) + (n2[2] + n2[3])).sqrt(),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lambda_law_sign_and_clamp() {
+        // z tau_hat < 0 (the usual case: tau_hat opposes z) makes lambda_hat grow.
+        assert!(
+            (lambda_step(0.5f64, 1.0, 0.2, -3.0, 1e-3, None, None) - (0.5 + 0.6e-3)).abs() < 1e-15
+        );
+        // F3: at most 10 % of lambda_hat per step.
+        assert_eq!(
+            lambda_step(0.5, 1.0, 10.0, -1000.0, 1e-3, Some(0.1), None),
+            0.55
+        );
+        assert_eq!(
+            lambda_step(0.5, 1.0, 10.0, 1000.0, 1e-3, Some(0.1), None),
+            0.45
+        );
+        // Projection.
+        assert_eq!(
+            lambda_step(0.5, 1.0, 10.0, 1000.0, 1e-3, None, Some((0.4, 2.0))),
+            0.4
+        );
+    }
+
+    #[test]
+    fn h_and_nn_laws() {
+        assert!((h_step(1.0f64, 1.0, 0.5, 1e-3) - 1.0005).abs() < 1e-15);
+        // Six nodes: exercises both the 4-wide chunks and the remainder.
+        let s = [0.5f64, 1.0, 0.25, 0.0, 0.8, 0.1];
+        let w0 = [1.0f64, -0.5, 0.2, 0.3, -0.1, 2.0];
+        let mut w = w0;
+        let (z, q, m, dt) = (2.0, 0.16, 0.01, 1e-3);
+        let (f, norm) = nn_pass(&mut w, &s, z, q, m, dt);
+        let f_expect: f64 = w0.iter().zip(&s).map(|(a, b)| a * b).sum();
+        assert!(
+            (f - f_expect).abs() < 1e-15,
+            "f_hat uses the weights before the update"
+        );
+        let mut n2 = 0.0;
+        for k in 0..6 {
+            // w += dt Q (z s - m w)
+            let expect = w0[k] + dt * q * (z * s[k] - m * w0[k]);
+            assert!((w[k] - expect).abs() < 1e-15);
+            n2 += expect * expect;
+        }
+        assert!((norm - n2.sqrt()).abs() < 1e-15);
+    }
+}

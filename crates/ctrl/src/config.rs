@@ -1,0 +1,421 @@
+//! Controller configuration and its validation.
+//!
+//! Gains are per joint, named as in the paper (section 4.2 values in [`Config::paper`]).
+//! Everything is checked once, in [`Config::validate`]; the control period never re-checks.
+//! Where the paper is silent, the defaults follow EQUATIONS.md (A10, A12, A14, section D).
+
+use core::fmt;
+
+use crate::virtual_control::AlphaGains;
+use crate::{BoundParams, Real};
+
+/// Which k3 term of [33] to use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum K3Form {
+    /// `-k3 sqrt(|xi*|) sig^(1/2)(e)`: the tight AM-GM bound of [36]-[37] (correction C1). The
+    /// paper's proof is unchanged and alpha is continuous at e = 0.
+    Corrected,
+    /// `-+k3 sqrt(e^2/2 + xi*^2/2)` as printed: discontinuous at e = 0 (erratum E5); kept for
+    /// comparison.
+    Literal,
+}
+
+/// Gains and initial estimates of one joint.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointConfig<T> {
+    /// k1 > 0 of [33], 1/s.
+    pub k1: T,
+    /// k2 > 0 of [33].
+    pub k2: T,
+    /// k3 > 0 of [33].
+    pub k3: T,
+    /// k_a > 0 of [34].
+    pub ka: T,
+    /// k4 > 1/2 of [49].
+    pub k4: T,
+    /// k5 > 1/2 of [49].
+    pub k5: T,
+    /// k6 > 0 of [49].
+    pub k6: T,
+    /// Smoothing constant epsilon > 0 of [49].
+    pub epsilon: T,
+    /// Adaptation gain c >= 0 of [45] (0 freezes lambda_hat).
+    pub c: T,
+    /// Gain of [46] on h_hat, >= 0 (the paper's unit gain; 0 freezes h_hat).
+    pub h_gain: T,
+    /// NN learning rate Q_i >= 0 of [50] (Q_i = q I).
+    pub nn_gain: T,
+    /// sigma-modification constant m_i >= 0 of [50].
+    pub sigma_mod: T,
+    /// lambda_hat(0) > 0 (1 / number of drives is the healthy value).
+    pub lambda_hat0: T,
+    /// h_hat(0), Nm.
+    pub h_hat0: T,
+    /// The prescribed bounds of [25].
+    pub bounds: BoundParams<T>,
+}
+
+/// The whole controller configuration for `J` joints.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Config<T, const J: usize> {
+    /// Nominal control period, s: the adaptive laws are integrated with it (forward Euler).
+    pub dt_s: T,
+    /// k3 term of [33].
+    pub k3_form: K3Form,
+    /// Per-joint gains.
+    pub joints: [JointConfig<T>; J],
+    /// F1: boundary layer on sig^(1/2)(z) of width `beta * dt * lambda_hat` (None: the paper's
+    /// law unchanged, which chatters when sampled).
+    pub boundary_layer_beta: Option<T>,
+    /// F2: floor on |e| inside alpha_dot's corrected k3 term, rad (> 0).
+    pub alpha_dot_e_floor_rad: T,
+    /// F3: largest change of lambda_hat in one period, as a fraction of lambda_hat (None: no
+    /// clamp).
+    pub lambda_step_frac: Option<T>,
+    /// Optional projection of lambda_hat onto [min, max] (the paper has none, E12).
+    pub lambda_range: Option<(T, T)>,
+}
+
+impl<T: Real> JointConfig<T> {
+    /// Section 4.2 of the paper for joint `i` (0-based; Q_1 = 0.16, Q_2 = 0.3), with the choices
+    /// of EQUATIONS.md section 6 for what it leaves out.
+    pub fn paper(i: usize) -> Self {
+        let two = T::lit(2.0);
+        Self {
+            k1: two,
+            k2: two,
+            k3: two,
+            ka: T::lit(0.5),
+            k4: two,
+            k5: two,
+            k6: two,
+            epsilon: T::lit(0.01),
+            c: T::one(),
+            h_gain: T::one(),
+            nn_gain: if i == 0 { T::lit(0.16) } else { T::lit(0.3) },
+            sigma_mod: T::lit(0.01),
+            lambda_hat0: T::lit(0.5),
+            h_hat0: T::zero(),
+            bounds: BoundParams::paper(),
+        }
+    }
+
+    pub(crate) fn alpha_gains(&self) -> AlphaGains<T> {
+        AlphaGains {
+            k1: self.k1,
+            k2: self.k2,
+            k3: self.k3,
+            ka: self.ka,
+        }
+    }
+}
+
+impl<T: Real> Config<T, 2> {
+    /// The paper's two-joint controller at period `dt_s`, with the sampled-data options F1-F3 on.
+    pub fn paper(dt_s: f64) -> Self {
+        Self {
+            dt_s: T::lit(dt_s),
+            k3_form: K3Form::Corrected,
+            joints: [JointConfig::paper(0), JointConfig::paper(1)],
+            boundary_layer_beta: Some(T::lit(80.0)),
+            alpha_dot_e_floor_rad: T::lit(1e-4),
+            lambda_step_frac: Some(T::lit(0.1)),
+            lambda_range: None,
+        }
+    }
+}
+
+impl<T: Real> JointConfig<T> {
+    /// The same gains in another scalar type.
+    pub fn cast<U: Real>(&self) -> JointConfig<U> {
+        let c = |x: T| U::lit(x.to_f64());
+        let b = &self.bounds;
+        JointConfig {
+            k1: c(self.k1),
+            k2: c(self.k2),
+            k3: c(self.k3),
+            ka: c(self.ka),
+            k4: c(self.k4),
+            k5: c(self.k5),
+            k6: c(self.k6),
+            epsilon: c(self.epsilon),
+            c: c(self.c),
+            h_gain: c(self.h_gain),
+            nn_gain: c(self.nn_gain),
+            sigma_mod: c(self.sigma_mod),
+            lambda_hat0: c(self.lambda_hat0),
+            h_hat0: c(self.h_hat0),
+            bounds: BoundParams {
+                rho0_lo_rad: c(b.rho0_lo_rad),
+                rho_inf_lo_rad: c(b.rho_inf_lo_rad),
+                kb_lo: c(b.kb_lo),
+                rho0_hi_rad: c(b.rho0_hi_rad),
+                rho_inf_hi_rad: c(b.rho_inf_hi_rad),
+                kb_hi: c(b.kb_hi),
+            },
+        }
+    }
+}
+
+impl<T: Real, const J: usize> Config<T, J> {
+    /// The same configuration in another scalar type (the host builds it in `f64` and runs the
+    /// MCU's `f32` from it).
+    pub fn cast<U: Real>(&self) -> Config<U, J> {
+        let c = |x: T| U::lit(x.to_f64());
+        Config {
+            dt_s: c(self.dt_s),
+            k3_form: self.k3_form,
+            joints: self.joints.map(|j| j.cast()),
+            boundary_layer_beta: self.boundary_layer_beta.map(c),
+            alpha_dot_e_floor_rad: c(self.alpha_dot_e_floor_rad),
+            lambda_step_frac: self.lambda_step_frac.map(c),
+            lambda_range: self.lambda_range.map(|(a, b)| (c(a), c(b))),
+        }
+    }
+}
+
+/// What is wrong with a configuration. Joint numbers in messages count from 1, as in the paper.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ConfigError {
+    /// `field` (of `joint`, when per joint) has `value`, which breaks `rule`.
+    OutOfRange {
+        /// 0-based joint, or None for a global field.
+        joint: Option<usize>,
+        /// The field's name, as in the scenario file.
+        field: &'static str,
+        /// The offending value.
+        value: f64,
+        /// What it must satisfy, e.g. "must be > 0.5".
+        rule: &'static str,
+    },
+    /// The initial error of `joint` lies outside its bounds at t = 0.
+    InitialErrorOutsideBounds {
+        /// 0-based joint.
+        joint: usize,
+        /// e(0), rad.
+        e_rad: f64,
+        /// xi_1(0), rad.
+        lo_rad: f64,
+        /// xi_2(0), rad.
+        hi_rad: f64,
+    },
+    /// A grid of `levels` per dimension over `dims` dimensions does not give `nodes` nodes.
+    RbfSize {
+        /// Levels per dimension.
+        levels: usize,
+        /// Input dimensions (4 J).
+        dims: usize,
+        /// The compiled node count N.
+        nodes: usize,
+    },
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Self::OutOfRange {
+                joint: Some(j),
+                field,
+                value,
+                rule,
+            } => {
+                write!(f, "joint {}: {field} = {value} {rule}", j + 1)
+            }
+            Self::OutOfRange {
+                joint: None,
+                field,
+                value,
+                rule,
+            } => write!(f, "{field} = {value} {rule}"),
+            Self::InitialErrorOutsideBounds {
+                joint,
+                e_rad,
+                lo_rad,
+                hi_rad,
+            } => write!(
+                f,
+                "joint {}: initial error {e_rad} rad is outside the prescribed bounds ({lo_rad}, {hi_rad})",
+                joint + 1
+            ),
+            Self::RbfSize {
+                levels,
+                dims,
+                nodes,
+            } => write!(
+                f,
+                "rbf: {levels} levels on {dims} inputs make {levels}^{dims} nodes, but this build has {nodes}"
+            ),
+        }
+    }
+}
+
+impl core::error::Error for ConfigError {}
+
+fn check<T: Real>(
+    joint: Option<usize>,
+    field: &'static str,
+    v: T,
+    ok: bool,
+    rule: &'static str,
+) -> Result<(), ConfigError> {
+    if ok && v.is_finite() {
+        Ok(())
+    } else {
+        Err(ConfigError::OutOfRange {
+            joint,
+            field,
+            value: v.to_f64(),
+            rule,
+        })
+    }
+}
+
+impl<T: Real, const J: usize> Config<T, J> {
+    /// Checks every value against the conditions of the paper (k4, k5 > 1/2 for [55], all bound
+    /// constants positive with rho_inf < rho_0, ...).
+    ///
+    /// # Errors
+    /// The first offending value, named.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let zero = T::zero();
+        let half = T::lit(0.5);
+        check(None, "dt_s", self.dt_s, self.dt_s > zero, "must be > 0")?;
+        check(
+            None,
+            "alpha_dot_e_floor_rad",
+            self.alpha_dot_e_floor_rad,
+            self.alpha_dot_e_floor_rad > zero,
+            "must be > 0",
+        )?;
+        if let Some(b) = self.boundary_layer_beta {
+            check(None, "boundary_layer_beta", b, b > zero, "must be > 0")?;
+        }
+        if let Some(fr) = self.lambda_step_frac {
+            check(None, "lambda_step_frac", fr, fr > zero, "must be > 0")?;
+        }
+        if let Some((lo, hi)) = self.lambda_range {
+            check(None, "lambda_min", lo, lo > zero, "must be > 0")?;
+            check(None, "lambda_max", hi, hi > lo, "must be > lambda_min")?;
+        }
+        for (i, j) in self.joints.iter().enumerate() {
+            let i = Some(i);
+            check(i, "k1", j.k1, j.k1 > zero, "must be > 0")?;
+            check(i, "k2", j.k2, j.k2 > zero, "must be > 0")?;
+            check(i, "k3", j.k3, j.k3 > zero, "must be > 0")?;
+            check(i, "ka", j.ka, j.ka > zero, "must be > 0")?;
+            check(i, "k4", j.k4, j.k4 > half, "must be > 0.5")?;
+            check(i, "k5", j.k5, j.k5 > half, "must be > 0.5")?;
+            check(i, "k6", j.k6, j.k6 > zero, "must be > 0")?;
+            check(i, "epsilon", j.epsilon, j.epsilon > zero, "must be > 0")?;
+            check(i, "c", j.c, j.c >= zero, "must be >= 0")?;
+            check(i, "h_gain", j.h_gain, j.h_gain >= zero, "must be >= 0")?;
+            check(i, "nn_gain", j.nn_gain, j.nn_gain >= zero, "must be >= 0")?;
+            check(
+                i,
+                "sigma_mod",
+                j.sigma_mod,
+                j.sigma_mod >= zero,
+                "must be >= 0",
+            )?;
+            check(
+                i,
+                "lambda_hat0",
+                j.lambda_hat0,
+                j.lambda_hat0 > zero,
+                "must be > 0",
+            )?;
+            check(i, "h_hat0", j.h_hat0, true, "must be finite")?;
+            let b = &j.bounds;
+            check(
+                i,
+                "rho_inf_lo_rad",
+                b.rho_inf_lo_rad,
+                b.rho_inf_lo_rad > zero,
+                "must be > 0",
+            )?;
+            check(
+                i,
+                "rho0_lo_rad",
+                b.rho0_lo_rad,
+                b.rho0_lo_rad > b.rho_inf_lo_rad,
+                "must be > rho_inf_lo_rad",
+            )?;
+            check(i, "kb_lo", b.kb_lo, b.kb_lo > zero, "must be > 0")?;
+            check(
+                i,
+                "rho_inf_hi_rad",
+                b.rho_inf_hi_rad,
+                b.rho_inf_hi_rad > zero,
+                "must be > 0",
+            )?;
+            check(
+                i,
+                "rho0_hi_rad",
+                b.rho0_hi_rad,
+                b.rho0_hi_rad > b.rho_inf_hi_rad,
+                "must be > rho_inf_hi_rad",
+            )?;
+            check(i, "kb_hi", b.kb_hi, b.kb_hi > zero, "must be > 0")?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cast_round_trips_through_f32() {
+        let c = Config::<f64, 2>::paper(1e-3);
+        let back: Config<f64, 2> = c.cast::<f32>().cast();
+        assert_eq!(back.joints[1].nn_gain, 0.3f32 as f64);
+        assert_eq!(back.joints[0].k4, 2.0);
+        assert_eq!(back.k3_form, c.k3_form);
+    }
+
+    #[test]
+    fn paper_config_is_valid() {
+        Config::<f64, 2>::paper(1e-3).validate().unwrap();
+        Config::<f32, 2>::paper(1e-3).validate().unwrap();
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        type Case = (&'static str, fn(&mut Config<f64, 2>), &'static str);
+        let cases: [Case; 6] = [
+            (
+                "k4",
+                |c| c.joints[1].k4 = 0.5,
+                "joint 2: k4 = 0.5 must be > 0.5",
+            ),
+            (
+                "k1",
+                |c| c.joints[0].k1 = -1.0,
+                "joint 1: k1 = -1 must be > 0",
+            ),
+            (
+                "rho0",
+                |c| c.joints[0].bounds.rho0_hi_rad = 0.05,
+                "joint 1: rho0_hi_rad = 0.05 must be > rho_inf_hi_rad",
+            ),
+            ("dt", |c| c.dt_s = 0.0, "dt_s = 0 must be > 0"),
+            (
+                "nan",
+                |c| c.joints[0].epsilon = f64::NAN,
+                "joint 1: epsilon = NaN must be > 0",
+            ),
+            (
+                "range",
+                |c| c.lambda_range = Some((2.0, 1.0)),
+                "lambda_max = 1 must be > lambda_min",
+            ),
+        ];
+        for (name, mutate, msg) in cases {
+            let mut c = Config::<f64, 2>::paper(1e-3);
+            mutate(&mut c);
+            let err = c.validate().unwrap_err();
+            assert_eq!(format!("{err}"), msg, "case {name}");
+        }
+    }
+}

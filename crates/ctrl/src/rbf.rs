@@ -1,0 +1,415 @@
+//! Gaussian radial-basis-function network basis S(Z), equations [5]-[7].
+//!
+//! ```text
+//! s_k(Z) = exp(-|Z - v_k|^2 / sigma_k^2)       (denominator sigma^2, not 2 sigma^2)
+//! Z      = [q, q_dot, alpha, alpha_dot]        (4 blocks of J inputs, [43])
+//! ```
+//! Two layouts:
+//! - [`GridBasis`]: centres on a tensor grid (the same L levels on every one of the 4J input
+//!   dimensions, N = L^(4J) nodes) with one width. The Gaussian factorises over dimensions, so
+//!   S(Z) costs 4J*L exponentials plus about 2N multiplications (a product tree), not N
+//!   exponentials. The factors are not multiplied further into fewer exponentials: each is at
+//!   most 1, so the products can only underflow to zero, never overflow in `f32`.
+//! - [`CentresBasis`]: an explicit list of up to N centres, each with its own width; unused
+//!   slots give s_k = 0.
+//!
+//! Node order of the grid: dimension 0 (q_1) is the most significant digit in base L.
+
+use crate::{ConfigError, Real};
+
+/// Largest number of grid levels per input dimension.
+pub const MAX_GRID_LEVELS: usize = 8;
+
+/// A basis S: R^(4J) -> R^N, evaluated once per control period.
+pub trait Basis<T: Real, const J: usize, const N: usize> {
+    /// Writes S(Z) into `s`.
+    fn eval(&self, z: &[[T; J]; 4], s: &mut [T; N]);
+
+    /// Checks that this basis fills exactly `N` nodes for `J` joints.
+    ///
+    /// # Errors
+    /// [`ConfigError::RbfSize`] or [`ConfigError::OutOfRange`] naming the mismatch.
+    fn validate(&self) -> Result<(), ConfigError>;
+}
+
+/// Centres on a tensor grid with one width.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GridBasis<T> {
+    levels: [T; MAX_GRID_LEVELS],
+    n_levels: usize,
+    width: T,
+    inv_width_sq: T,
+}
+
+impl<T: Real> GridBasis<T> {
+    /// A grid with the given per-dimension `levels` and Gaussian `width` (sigma of [7]).
+    ///
+    /// # Errors
+    /// [`ConfigError::OutOfRange`] if there are no levels, more than [`MAX_GRID_LEVELS`], a
+    /// non-finite level, or a width that is not positive and finite.
+    pub fn new(levels: &[T], width: T) -> Result<Self, ConfigError> {
+        if levels.is_empty() || levels.len() > MAX_GRID_LEVELS {
+            return Err(ConfigError::OutOfRange {
+                joint: None,
+                field: "rbf.levels",
+                value: levels.len() as f64,
+                rule: "must have 1 to 8 entries",
+            });
+        }
+        if let Some(bad) = levels.iter().find(|l| !l.is_finite()) {
+            return Err(ConfigError::OutOfRange {
+                joint: None,
+                field: "rbf.levels",
+                value: bad.to_f64(),
+                rule: "must be finite",
+            });
+        }
+        if !(width > T::zero() && width.is_finite()) {
+            return Err(ConfigError::OutOfRange {
+                joint: None,
+                field: "rbf.width",
+                value: width.to_f64(),
+                rule: "must be > 0",
+            });
+        }
+        let mut l = [T::zero(); MAX_GRID_LEVELS];
+        l.iter_mut().zip(levels).for_each(|(d, s)| *d = *s);
+        Ok(Self {
+            levels: l,
+            n_levels: levels.len(),
+            width,
+            inv_width_sq: T::one() / (width * width),
+        })
+    }
+
+    /// The paper's layout (EQUATIONS.md A8): centres at {-1, +1}^(4J), width 2.
+    pub fn paper() -> Self {
+        let mut levels = [T::zero(); MAX_GRID_LEVELS];
+        levels[0] = -T::one();
+        levels[1] = T::one();
+        let width = T::lit(2.0);
+        Self {
+            levels,
+            n_levels: 2,
+            width,
+            inv_width_sq: T::one() / (width * width),
+        }
+    }
+
+    /// The per-dimension levels.
+    pub fn levels(&self) -> &[T] {
+        self.levels.get(..self.n_levels).unwrap_or(&[])
+    }
+
+    /// The Gaussian width sigma.
+    pub fn width(&self) -> T {
+        self.width
+    }
+}
+
+/// Largest half-grid kept on the stack by [`GridBasis`]'s two-level product (L^(2J) entries).
+const MAX_HALF: usize = 256;
+
+impl<T: Real> GridBasis<T> {
+    #[inline(always)]
+    fn factors(&self, zd: T) -> [T; MAX_GRID_LEVELS] {
+        let mut f = [T::zero(); MAX_GRID_LEVELS];
+        for (f, c) in f.iter_mut().zip(self.levels()) {
+            let d = zd - *c;
+            *f = (-(d * d) * self.inv_width_sq).exp();
+        }
+        f
+    }
+
+    /// Kronecker product of the factor vectors of `dims` into the front of `s`, in place;
+    /// returns its length. Entry idx becomes idx*L .. idx*L + L - 1, all at or after idx, so
+    /// expanding from the back reads every entry before it is overwritten.
+    fn kron_in_place(&self, s: &mut [T], dims: impl Iterator<Item = T>) -> usize {
+        let l_count = self.n_levels;
+        let Some(first) = s.first_mut() else { return 0 };
+        *first = T::one();
+        let mut count = 1usize;
+        for zd in dims {
+            let f = self.factors(zd);
+            if count.saturating_mul(l_count) > s.len() {
+                return count;
+            }
+            for idx in (0..count).rev() {
+                let base = s[idx];
+                if let Some(dst) = s.get_mut(idx * l_count..(idx + 1) * l_count) {
+                    for (d, fl) in dst.iter_mut().zip(&f) {
+                        *d = base * *fl;
+                    }
+                }
+            }
+            count *= l_count;
+        }
+        count
+    }
+}
+
+impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
+    /// Two-level product: the grids over (q, q_dot) and over (alpha, alpha_dot) are built
+    /// separately (L^(2J) entries each), then S = prefix (x) suffix is one contiguous,
+    /// vectorisable multiply per prefix entry: N multiplications in all.
+    fn eval(&self, z: &[[T; J]; 4], s: &mut [T; N]) {
+        let (front, back) = z.split_at(2);
+        let mut half = [T::zero(); MAX_HALF];
+        let q = self.kron_in_place(&mut half, back.iter().flatten().copied());
+        if q * q != N {
+            // Not a full grid of this size (validate() rejects it); keep S defined anyway.
+            s.fill(T::zero());
+            self.kron_in_place(s, z.iter().flatten().copied());
+            return;
+        }
+        let p = self.kron_in_place(s, front.iter().flatten().copied());
+        let half = half.get(..q).unwrap_or(&[]);
+        for a in (0..p).rev() {
+            let base = s[a];
+            if let Some(dst) = s.get_mut(a * q..(a + 1) * q) {
+                for (d, h) in dst.iter_mut().zip(half) {
+                    *d = base * *h;
+                }
+            }
+        }
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        let dims = 4 * J;
+        let nodes = (0..dims).try_fold(1usize, |acc, _| acc.checked_mul(self.n_levels));
+        if nodes != Some(N) {
+            return Err(ConfigError::RbfSize {
+                levels: self.n_levels,
+                dims,
+                nodes: N,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Up to N explicit centres, each with its own width.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CentresBasis<T, const J: usize, const N: usize> {
+    centres: [[[T; J]; 4]; N],
+    inv_width_sq: [T; N],
+    len: usize,
+}
+
+impl<T: Real, const J: usize, const N: usize> CentresBasis<T, J, N> {
+    /// An empty list (every s_k = 0 until centres are pushed).
+    pub fn new() -> Self {
+        Self {
+            centres: [[[T::zero(); J]; 4]; N],
+            inv_width_sq: [T::zero(); N],
+            len: 0,
+        }
+    }
+
+    /// Appends a centre `v` (laid out as Z: `[q, q_dot, alpha, alpha_dot]`) with width `sigma`.
+    ///
+    /// # Errors
+    /// [`ConfigError::OutOfRange`] when the list is full, a coordinate is not finite, or the
+    /// width is not positive.
+    pub fn push(&mut self, v: [[T; J]; 4], sigma: T) -> Result<(), ConfigError> {
+        let full = ConfigError::OutOfRange {
+            joint: None,
+            field: "rbf.centres",
+            value: (self.len + 1) as f64,
+            rule: "exceeds the compiled node count N",
+        };
+        if v.iter().flatten().any(|x| !x.is_finite()) {
+            return Err(ConfigError::OutOfRange {
+                joint: None,
+                field: "rbf.centres",
+                value: f64::NAN,
+                rule: "must be finite",
+            });
+        }
+        if !(sigma > T::zero() && sigma.is_finite()) {
+            return Err(ConfigError::OutOfRange {
+                joint: None,
+                field: "rbf.widths",
+                value: sigma.to_f64(),
+                rule: "must be > 0",
+            });
+        }
+        let (Some(c), Some(w)) = (
+            self.centres.get_mut(self.len),
+            self.inv_width_sq.get_mut(self.len),
+        ) else {
+            return Err(full);
+        };
+        *c = v;
+        *w = T::one() / (sigma * sigma);
+        self.len += 1;
+        Ok(())
+    }
+
+    /// Number of centres in use.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// True when no centre has been pushed.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+impl<T: Real, const J: usize, const N: usize> Default for CentresBasis<T, J, N> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for CentresBasis<T, J, N> {
+    fn eval(&self, z: &[[T; J]; 4], s: &mut [T; N]) {
+        for ((sk, c), iw) in s
+            .iter_mut()
+            .zip(&self.centres)
+            .zip(&self.inv_width_sq)
+            .take(self.len)
+        {
+            let mut d2 = T::zero();
+            for (zb, cb) in z.iter().zip(c) {
+                for (zi, ci) in zb.iter().zip(cb) {
+                    let d = *zi - *ci;
+                    d2 += d * d;
+                }
+            }
+            *sk = (-d2 * *iw).exp();
+        }
+        s.iter_mut().skip(self.len).for_each(|sk| *sk = T::zero());
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        if self.len == 0 {
+            return Err(ConfigError::OutOfRange {
+                joint: None,
+                field: "rbf.centres",
+                value: 0.0,
+                rule: "must list at least one centre",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Either layout, chosen at run time (the host reads it from a scenario file).
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[allow(clippy::large_enum_variant)]
+pub enum AnyBasis<T, const J: usize, const N: usize> {
+    /// Tensor grid.
+    Grid(GridBasis<T>),
+    /// Explicit centres.
+    Centres(CentresBasis<T, J, N>),
+}
+
+impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for AnyBasis<T, J, N> {
+    fn eval(&self, z: &[[T; J]; 4], s: &mut [T; N]) {
+        match self {
+            Self::Grid(g) => g.eval(z, s),
+            Self::Centres(c) => c.eval(z, s),
+        }
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        match self {
+            Self::Grid(g) => Basis::<T, J, N>::validate(g),
+            Self::Centres(c) => c.validate(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn z_sample() -> [[f64; 2]; 4] {
+        [[0.3, -1.2], [0.05, 0.7], [-0.4, 2.0], [1.5, -0.9]]
+    }
+
+    /// The product tree must equal the direct definition [7] for every node.
+    #[test]
+    fn grid_product_tree_equals_direct_gaussians() {
+        let g = GridBasis::new(&[-1.0, 1.0], 2.0).unwrap();
+        let mut s = [0.0; 256];
+        Basis::<f64, 2, 256>::eval(&g, &z_sample(), &mut s);
+        let flat: Vec<f64> = z_sample().iter().flatten().copied().collect();
+        for (k, sk) in s.iter().enumerate() {
+            let mut d2 = 0.0;
+            for (dim, zd) in flat.iter().enumerate() {
+                let digit = (k >> (7 - dim)) & 1;
+                let c = if digit == 0 { -1.0 } else { 1.0 };
+                d2 += (zd - c) * (zd - c);
+            }
+            let direct = (-d2 / 4.0).exp();
+            // Eight rounded products against one exponential of the rounded sum: a few ulp.
+            assert!(
+                (sk - direct).abs() <= 1e-14 * direct,
+                "node {k}: {sk} vs {direct}"
+            );
+        }
+    }
+
+    #[test]
+    fn three_level_grid_matches_explicit_centres() {
+        // J = 1: 4 dims, 3 levels, 81 nodes; the same nodes listed explicitly.
+        let levels = [-1.0, 0.0, 1.0];
+        let g = GridBasis::new(&levels, 1.5).unwrap();
+        Basis::<f64, 1, 81>::validate(&g).unwrap();
+        let mut c = CentresBasis::<f64, 1, 81>::new();
+        for k in 0..81usize {
+            let d = |p: u32| levels[(k / 3usize.pow(p)) % 3];
+            c.push([[d(3)], [d(2)], [d(1)], [d(0)]], 1.5).unwrap();
+        }
+        let z = [[0.2], [-0.7], [1.1], [0.0]];
+        let (mut sg, mut sc) = ([0.0; 81], [0.0; 81]);
+        g.eval(&z, &mut sg);
+        c.eval(&z, &mut sc);
+        for (a, b) in sg.iter().zip(&sc) {
+            assert!((a - b).abs() < 1e-15);
+        }
+    }
+
+    #[test]
+    fn grid_size_mismatch_is_rejected() {
+        let g = GridBasis::new(&[-1.0, 0.0, 1.0], 2.0).unwrap();
+        assert_eq!(
+            Basis::<f64, 2, 256>::validate(&g),
+            Err(ConfigError::RbfSize {
+                levels: 3,
+                dims: 8,
+                nodes: 256
+            })
+        );
+        assert!(GridBasis::<f64>::new(&[], 2.0).is_err());
+        assert!(GridBasis::new(&[0.0], -1.0).is_err());
+        assert!(GridBasis::new(&[f64::NAN], 1.0).is_err());
+    }
+
+    #[test]
+    fn explicit_centres_fill_up_to_capacity_and_zero_the_rest() {
+        let mut c = CentresBasis::<f64, 2, 3>::new();
+        assert!(c.validate().is_err());
+        c.push([[0.0; 2]; 4], 1.0).unwrap();
+        c.push([[1.0; 2]; 4], 2.0).unwrap();
+        let mut s = [9.0; 3];
+        c.eval(&[[0.0; 2]; 4], &mut s);
+        assert_eq!(s[0], 1.0);
+        assert!((s[1] - (-8.0f64 / 4.0).exp()).abs() < 1e-15);
+        assert_eq!(s[2], 0.0);
+        c.push([[0.0; 2]; 4], 1.0).unwrap();
+        assert!(c.push([[0.0; 2]; 4], 1.0).is_err());
+        assert!(c.push([[f64::INFINITY; 2]; 4], 1.0).is_err());
+    }
+
+    #[test]
+    fn huge_inputs_give_zero_not_nan_in_f32() {
+        let g = GridBasis::<f32>::paper();
+        let mut s = [1.0f32; 256];
+        Basis::<f32, 2, 256>::eval(&g, &[[1e30; 2]; 4], &mut s);
+        assert!(s.iter().all(|x| *x == 0.0));
+    }
+}

@@ -1,0 +1,109 @@
+//! The desired trajectory q_d(t) with its analytic first and second derivatives.
+//!
+//! Section 4.2 of the paper uses `q_d = [sin(0.3 t), 2 cos(0.3 t)]` (EQUATIONS.md A2). Each joint
+//! here is `offset + amplitude * sin(omega t + phase)`. The phase is formed and wrapped to
+//! [0, 2 pi) in `f64` before it is converted to the controller's scalar, because `f32(t) * omega`
+//! loses the reference after hours of operation (section D of the notes).
+
+use crate::Real;
+
+const TAU: f64 = core::f64::consts::TAU;
+
+/// `offset + amplitude * sin(omega t + phase)` for one joint.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sinusoid {
+    /// Amplitude, rad.
+    pub amplitude_rad: f64,
+    /// Angular frequency, rad/s.
+    pub omega_rad_s: f64,
+    /// Phase at t = 0, rad.
+    pub phase_rad: f64,
+    /// Constant offset, rad.
+    pub offset_rad: f64,
+}
+
+/// q_d and its derivatives at one instant.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RefSample<T, const J: usize> {
+    /// q_d, rad.
+    pub q_rad: [T; J],
+    /// q_d_dot, rad/s.
+    pub q_dot_rad_s: [T; J],
+    /// q_d_ddot, rad/s^2.
+    pub q_ddot_rad_s2: [T; J],
+}
+
+/// One sinusoid per joint.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Reference<const J: usize> {
+    /// The joints' sinusoids.
+    pub joints: [Sinusoid; J],
+}
+
+impl Reference<2> {
+    /// The paper's reference `[sin(0.3 t), 2 cos(0.3 t)]`.
+    pub const fn paper() -> Self {
+        Self {
+            joints: [
+                Sinusoid {
+                    amplitude_rad: 1.0,
+                    omega_rad_s: 0.3,
+                    phase_rad: 0.0,
+                    offset_rad: 0.0,
+                },
+                Sinusoid {
+                    amplitude_rad: 2.0,
+                    omega_rad_s: 0.3,
+                    phase_rad: core::f64::consts::FRAC_PI_2,
+                    offset_rad: 0.0,
+                },
+            ],
+        }
+    }
+}
+
+impl<const J: usize> Reference<J> {
+    /// Samples the reference at `t_s` in the scalar `T`.
+    pub fn sample<T: Real>(&self, t_s: f64) -> RefSample<T, J> {
+        let mut r = RefSample {
+            q_rad: [T::zero(); J],
+            q_dot_rad_s: [T::zero(); J],
+            q_ddot_rad_s2: [T::zero(); J],
+        };
+        for (i, s) in self.joints.iter().enumerate() {
+            let x = s.omega_rad_s * t_s + s.phase_rad;
+            let phase = x - TAU * libm::floor(x / TAU);
+            let (sn, cs) = T::lit(phase).sin_cos();
+            let (a, w) = (T::lit(s.amplitude_rad), T::lit(s.omega_rad_s));
+            r.q_rad[i] = T::lit(s.offset_rad) + a * sn;
+            r.q_dot_rad_s[i] = a * w * cs;
+            r.q_ddot_rad_s2[i] = -a * w * w * sn;
+        }
+        r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_reference_and_derivatives() {
+        let r = Reference::paper();
+        for &t in &[0.0, 1.3, 17.9] {
+            let s: RefSample<f64, 2> = r.sample(t);
+            assert!((s.q_rad[0] - (0.3 * t).sin()).abs() < 1e-12);
+            assert!((s.q_rad[1] - 2.0 * (0.3 * t).cos()).abs() < 1e-12);
+            assert!((s.q_dot_rad_s[1] + 0.6 * (0.3 * t).sin()).abs() < 1e-12);
+            assert!((s.q_ddot_rad_s2[0] + 0.09 * (0.3 * t).sin()).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn f32_reference_stays_accurate_after_ten_hours() {
+        let r = Reference::paper();
+        let t = 36_000.123;
+        let s: RefSample<f32, 2> = r.sample(t);
+        assert!((s.q_rad[0] as f64 - (0.3 * t).sin()).abs() < 1e-6);
+    }
+}

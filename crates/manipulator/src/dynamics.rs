@@ -1,0 +1,72 @@
+//! Rigid-body manipulator dynamics [1]: `D(q) q_ddot + C(q, q_dot) q_dot + G(q) = tau`.
+
+use nalgebra::{SMatrix, SVector};
+
+use crate::Real;
+
+/// The dynamics of a J-joint arm. Implementors give D, C and G; [`Dynamics::accel`] solves for
+/// q_ddot and may be overridden with a closed form when the arm is small (the plant calls it four
+/// times per RK4 substep, so it is the simulator's hot path).
+pub trait Dynamics<T: Real, const J: usize> {
+    /// Inertia matrix D(q), symmetric positive definite, kg m^2.
+    fn inertia(&self, q: &[T; J]) -> [[T; J]; J];
+    /// Coriolis/centripetal matrix C(q, q_dot), with D_dot - 2C skew-symmetric (Property 1).
+    fn coriolis(&self, q: &[T; J], q_dot: &[T; J]) -> [[T; J]; J];
+    /// Gravity torques G(q), Nm.
+    fn gravity(&self, q: &[T; J]) -> [T; J];
+
+    /// q_ddot = D^-1 (tau - C q_dot - G). Returns zeros if D is singular (never for a physical
+    /// arm; the plant then flags its state as non-finite-free but frozen rather than panicking).
+    fn accel(&self, q: &[T; J], q_dot: &[T; J], tau: &[T; J]) -> [T; J] {
+        let d = SMatrix::<T, J, J>::from_fn(|r, c| self.inertia(q)[r][c]);
+        let cm = self.coriolis(q, q_dot);
+        let g = self.gravity(q);
+        let rhs = SVector::<T, J>::from_fn(|r, _| {
+            let mut cq = T::zero();
+            for (c, qd) in q_dot.iter().enumerate() {
+                cq += cm[r][c] * *qd;
+            }
+            tau[r] - cq - g[r]
+        });
+        match d.cholesky() {
+            Some(ch) => {
+                let x = ch.solve(&rhs);
+                core::array::from_fn(|i| x[i])
+            }
+            None => [T::zero(); J],
+        }
+    }
+
+    /// One classical RK4 step of length `h` with the torque `tau` held constant; returns the new
+    /// (q, q_dot). Arms whose `accel` is dominated by trigonometry override it (see
+    /// [`crate::TwoLinkArm`]).
+    fn rk4_step(&self, q: &[T; J], v: &[T; J], tau: &[T; J], h: T) -> ([T; J], [T; J]) {
+        rk4_step_with(q, v, h, |q, v| self.accel(q, v, tau))
+    }
+}
+
+/// Classical RK4 for `q_ddot = accel(q, q_dot)` over one step `h`.
+#[inline(always)]
+pub fn rk4_step_with<T: Real, const J: usize>(
+    q: &[T; J],
+    v: &[T; J],
+    h: T,
+    mut accel: impl FnMut(&[T; J], &[T; J]) -> [T; J],
+) -> ([T; J], [T; J]) {
+    let half = h * T::lit(0.5);
+    let sixth = h / T::lit(6.0);
+    let two = T::lit(2.0);
+    let add =
+        |x: &[T; J], k: &[T; J], s: T| -> [T; J] { core::array::from_fn(|i| x[i] + s * k[i]) };
+    let a1 = accel(q, v);
+    let (q2, v2) = (add(q, v, half), add(v, &a1, half));
+    let a2 = accel(&q2, &v2);
+    let (q3, v3) = (add(q, &v2, half), add(v, &a2, half));
+    let a3 = accel(&q3, &v3);
+    let (q4, v4) = (add(q, &v3, h), add(v, &a3, h));
+    let a4 = accel(&q4, &v4);
+    (
+        core::array::from_fn(|i| q[i] + sixth * (v[i] + two * v2[i] + two * v3[i] + v4[i])),
+        core::array::from_fn(|i| v[i] + sixth * (a1[i] + two * a2[i] + two * a3[i] + a4[i])),
+    )
+}

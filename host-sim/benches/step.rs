@@ -1,0 +1,87 @@
+//! Benchmarks: one control step (f32, f64; grid and explicit centres), one plant period, and the
+//! whole paper scenario. Run with `cargo bench -p host-sim`.
+#![allow(clippy::expect_used)] // a benchmark set-up that fails should stop loudly
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+
+use ctrl::{AnyBasis, CentresBasis, Config, Controller, GridBasis, Real, Reference};
+use host_sim::{ControllerKind, Precision, Scenario};
+use manipulator::{Drive, Plant, PlantState, TwoLinkArm};
+
+fn grid_controller<T: Real>() -> Controller<T, 2, 256> {
+    let e0 = [T::lit(0.2), T::lit(-0.2)];
+    Controller::new(Config::paper(1e-3), GridBasis::paper(), e0).expect("valid paper configuration")
+}
+
+fn centres_controller() -> Controller<f64, 2, 256, AnyBasis<f64, 2, 256>> {
+    let mut c = CentresBasis::<f64, 2, 256>::new();
+    for k in 0..256usize {
+        let mut v = [[0.0; 2]; 4];
+        for (d, x) in v.iter_mut().flatten().enumerate() {
+            *x = if (k >> (7 - d)) & 1 == 0 { -1.0 } else { 1.0 };
+        }
+        c.push(v, 2.0).expect("valid paper configuration");
+    }
+    Controller::new(Config::paper(1e-3), AnyBasis::Centres(c), [0.2, -0.2])
+        .expect("valid paper configuration")
+}
+
+fn bench_step(c: &mut Criterion) {
+    let reference = Reference::paper();
+    let mut g = c.benchmark_group("control_step");
+    macro_rules! step_bench {
+        ($name:expr, $ctrl:expr, $t:ty) => {{
+            let mut ctl = $ctrl;
+            let mut k = 0u64;
+            g.bench_function($name, |b| {
+                b.iter(|| {
+                    k += 1;
+                    let t = (k % 20_000) as f64 * 1e-3;
+                    let r = reference.sample::<$t>(t);
+                    let q: [$t; 2] = [r.q_rad[0] + 0.01 as $t, r.q_rad[1] - 0.01 as $t];
+                    black_box(ctl.step(t as $t, black_box(&q), &[0.1, -0.1], &r))
+                })
+            });
+        }};
+    }
+    step_bench!("f32_grid256", grid_controller::<f32>(), f32);
+    step_bench!("f64_grid256", grid_controller::<f64>(), f64);
+    step_bench!("f64_centres256", centres_controller(), f64);
+    g.finish();
+}
+
+fn bench_plant(c: &mut Criterion) {
+    let d = || Drive::new(50.0).expect("positive limit");
+    let state = PlantState {
+        q_rad: [0.2, 1.8],
+        q_dot_rad_s: [0.0, 0.0],
+    };
+    let mut p = Plant::new(TwoLinkArm::paper(), state, [[d(), d()], [d(), d()]], 10);
+    let mut k = 0u64;
+    c.bench_function("plant_period_10_substeps", |b| {
+        b.iter(|| {
+            k += 1;
+            let u = if k % 2000 < 1000 { 1.0 } else { -1.0 };
+            black_box(p.step(0.0, &[[4.0 * u, 4.0 * u], [u, u]], 1e-3))
+        })
+    });
+}
+
+fn bench_scenario(c: &mut Criterion) {
+    let s = Scenario::paper();
+    let mut g = c.benchmark_group("paper_scenario_20s");
+    g.sample_size(10);
+    for (name, p) in [("f64", Precision::F64), ("f32", Precision::F32)] {
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                host_sim::simulate(&s, ControllerKind::Paper, p, &mut |_| {})
+                    .map(|r| r.trace.rows())
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench_step, bench_plant, bench_scenario);
+criterion_main!(benches);

@@ -1,0 +1,181 @@
+//! The control laws the host can close the loop with, behind one object-safe trait: the paper's
+//! controller in f64 or f32 (the `ctrl` crate, unchanged), the same with lambda_hat and h_hat
+//! frozen, and PD with gravity compensation from the true model.
+
+use ctrl::{AnyBasis, CentresBasis, Controller, Fault, GridBasis, Real, Reference};
+use manipulator::{Dynamics, TwoLinkArm};
+
+use crate::scenario::{JOINTS, MAX_CENTRES, PdGains, Precision, RbfSpec, Scenario};
+
+/// Which controller closes the loop.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ControllerKind {
+    /// The paper's adaptive neural fault-tolerant controller.
+    Paper,
+    /// The paper's controller with lambda_hat and h_hat frozen at their initial values (c = 0,
+    /// h_gain = 0): no fault compensation, the NN still adapts.
+    Frozen,
+    /// PD with gravity compensation from the true model, split evenly over the drives.
+    Pd,
+}
+
+/// What a law reports each period (in f64 whatever it computes in).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LawOutput {
+    /// Command to every drive of joint i, Nm.
+    pub command_nm: [f64; JOINTS],
+    /// Latched fault.
+    pub fault: Option<Fault>,
+    /// h_hat per joint (0 for PD).
+    pub h_hat: [f64; JOINTS],
+    /// lambda_hat per joint (1/M for PD).
+    pub lambda_hat: [f64; JOINTS],
+    /// |W_hat_i| (0 for PD).
+    pub w_norm: [f64; JOINTS],
+}
+
+/// One control period.
+pub trait ControlLaw {
+    /// Runs the period at `t_s` on measured `q`, `q_dot`; the law samples `reference` itself, in
+    /// its own precision.
+    fn step(
+        &mut self,
+        t_s: f64,
+        q: &[f64; JOINTS],
+        q_dot: &[f64; JOINTS],
+        reference: &Reference<JOINTS>,
+    ) -> LawOutput;
+}
+
+struct Paper<T: Real, const N: usize, B: ctrl::Basis<T, JOINTS, N>>(Controller<T, JOINTS, N, B>);
+
+impl<T: Real, const N: usize, B: ctrl::Basis<T, JOINTS, N>> ControlLaw for Paper<T, N, B> {
+    fn step(
+        &mut self,
+        t_s: f64,
+        q: &[f64; JOINTS],
+        q_dot: &[f64; JOINTS],
+        reference: &Reference<JOINTS>,
+    ) -> LawOutput {
+        let r = reference.sample::<T>(t_s);
+        let out = self
+            .0
+            .step(T::lit(t_s), &q.map(T::lit), &q_dot.map(T::lit), &r);
+        LawOutput {
+            command_nm: out.command_nm.map(Real::to_f64),
+            fault: out.fault,
+            h_hat: out.joints.map(|d| d.h_hat_nm.to_f64()),
+            lambda_hat: out.joints.map(|d| d.lambda_hat.to_f64()),
+            w_norm: out.joints.map(|d| d.w_norm.to_f64()),
+        }
+    }
+}
+
+struct Pd {
+    arm: TwoLinkArm<f64>,
+    gains: PdGains,
+    drives: f64,
+}
+
+impl ControlLaw for Pd {
+    fn step(
+        &mut self,
+        t_s: f64,
+        q: &[f64; JOINTS],
+        q_dot: &[f64; JOINTS],
+        reference: &Reference<JOINTS>,
+    ) -> LawOutput {
+        let r = reference.sample::<f64>(t_s);
+        let g = self.arm.gravity(q);
+        let command_nm = core::array::from_fn(|i| {
+            let e = q[i] - r.q_rad[i];
+            let e_dot = q_dot[i] - r.q_dot_rad_s[i];
+            (g[i] - self.gains.kp_nm_rad[i] * e - self.gains.kd_nm_s_rad[i] * e_dot) / self.drives
+        });
+        LawOutput {
+            command_nm,
+            fault: None,
+            h_hat: [0.0; JOINTS],
+            lambda_hat: [1.0 / self.drives; JOINTS],
+            w_norm: [0.0; JOINTS],
+        }
+    }
+}
+
+fn paper_law<T: Real>(
+    s: &Scenario,
+    cfg: ctrl::Config<f64, JOINTS>,
+) -> Result<Box<dyn ControlLaw>, String> {
+    let cfg = cfg.cast::<T>();
+    let e0 = s.e0_rad().map(T::lit);
+    let msg = |e: ctrl::ConfigError| crate::scenario::config_error_message(&e);
+    Ok(match &s.rbf {
+        RbfSpec::Grid { levels, width } => {
+            let l: Vec<T> = levels.iter().map(|x| T::lit(*x)).collect();
+            let g = GridBasis::new(&l, T::lit(*width)).map_err(msg)?;
+            match levels.len() {
+                1 => Box::new(Paper::<T, 1, _>(Controller::new(cfg, g, e0).map_err(msg)?)),
+                2 => Box::new(Paper::<T, 256, _>(
+                    Controller::new(cfg, g, e0).map_err(msg)?,
+                )),
+                3 => Box::new(Paper::<T, 6561, _>(
+                    Controller::new(cfg, g, e0).map_err(msg)?,
+                )),
+                n => {
+                    return Err(format!(
+                        "controller.rbf.levels: {n} levels are not supported (1 to 3)"
+                    ));
+                }
+            }
+        }
+        RbfSpec::Centres { centres, widths } => {
+            let mut c = Box::new(CentresBasis::<T, JOINTS, MAX_CENTRES>::new());
+            for (v, w) in centres.iter().zip(widths) {
+                let z =
+                    [[v[0], v[1]], [v[2], v[3]], [v[4], v[5]], [v[6], v[7]]].map(|b| b.map(T::lit));
+                c.push(z, T::lit(*w)).map_err(msg)?;
+            }
+            let basis = AnyBasis::Centres(*c);
+            Box::new(Paper::<T, MAX_CENTRES, _>(
+                Controller::new(cfg, basis, e0).map_err(msg)?,
+            ))
+        }
+    })
+}
+
+/// Builds the law `kind` for scenario `s` in `precision`.
+///
+/// # Errors
+/// A message naming the scenario field when the controller rejects its configuration, or when
+/// `pd` is asked for and the scenario has no `[baseline_pd]`.
+pub fn build(
+    s: &Scenario,
+    kind: ControllerKind,
+    precision: Precision,
+) -> Result<Box<dyn ControlLaw>, String> {
+    let mut cfg = s.controller;
+    match kind {
+        ControllerKind::Pd => {
+            let gains = s.baseline_pd.ok_or_else(|| {
+                "--controller pd needs a [baseline_pd] table in the scenario".to_string()
+            })?;
+            return Ok(Box::new(Pd {
+                arm: s.arm,
+                gains,
+                drives: s.drives_per_joint() as f64,
+            }));
+        }
+        ControllerKind::Frozen => {
+            for j in &mut cfg.joints {
+                j.c = 0.0;
+                j.h_gain = 0.0;
+            }
+        }
+        ControllerKind::Paper => {}
+    }
+    match precision {
+        Precision::F64 => paper_law::<f64>(s, cfg),
+        Precision::F32 => paper_law::<f32>(s, cfg),
+    }
+}

@@ -1,0 +1,69 @@
+//! Host shell around the `no_std` crates: scenario files, the closed loop on virtual time, and
+//! the outputs (trace CSV, summary JSON, PNG figures).
+//!
+//! | module | what |
+//! |---|---|
+//! | [`scenario`] | TOML scenario format, validated before anything runs |
+//! | [`law`] | the paper's controller (f64/f32), frozen-compensation and PD baselines |
+//! | [`sim`] | the closed loop: law -> drives (with faults) -> RK4 plant, one row per period |
+//! | [`trace`] | the per-period table and its CSV |
+//! | [`summary`] | figures of merit per joint, `summary.json`, the terminal table |
+//! | [`plot`] | PNG figures like the paper's Figures 3-7 |
+#![warn(missing_docs)]
+
+pub mod law;
+pub mod plot;
+pub mod scenario;
+pub mod sim;
+pub mod summary;
+pub mod trace;
+
+use std::fs;
+use std::io::BufWriter;
+use std::path::Path;
+
+pub use law::ControllerKind;
+pub use scenario::{Precision, Scenario, ScenarioError};
+pub use sim::RunResult;
+pub use summary::Summary;
+
+/// Runs `kind` on `s` (in `precision`) without writing anything.
+///
+/// # Errors
+/// The scenario cannot be run with that controller (message names the field).
+pub fn simulate(
+    s: &Scenario,
+    kind: ControllerKind,
+    precision: Precision,
+    progress: &mut dyn FnMut(f64),
+) -> Result<RunResult, String> {
+    let mut law = law::build(s, kind, precision)?;
+    Ok(sim::run(s, law.as_mut(), kind, precision, progress))
+}
+
+/// Writes `trace.csv`, `summary.json` and, if `plots`, the figures into `dir` (created).
+///
+/// # Errors
+/// I/O or drawing errors, as text.
+pub fn write_outputs(
+    dir: &Path,
+    s: &Scenario,
+    run: &RunResult,
+    summary: &Summary,
+    plots: bool,
+) -> Result<(), String> {
+    fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    let csv = dir.join("trace.csv");
+    let f = fs::File::create(&csv).map_err(|e| format!("{}: {e}", csv.display()))?;
+    run.trace
+        .write_csv(BufWriter::with_capacity(1 << 20, f))
+        .map_err(|e| format!("{}: {e}", csv.display()))?;
+    let js = dir.join("summary.json");
+    let text = serde_json::to_string_pretty(summary).map_err(|e| e.to_string())?;
+    fs::write(&js, text + "\n").map_err(|e| format!("{}: {e}", js.display()))?;
+    if plots {
+        let label = format!("{:?}, {}", run.controller, summary.precision).to_lowercase();
+        plot::write_all(dir, s, &run.trace, &label).map_err(|e| format!("plots: {e}"))?;
+    }
+    Ok(())
+}

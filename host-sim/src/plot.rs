@@ -1,0 +1,256 @@
+//! PNG figures in the manner of the paper's Figures 3-7, drawn with plotters and an embedded
+//! font (DejaVu Sans), so they render the same on any machine.
+
+use std::error::Error;
+use std::path::Path;
+
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+
+use crate::scenario::Scenario;
+use crate::trace::Trace;
+
+const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+const SHADE: RGBColor = RGBColor(255, 225, 200);
+const COLORS: [RGBColor; 4] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+];
+
+type Res = Result<(), Box<dyn Error>>;
+
+/// The figures written by [`write_all`], by file name.
+pub const FIGURES: [&str; 5] = [
+    "fig3_tracking.png",
+    "fig4_error.png",
+    "fig5_torque.png",
+    "fig6_h_hat.png",
+    "fig7_lambda_hat.png",
+];
+
+struct Line<'a> {
+    label: String,
+    col: usize,
+    color: RGBColor,
+    dashed: bool,
+    trace: &'a Trace,
+}
+
+fn range(lines: &[Line<'_>], t_from: f64) -> (f64, f64) {
+    let mut lo = f64::INFINITY;
+    let mut hi = f64::NEG_INFINITY;
+    for l in lines {
+        for r in l.trace.iter_rows().filter(|r| r[0] >= t_from) {
+            let v = r[l.col];
+            if v.is_finite() {
+                lo = lo.min(v);
+                hi = hi.max(v);
+            }
+        }
+    }
+    if !lo.is_finite() {
+        return (-1.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.08).max(1e-6);
+    (lo - pad, hi + pad)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn panel(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    title: &str,
+    y_desc: &str,
+    lines: &[Line<'_>],
+    windows: &[(f64, f64)],
+    t_range: (f64, f64),
+    y_range: Option<(f64, f64)>,
+) -> Res {
+    let (y0, y1) = y_range.unwrap_or_else(|| range(lines, t_range.0));
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 18))
+        .margin(8)
+        .x_label_area_size(32)
+        .y_label_area_size(64)
+        .build_cartesian_2d(t_range.0..t_range.1, y0..y1)?;
+    chart
+        .configure_mesh()
+        .x_desc("t (s)")
+        .y_desc(y_desc)
+        .label_style(("sans-serif", 13))
+        .draw()?;
+    chart.draw_series(windows.iter().map(|(a, b)| {
+        Rectangle::new(
+            [(a.max(t_range.0), y0), (b.min(t_range.1), y1)],
+            SHADE.filled(),
+        )
+    }))?;
+    for l in lines {
+        let pts = l
+            .trace
+            .iter_rows()
+            .filter(|r| r[0] >= t_range.0 && r[0] <= t_range.1)
+            .map(|r| (r[0], r[l.col]));
+        let color = l.color;
+        let style = ShapeStyle {
+            color: color.to_rgba(),
+            filled: false,
+            stroke_width: if l.dashed { 1 } else { 2 },
+        };
+        let s = chart.draw_series(LineSeries::new(pts, style))?;
+        s.label(l.label.clone()).legend(move |(x, y)| {
+            PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+        });
+    }
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 13))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()?;
+    Ok(())
+}
+
+/// Writes the five figures into `dir`.
+///
+/// # Errors
+/// Font registration, drawing or file errors.
+pub fn write_all(dir: &Path, s: &Scenario, tr: &Trace, label: &str) -> Res {
+    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
+        .map_err(|_| "embedded font is invalid")?;
+    let t_end = tr
+        .row(tr.rows().saturating_sub(1))
+        .first()
+        .copied()
+        .unwrap_or(1.0)
+        .max(1e-3);
+    let t_all = (0.0, t_end);
+    let windows: Vec<(f64, f64)> = s
+        .faults
+        .iter()
+        .map(|f| (f.window.start_s, f.window.end_s.unwrap_or(t_end)))
+        .collect();
+    let joints = tr.joints();
+    let line = |label: String, col: usize, color: RGBColor, dashed: bool| Line {
+        label,
+        col,
+        color,
+        dashed,
+        trace: tr,
+    };
+    let paths: Vec<_> = FIGURES.iter().map(|f| dir.join(f)).collect();
+    let size = (1100, 360 * joints as u32);
+
+    // Fig. 3: tracking.
+    let root = BitMapBackend::new(&paths[0], size).into_drawing_area();
+    root.fill(&WHITE)?;
+    let areas = root.split_evenly((joints, 1));
+    for (i, a) in areas.iter().enumerate() {
+        let c = tr.joint(i);
+        let lines = [
+            line(format!("q{}", i + 1), c.q(), COLORS[0], false),
+            line(format!("q_d{}", i + 1), c.qd(), COLORS[1], true),
+        ];
+        panel(
+            a,
+            &format!("Joint {}: position and reference ({label})", i + 1),
+            "rad",
+            &lines,
+            &windows,
+            t_all,
+            None,
+        )?;
+    }
+    root.present()?;
+
+    // Fig. 4: errors inside the prescribed bounds; right column zoomed after the transient.
+    let root = BitMapBackend::new(&paths[1], size).into_drawing_area();
+    root.fill(&WHITE)?;
+    let areas = root.split_evenly((joints, 2));
+    for i in 0..joints {
+        let c = tr.joint(i);
+        let lines = [
+            line(format!("e{}", i + 1), c.e(), COLORS[0], false),
+            line("xi_1 (lower)".into(), c.lo(), COLORS[1], true),
+            line("xi_2 (upper)".into(), c.hi(), COLORS[2], true),
+        ];
+        let b = &s.controller.joints[i].bounds;
+        panel(
+            &areas[2 * i],
+            &format!("Joint {}: error and bounds", i + 1),
+            "rad",
+            &lines,
+            &windows,
+            t_all,
+            None,
+        )?;
+        let zoom_from = (t_end * 0.1).min(2.0);
+        let span = 1.3 * b.rho_inf_lo_rad.max(b.rho_inf_hi_rad);
+        panel(
+            &areas[2 * i + 1],
+            &format!("Joint {}: zoom, t >= {zoom_from:.1} s", i + 1),
+            "rad",
+            &lines,
+            &windows,
+            (zoom_from, t_end),
+            Some((-span, span)),
+        )?;
+    }
+    root.present()?;
+
+    // Fig. 5: joint torque and what each drive delivered.
+    let root = BitMapBackend::new(&paths[2], size).into_drawing_area();
+    root.fill(&WHITE)?;
+    let areas = root.split_evenly((joints, 1));
+    for (i, a) in areas.iter().enumerate() {
+        let c = tr.joint(i);
+        let mut lines = vec![line(format!("tau{} joint", i + 1), c.joint(), BLACK, false)];
+        for j in 0..tr.drives() {
+            lines.push(line(
+                format!("drive {}.{}", i + 1, j + 1),
+                tr.drive_col(i, j),
+                COLORS[j % 4],
+                true,
+            ));
+        }
+        panel(
+            a,
+            &format!("Joint {}: torques (shaded: faults)", i + 1),
+            "Nm",
+            &lines,
+            &windows,
+            t_all,
+            None,
+        )?;
+    }
+    root.present()?;
+
+    // Figs. 6, 7: adaptive estimates.
+    for (path, title, get) in [
+        (&paths[3], "h_hat (stuck-torque estimate)", 0usize),
+        (&paths[4], "lambda_hat (fault-compensating gain)", 1usize),
+    ] {
+        let root = BitMapBackend::new(path, (1100, 420)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let lines: Vec<Line<'_>> = (0..joints)
+            .map(|i| {
+                let c = tr.joint(i);
+                let col = if get == 0 { c.h_hat() } else { c.lambda_hat() };
+                line(format!("joint {}", i + 1), col, COLORS[i % 4], false)
+            })
+            .collect();
+        panel(
+            &root,
+            &format!("{title} ({label})"),
+            if get == 0 { "Nm" } else { "-" },
+            &lines,
+            &windows,
+            t_all,
+            None,
+        )?;
+        root.present()?;
+    }
+    Ok(())
+}

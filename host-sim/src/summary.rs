@@ -1,0 +1,174 @@
+//! The figures of merit of a run, per joint, computed from the trace (f64 truth: the plant's q
+//! and the bounds of the scenario, whatever precision the controller ran in).
+
+use serde::Serialize;
+
+use crate::scenario::Scenario;
+use crate::sim::RunResult;
+
+/// Per-joint figures.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct JointSummary {
+    /// Joint number, from 1.
+    pub joint: usize,
+    /// xi_lo < e < xi_hi at every sample.
+    pub inside_bounds: bool,
+    /// Smallest distance from e to the nearer bound, rad (negative if it left).
+    pub min_margin_rad: f64,
+    /// Time after which e stays inside (-rho_inf_lo, rho_inf_hi); None if it does not settle.
+    pub settle_time_s: Option<f64>,
+    /// Largest |e| while any fault is active; None without faults.
+    pub max_abs_e_fault_rad: Option<f64>,
+    /// RMS of e after settling; None if it does not settle.
+    pub rms_e_rad: Option<f64>,
+    /// Largest |torque| the joint received, Nm.
+    pub peak_tau_nm: f64,
+    /// Largest |command| sent to its drives, Nm.
+    pub peak_tau_cmd_nm: f64,
+    /// lambda_hat at the end.
+    pub final_lambda_hat: f64,
+    /// h_hat at the end, Nm.
+    pub final_h_hat: f64,
+}
+
+/// The whole summary (`summary.json`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Summary {
+    /// Scenario name.
+    pub scenario: String,
+    /// Controller.
+    pub controller: crate::law::ControllerKind,
+    /// "f64" or "f32".
+    pub precision: String,
+    /// Control rate, Hz.
+    pub control_hz: f64,
+    /// Plant integration rate, Hz.
+    pub plant_hz: f64,
+    /// Control periods run.
+    pub steps: usize,
+    /// Fault latched by the controller, if any: "time_s: message".
+    pub controller_fault: Option<String>,
+    /// Per joint.
+    pub joints: Vec<JointSummary>,
+    /// Simulated seconds.
+    pub sim_s: f64,
+    /// Wall seconds of the simulation loop.
+    pub wall_s: f64,
+}
+
+impl Summary {
+    /// Computes the summary of `run` on scenario `s`.
+    pub fn new(s: &Scenario, run: &RunResult) -> Self {
+        let tr = &run.trace;
+        let windows: Vec<(f64, f64)> = s
+            .faults
+            .iter()
+            .map(|f| (f.window.start_s, f.window.end_s.unwrap_or(f64::INFINITY)))
+            .collect();
+        let in_fault = |t: f64| windows.iter().any(|(a, b)| t >= *a && t < *b);
+        let joints = (0..tr.joints())
+            .map(|i| {
+                let c = tr.joint(i);
+                let b = &s.controller.joints[i].bounds;
+                let (band_lo, band_hi) = (-b.rho_inf_lo_rad, b.rho_inf_hi_rad);
+                let mut inside = true;
+                let mut min_margin = f64::INFINITY;
+                let mut max_fault: Option<f64> = None;
+                let mut peak = 0.0f64;
+                let mut peak_cmd = 0.0f64;
+                let mut last_out: Option<usize> = None;
+                for (k, r) in tr.iter_rows().enumerate() {
+                    let (e, lo, hi) = (r[c.e()], r[c.lo()], r[c.hi()]);
+                    let margin = (hi - e).min(e - lo);
+                    inside &= margin > 0.0;
+                    min_margin = min_margin.min(margin);
+                    if !(e > band_lo && e < band_hi) {
+                        last_out = Some(k);
+                    }
+                    if in_fault(r[0]) {
+                        max_fault = Some(max_fault.unwrap_or(0.0).max(e.abs()));
+                    }
+                    peak = peak.max(r[c.joint()].abs());
+                    peak_cmd = peak_cmd.max(r[c.cmd()].abs());
+                }
+                let settle_row = match last_out {
+                    None => Some(0),
+                    Some(k) if k + 1 < tr.rows() => Some(k + 1),
+                    Some(_) => None,
+                };
+                let settle_time_s = settle_row.map(|k| tr.row(k)[0]);
+                let rms_e_rad = settle_row.map(|k0| {
+                    let n = (tr.rows() - k0) as f64;
+                    ((k0..tr.rows())
+                        .map(|k| tr.row(k)[c.e()].powi(2))
+                        .sum::<f64>()
+                        / n)
+                        .sqrt()
+                });
+                let last = tr.row(tr.rows().saturating_sub(1));
+                JointSummary {
+                    joint: i + 1,
+                    inside_bounds: inside && min_margin.is_finite(),
+                    min_margin_rad: min_margin,
+                    settle_time_s,
+                    max_abs_e_fault_rad: max_fault,
+                    rms_e_rad,
+                    peak_tau_nm: peak,
+                    peak_tau_cmd_nm: peak_cmd,
+                    final_lambda_hat: last.get(c.lambda_hat()).copied().unwrap_or(f64::NAN),
+                    final_h_hat: last.get(c.h_hat()).copied().unwrap_or(f64::NAN),
+                }
+            })
+            .collect();
+        Summary {
+            scenario: s.name.clone(),
+            controller: run.controller,
+            precision: match run.precision {
+                crate::scenario::Precision::F64 => "f64".into(),
+                crate::scenario::Precision::F32 => "f32".into(),
+            },
+            control_hz: s.control_hz,
+            plant_hz: s.control_hz * f64::from(s.plant_substeps),
+            steps: tr.rows(),
+            controller_fault: run.fault.map(|(t, f)| format!("{t}: {f}")),
+            joints,
+            sim_s: run.sim_s,
+            wall_s: run.wall_s,
+        }
+    }
+
+    /// A short fixed-width table for the terminal.
+    pub fn table(&self) -> String {
+        let opt = |v: Option<f64>, unit: &str| {
+            v.map_or("never".to_string(), |x| format!("{x:.4} {unit}"))
+        };
+        let mut out = format!(
+            "scenario {} | controller {:?} ({}) | {:.1} s simulated in {:.3} s ({:.0}x real time)\n",
+            self.scenario,
+            self.controller,
+            self.precision,
+            self.sim_s,
+            self.wall_s,
+            self.sim_s / self.wall_s.max(1e-9)
+        );
+        out += "joint  inside  min margin     settle        max|e| fault   rms e after settle  peak tau\n";
+        for j in &self.joints {
+            out += &format!(
+                "{:<6} {:<7} {:<14} {:<13} {:<15} {:<19} {:.2} Nm\n",
+                j.joint,
+                if j.inside_bounds { "yes" } else { "NO" },
+                format!("{:.4} rad", j.min_margin_rad),
+                opt(j.settle_time_s, "s"),
+                j.max_abs_e_fault_rad
+                    .map_or("-".to_string(), |x| format!("{x:.2e} rad")),
+                j.rms_e_rad
+                    .map_or("-".to_string(), |x| format!("{x:.2e} rad")),
+                j.peak_tau_nm
+            );
+        }
+        if let Some(f) = &self.controller_fault {
+            out += &format!("controller fault latched at t = {f}\n");
+        }
+        out
+    }
+}

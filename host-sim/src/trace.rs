@@ -1,0 +1,243 @@
+//! The per-period trace: a flat, row-major table of f64 with named columns, written as CSV.
+//!
+//! Columns: `t_s`, then per joint i (from 1) `q{i}_rad`, `qd{i}_rad` (the reference q_d),
+//! `e{i}_rad`, `xi_lo{i}_rad`, `xi_hi{i}_rad`, `tau_cmd{i}_nm` (the command v_i sent to the
+//! drives), `tau_joint{i}_nm` (the torque the joint got), `h_hat{i}`, `lambda_hat{i}`,
+//! `w_norm{i}`, then per drive `drive{i}_{j}_nm`.
+
+use std::io::{self, Write};
+
+/// Per-joint columns, in order, after `t_s`.
+pub const JOINT_COLUMNS: [&str; 10] = [
+    "q",
+    "qd",
+    "e",
+    "xi_lo",
+    "xi_hi",
+    "tau_cmd",
+    "tau_joint",
+    "h_hat",
+    "lambda_hat",
+    "w_norm",
+];
+
+/// A trace being filled or read.
+#[derive(Debug, Clone)]
+pub struct Trace {
+    joints: usize,
+    drives: usize,
+    names: Vec<String>,
+    data: Vec<f64>,
+}
+
+/// Column index helpers for one joint (0-based).
+#[derive(Debug, Clone, Copy)]
+pub struct JointCols {
+    base: usize,
+}
+
+impl JointCols {
+    /// q_i.
+    pub fn q(self) -> usize {
+        self.base
+    }
+    /// q_d,i.
+    pub fn qd(self) -> usize {
+        self.base + 1
+    }
+    /// e_i.
+    pub fn e(self) -> usize {
+        self.base + 2
+    }
+    /// xi_1,i.
+    pub fn lo(self) -> usize {
+        self.base + 3
+    }
+    /// xi_2,i.
+    pub fn hi(self) -> usize {
+        self.base + 4
+    }
+    /// v_i.
+    pub fn cmd(self) -> usize {
+        self.base + 5
+    }
+    /// joint torque.
+    pub fn joint(self) -> usize {
+        self.base + 6
+    }
+    /// h_hat_i.
+    pub fn h_hat(self) -> usize {
+        self.base + 7
+    }
+    /// lambda_hat_i.
+    pub fn lambda_hat(self) -> usize {
+        self.base + 8
+    }
+    /// |W_hat_i|.
+    pub fn w_norm(self) -> usize {
+        self.base + 9
+    }
+}
+
+/// A row being appended; `push`/`extend_from_slice` write its cells in column order.
+pub type RowWriter<'a> = &'a mut Vec<f64>;
+
+impl Trace {
+    /// An empty trace for `joints` x `drives`, with room for `rows`.
+    pub fn new(joints: usize, drives: usize, rows: usize) -> Self {
+        let mut names = vec!["t_s".to_string()];
+        for i in 1..=joints {
+            for c in JOINT_COLUMNS {
+                let unit = match c {
+                    "q" | "qd" | "e" | "xi_lo" | "xi_hi" => "_rad",
+                    "tau_cmd" | "tau_joint" => "_nm",
+                    _ => "",
+                };
+                names.push(format!("{c}{i}{unit}"));
+            }
+        }
+        for i in 1..=joints {
+            for j in 1..=drives {
+                names.push(format!("drive{i}_{j}_nm"));
+            }
+        }
+        let width = names.len();
+        Self {
+            joints,
+            drives,
+            names,
+            data: Vec::with_capacity(rows * width),
+        }
+    }
+
+    /// Column names.
+    pub fn names(&self) -> &[String] {
+        &self.names
+    }
+
+    /// Number of columns.
+    pub fn width(&self) -> usize {
+        self.names.len()
+    }
+
+    /// Number of rows.
+    pub fn rows(&self) -> usize {
+        self.data.len() / self.width()
+    }
+
+    /// Joints.
+    pub fn joints(&self) -> usize {
+        self.joints
+    }
+
+    /// Drives per joint.
+    pub fn drives(&self) -> usize {
+        self.drives
+    }
+
+    /// Starts a new row; the caller must write exactly `width()` cells.
+    pub fn push_row(&mut self) -> RowWriter<'_> {
+        &mut self.data
+    }
+
+    /// Columns of joint `i` (0-based).
+    pub fn joint(&self, i: usize) -> JointCols {
+        JointCols {
+            base: 1 + i * JOINT_COLUMNS.len(),
+        }
+    }
+
+    /// Column of drive `j` of joint `i` (0-based).
+    pub fn drive_col(&self, i: usize, j: usize) -> usize {
+        1 + self.joints * JOINT_COLUMNS.len() + i * self.drives + j
+    }
+
+    /// Row `r`.
+    pub fn row(&self, r: usize) -> &[f64] {
+        let w = self.width();
+        self.data.get(r * w..(r + 1) * w).unwrap_or(&[])
+    }
+
+    /// All rows.
+    pub fn iter_rows(&self) -> impl Iterator<Item = &[f64]> {
+        self.data.chunks_exact(self.width())
+    }
+
+    /// One column as a vector.
+    pub fn column(&self, c: usize) -> Vec<f64> {
+        self.iter_rows().map(|r| r[c]).collect()
+    }
+
+    /// Writes the CSV (header, then one line per row; shortest round-trip float formatting).
+    ///
+    /// # Errors
+    /// I/O errors of `w`.
+    pub fn write_csv<W: Write>(&self, mut w: W) -> io::Result<()> {
+        writeln!(w, "{}", self.names.join(","))?;
+        let mut buf = ryu::Buffer::new();
+        let mut line = Vec::with_capacity(self.width() * 24);
+        for row in self.iter_rows() {
+            line.clear();
+            for (k, v) in row.iter().enumerate() {
+                if k > 0 {
+                    line.push(b',');
+                }
+                if v.is_finite() {
+                    line.extend_from_slice(buf.format_finite(*v).as_bytes());
+                } else {
+                    line.extend_from_slice(b"nan");
+                }
+            }
+            line.push(b'\n');
+            w.write_all(&line)?;
+        }
+        w.flush()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn column_names_follow_the_documented_layout() {
+        let t = Trace::new(2, 2, 0);
+        let n = t.names();
+        assert_eq!(n[0], "t_s");
+        assert_eq!(
+            &n[1..11],
+            [
+                "q1_rad",
+                "qd1_rad",
+                "e1_rad",
+                "xi_lo1_rad",
+                "xi_hi1_rad",
+                "tau_cmd1_nm",
+                "tau_joint1_nm",
+                "h_hat1",
+                "lambda_hat1",
+                "w_norm1"
+            ]
+        );
+        assert_eq!(n[11], "q2_rad");
+        assert_eq!(
+            &n[21..],
+            ["drive1_1_nm", "drive1_2_nm", "drive2_1_nm", "drive2_2_nm"]
+        );
+        assert_eq!(t.drive_col(1, 0), 23);
+        assert_eq!(t.joint(1).w_norm(), 20);
+    }
+
+    #[test]
+    fn csv_round_trips_the_numbers() {
+        let mut t = Trace::new(1, 1, 1);
+        let row: Vec<f64> = (0..t.width()).map(|k| k as f64 * 0.1 + 1e-17).collect();
+        t.push_row().extend_from_slice(&row);
+        let mut out = Vec::new();
+        t.write_csv(&mut out).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        let line = text.lines().nth(1).unwrap();
+        let back: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        assert_eq!(back, row);
+    }
+}

@@ -1,0 +1,50 @@
+#!/usr/bin/env bash
+# Runs every check of the project, in named stages; the README's test command and what CI runs.
+# Installs what it needs first. Any stage that fails stops the run with a non-zero exit code.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+stage() { printf '\n=== %s\n' "$1"; }
+THUMB=thumbv7em-none-eabihf
+
+stage "toolchain (rust-toolchain.toml: 1.95.0 + $THUMB, clippy, rustfmt)"
+rustup toolchain install
+rustup target list --installed | grep -qx "$THUMB" || { echo "target $THUMB missing after install" >&2; exit 1; }
+
+stage "fmt"
+cargo fmt --all -- --check
+
+stage "clippy (host, all targets; MCU build of the no_std crates)"
+cargo clippy --all-targets -- -D warnings
+cargo clippy --release --target "$THUMB" -p ctrl -p manipulator -p no-alloc-check -- -D warnings
+
+stage "test (host: unit, property, closed-loop scenario and CLI tests)"
+cargo test
+
+stage "thumb: no_std crates linked into a Cortex-M4F binary with no allocator"
+cargo check-thumb
+bin="target/$THUMB/release/no-alloc-check"
+if nm "$bin" | grep -Ei '__rust_(alloc|dealloc|realloc)|__rdl_alloc|__rg_alloc'; then
+    echo "allocation symbols found in $bin" >&2
+    exit 1
+fi
+size "$bin"
+
+stage "main job: cargo run --release -p host-sim -- run --out out/paper"
+rm -rf out/paper
+cargo run --release -p host-sim -- run --out out/paper
+python3 - <<'PY'
+import json, os
+s = json.load(open("out/paper/summary.json"))
+bad = [j["joint"] for j in s["joints"] if not j["inside_bounds"]]
+assert not bad, f"joints {bad} left their bounds"
+for f in ["trace.csv", "fig3_tracking.png", "fig4_error.png", "fig5_torque.png", "fig6_h_hat.png", "fig7_lambda_hat.png"]:
+    assert os.path.getsize(os.path.join("out/paper", f)) > 0, f
+print(f"paper scenario: both joints inside their bounds at every step; {s['sim_s'] / s['wall_s']:.0f} simulated s per wall s")
+PY
+
+stage "benchmarks compile and run once (criterion --test)"
+cargo bench -p host-sim --bench step -- --test
+
+echo
+echo "all stages passed"

@@ -1,0 +1,64 @@
+//! Helpers for the closed-loop scenario tests in `tests/`: run a scenario (the paper's, or a
+//! variant of it) on virtual time and get its trace and summary.
+#![allow(clippy::expect_used)] // test helpers: a set-up that fails must stop the test
+
+use host_sim::{ControllerKind, Precision, RunResult, Scenario, Summary};
+use manipulator::{FaultKind, FaultWindow};
+
+/// A finished run.
+#[derive(Debug)]
+pub struct Outcome {
+    /// The trace and timing.
+    pub run: RunResult,
+    /// Its figures of merit.
+    pub summary: Summary,
+}
+
+impl Outcome {
+    /// True when every joint stayed strictly inside its bounds at every control period.
+    pub fn inside(&self) -> bool {
+        self.summary.joints.iter().all(|j| j.inside_bounds)
+    }
+
+    /// The smallest margin to the bounds over both joints, rad.
+    pub fn min_margin(&self) -> f64 {
+        self.summary
+            .joints
+            .iter()
+            .map(|j| j.min_margin_rad)
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// Runs `s` with `kind` in `precision`.
+///
+/// # Panics
+/// If the scenario cannot be run (a test set-up error).
+pub fn run(s: &Scenario, kind: ControllerKind, precision: Precision) -> Outcome {
+    let run = host_sim::simulate(s, kind, precision, &mut |_| {}).expect("scenario runs");
+    let summary = Summary::new(s, &run);
+    Outcome { run, summary }
+}
+
+/// A fault as (joint, drive, kind, start_s, end_s), 0-based joint and drive.
+pub type Fault = (usize, usize, FaultKind<f64>, f64, Option<f64>);
+
+/// The paper's scenario with its faults replaced by `faults`.
+pub fn paper_with_faults(faults: &[Fault]) -> Scenario {
+    let mut s = Scenario::paper();
+    s.faults = faults
+        .iter()
+        .map(
+            |&(joint, drive, kind, start_s, end_s)| host_sim::scenario::FaultSpec {
+                joint,
+                drive,
+                window: FaultWindow {
+                    kind,
+                    start_s,
+                    end_s,
+                },
+            },
+        )
+        .collect();
+    s
+}
