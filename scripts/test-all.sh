@@ -11,15 +11,22 @@ stage "toolchain (rust-toolchain.toml: 1.95.0 + $THUMB, clippy, rustfmt)"
 rustup toolchain install
 rustup target list --installed | grep -qx "$THUMB" || { echo "target $THUMB missing after install" >&2; exit 1; }
 
+stage "python tools (cantools for the DBC checks)"
+python3 -c "import cantools" 2>/dev/null || pip install --quiet "cantools==45.1.0"
+python3 -c "import cantools; print('cantools', cantools.__version__)"
+
 stage "fmt"
 cargo fmt --all -- --check
 
 stage "clippy (host, all targets; MCU build of the no_std crates)"
 cargo clippy --all-targets -- -D warnings
-cargo clippy --release --target "$THUMB" -p ctrl -p manipulator -p no-alloc-check -- -D warnings
+cargo clippy --release --target "$THUMB" -p ctrl -p manipulator -p canproto -p no-alloc-check -- -D warnings
 
 stage "test (host: unit, property, closed-loop scenario and CLI tests)"
 cargo test
+
+stage "DBC: the codec against crates/canproto/odrive-cansimple-0.6.dbc through cantools"
+cargo test -p canproto --test dbc -- --ignored
 
 stage "thumb: no_std crates linked into a Cortex-M4F binary with no allocator"
 cargo check-thumb

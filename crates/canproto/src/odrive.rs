@@ -1,0 +1,470 @@
+//! The ODrive CAN Simple messages in use (firmware 0.6 layout), with a zero-copy-free codec:
+//! `parse` checks the id and the exact length before reading any field, so no accessor can panic;
+//! `emit` writes a frame of the exact length.
+//!
+//! | id | message | payload (little-endian) |
+//! |---|---|---|
+//! | 0x001 | Heartbeat | u32 axis_error, u8 axis_state, u8 procedure_result, u8 trajectory_done, u8 reserved |
+//! | 0x002 | Estop | none |
+//! | 0x007 | Set_Axis_State | u32 requested state |
+//! | 0x009 | Get_Encoder_Estimates | f32 pos (turns), f32 vel (turns/s) |
+//! | 0x00B | Set_Controller_Mode | u32 control mode, u32 input mode |
+//! | 0x00E | Set_Input_Torque | f32 torque (Nm) |
+//! | 0x018 | Clear_Errors | u8 identify |
+//! | 0x01C | Get_Torques | f32 torque target, f32 torque estimate (Nm) |
+//!
+//! The 0.5 firmware's heartbeat has the axis state as a u32 at byte 4; 0.6 splits those bytes
+//! into state, procedure result and trajectory-done flag. Decoding a 0.6 heartbeat with the 0.5
+//! DBC gives the same state for states below 256 with the other two bytes zero.
+
+use core::fmt;
+
+use crate::RawFrame;
+use crate::id::{CmdId, NodeId, split};
+
+/// Axis states (ODrive `AxisState`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum AxisState {
+    /// 0.
+    Undefined,
+    /// 1: PWM off, 0 Nm.
+    Idle,
+    /// 8: closed-loop control.
+    ClosedLoopControl,
+    /// Any other raw value (calibration states and future ones).
+    Other(u8),
+}
+
+impl AxisState {
+    /// From the raw byte.
+    pub const fn from_raw(raw: u8) -> Self {
+        match raw {
+            0 => Self::Undefined,
+            1 => Self::Idle,
+            8 => Self::ClosedLoopControl,
+            r => Self::Other(r),
+        }
+    }
+
+    /// The raw value.
+    pub const fn as_raw(self) -> u8 {
+        match self {
+            Self::Undefined => 0,
+            Self::Idle => 1,
+            Self::ClosedLoopControl => 8,
+            Self::Other(r) => r,
+        }
+    }
+}
+
+/// Error bits of the 0.6 heartbeat's axis error word (ODrive `ODriveError`), those this product
+/// reports or emulates.
+pub mod axis_error {
+    /// DRV (gate driver) fault.
+    pub const DRV_FAULT: u32 = 0x0000_0020;
+    /// DC bus over current.
+    pub const DC_BUS_OVER_CURRENT: u32 = 0x0000_0400;
+    /// Current limit violated.
+    pub const CURRENT_LIMIT_VIOLATION: u32 = 0x0000_1000;
+    /// Motor over temperature.
+    pub const MOTOR_OVER_TEMP: u32 = 0x0000_2000;
+    /// No command within the watchdog timeout: the axis went IDLE.
+    pub const WATCHDOG_TIMER_EXPIRED: u32 = 0x0100_0000;
+    /// An Estop was received.
+    pub const ESTOP_REQUESTED: u32 = 0x0200_0000;
+}
+
+/// Control mode value for torque control in Set_Controller_Mode.
+pub const CONTROL_MODE_TORQUE: u32 = 1;
+/// Input mode value for passthrough in Set_Controller_Mode.
+pub const INPUT_MODE_PASSTHROUGH: u32 = 1;
+
+/// One CAN Simple message.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Message {
+    /// Drive status, cyclic.
+    Heartbeat {
+        /// Active error bits ([`axis_error`]).
+        axis_error: u32,
+        /// Current axis state.
+        axis_state: AxisState,
+        /// Result of the last procedure.
+        procedure_result: u8,
+        /// Trajectory done flag.
+        trajectory_done: bool,
+    },
+    /// Emergency stop.
+    Estop,
+    /// Request an axis state.
+    SetAxisState {
+        /// Requested state.
+        state: AxisState,
+    },
+    /// Position and velocity estimates.
+    EncoderEstimates {
+        /// Position, turns.
+        pos_turns: f32,
+        /// Velocity, turns/s.
+        vel_turns_s: f32,
+    },
+    /// Control and input modes.
+    SetControllerMode {
+        /// Control mode ([`CONTROL_MODE_TORQUE`] = 1).
+        control_mode: u32,
+        /// Input mode ([`INPUT_MODE_PASSTHROUGH`] = 1).
+        input_mode: u32,
+    },
+    /// Torque setpoint.
+    SetInputTorque {
+        /// Torque, Nm.
+        torque_nm: f32,
+    },
+    /// Clear errors.
+    ClearErrors {
+        /// Blink the LED (identify).
+        identify: bool,
+    },
+    /// Torque target and estimate.
+    Torques {
+        /// Target, Nm.
+        target_nm: f32,
+        /// Estimate, Nm.
+        estimate_nm: f32,
+    },
+}
+
+/// Why a frame is not a valid message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DecodeError {
+    /// The command id is not one this product uses.
+    UnknownCommand {
+        /// Raw command id (0-31).
+        cmd: u8,
+    },
+    /// The payload length is wrong for the command.
+    BadLength {
+        /// The command.
+        cmd: CmdId,
+        /// Expected length.
+        expected: u8,
+        /// Actual length.
+        got: u8,
+    },
+}
+
+impl fmt::Display for DecodeError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Self::UnknownCommand { cmd } => write!(f, "unknown CAN Simple command 0x{cmd:02X}"),
+            Self::BadLength { cmd, expected, got } => {
+                write!(f, "{cmd:?}: {got} data bytes, expected {expected}")
+            }
+        }
+    }
+}
+
+impl core::error::Error for DecodeError {}
+
+fn u32_at(d: &[u8], at: usize) -> u32 {
+    let mut b = [0u8; 4];
+    if let Some(s) = d.get(at..at + 4) {
+        b.copy_from_slice(s);
+    }
+    u32::from_le_bytes(b)
+}
+
+fn f32_at(d: &[u8], at: usize) -> f32 {
+    f32::from_bits(u32_at(d, at))
+}
+
+fn byte(d: &[u8], at: usize) -> u8 {
+    d.get(at).copied().unwrap_or(0)
+}
+
+impl Message {
+    /// The command id of this message.
+    pub const fn cmd(&self) -> CmdId {
+        match self {
+            Self::Heartbeat { .. } => CmdId::Heartbeat,
+            Self::Estop => CmdId::Estop,
+            Self::SetAxisState { .. } => CmdId::SetAxisState,
+            Self::EncoderEstimates { .. } => CmdId::GetEncoderEstimates,
+            Self::SetControllerMode { .. } => CmdId::SetControllerMode,
+            Self::SetInputTorque { .. } => CmdId::SetInputTorque,
+            Self::ClearErrors { .. } => CmdId::ClearErrors,
+            Self::Torques { .. } => CmdId::GetTorques,
+        }
+    }
+
+    /// Payload length of each command.
+    pub const fn len_of(cmd: CmdId) -> u8 {
+        match cmd {
+            CmdId::Heartbeat
+            | CmdId::GetEncoderEstimates
+            | CmdId::SetControllerMode
+            | CmdId::GetTorques => 8,
+            CmdId::SetAxisState | CmdId::SetInputTorque => 4,
+            CmdId::ClearErrors => 1,
+            CmdId::Estop => 0,
+        }
+    }
+
+    /// Decodes a frame into the node it concerns and the message.
+    ///
+    /// # Errors
+    /// [`DecodeError`] for a command this product does not use or a payload of the wrong length.
+    pub fn parse(frame: &RawFrame) -> Result<(NodeId, Self), DecodeError> {
+        let (node, raw) = split(frame.id());
+        let cmd = CmdId::from_raw(raw).ok_or(DecodeError::UnknownCommand { cmd: raw })?;
+        let d = frame.data();
+        let expected = Self::len_of(cmd);
+        if d.len() != usize::from(expected) {
+            return Err(DecodeError::BadLength {
+                cmd,
+                expected,
+                got: d.len() as u8,
+            });
+        }
+        let m = match cmd {
+            CmdId::Heartbeat => Self::Heartbeat {
+                axis_error: u32_at(d, 0),
+                axis_state: AxisState::from_raw(byte(d, 4)),
+                procedure_result: byte(d, 5),
+                trajectory_done: byte(d, 6) != 0,
+            },
+            CmdId::Estop => Self::Estop,
+            CmdId::SetAxisState => Self::SetAxisState {
+                state: AxisState::from_raw(byte(d, 0)),
+            },
+            CmdId::GetEncoderEstimates => Self::EncoderEstimates {
+                pos_turns: f32_at(d, 0),
+                vel_turns_s: f32_at(d, 4),
+            },
+            CmdId::SetControllerMode => Self::SetControllerMode {
+                control_mode: u32_at(d, 0),
+                input_mode: u32_at(d, 4),
+            },
+            CmdId::SetInputTorque => Self::SetInputTorque {
+                torque_nm: f32_at(d, 0),
+            },
+            CmdId::ClearErrors => Self::ClearErrors {
+                identify: byte(d, 0) != 0,
+            },
+            CmdId::GetTorques => Self::Torques {
+                target_nm: f32_at(d, 0),
+                estimate_nm: f32_at(d, 4),
+            },
+        };
+        Ok((node, m))
+    }
+
+    /// Encodes this message to or from `node`.
+    pub fn emit(&self, node: NodeId) -> RawFrame {
+        let mut d = [0u8; 8];
+        let mut put = |at: usize, bytes: [u8; 4]| {
+            if let Some(s) = d.get_mut(at..at + 4) {
+                s.copy_from_slice(&bytes);
+            }
+        };
+        match *self {
+            Self::Heartbeat {
+                axis_error,
+                axis_state,
+                procedure_result,
+                trajectory_done,
+            } => {
+                put(0, axis_error.to_le_bytes());
+                put(
+                    4,
+                    [
+                        axis_state.as_raw(),
+                        procedure_result,
+                        u8::from(trajectory_done),
+                        0,
+                    ],
+                );
+            }
+            Self::Estop => {}
+            Self::SetAxisState { state } => put(0, u32::from(state.as_raw()).to_le_bytes()),
+            Self::EncoderEstimates {
+                pos_turns,
+                vel_turns_s,
+            } => {
+                put(0, pos_turns.to_le_bytes());
+                put(4, vel_turns_s.to_le_bytes());
+            }
+            Self::SetControllerMode {
+                control_mode,
+                input_mode,
+            } => {
+                put(0, control_mode.to_le_bytes());
+                put(4, input_mode.to_le_bytes());
+            }
+            Self::SetInputTorque { torque_nm } => put(0, torque_nm.to_le_bytes()),
+            Self::ClearErrors { identify } => d[0] = u8::from(identify),
+            Self::Torques {
+                target_nm,
+                estimate_nm,
+            } => {
+                put(0, target_nm.to_le_bytes());
+                put(4, estimate_nm.to_le_bytes());
+            }
+        }
+        let cmd = self.cmd();
+        let len = usize::from(Self::len_of(cmd));
+        // Lengths are at most 8 and ids at most 0x7FF by construction.
+        RawFrame::new(cmd.frame_id(node), d.get(..len).unwrap_or(&[]))
+            .unwrap_or_else(|| unreachable!())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn node(n: u8) -> NodeId {
+        NodeId::new(n).unwrap()
+    }
+
+    /// Literal byte fixtures, checked against ODrive's own DBC layout.
+    #[test]
+    fn byte_fixtures() {
+        let cases: [(Message, u16, &[u8]); 8] = [
+            (
+                Message::SetInputTorque { torque_nm: 1.0 },
+                0x02E,
+                &[0x00, 0x00, 0x80, 0x3F],
+            ),
+            (
+                Message::EncoderEstimates {
+                    pos_turns: -0.5,
+                    vel_turns_s: 2.0,
+                },
+                0x029,
+                &[0x00, 0x00, 0x00, 0xBF, 0x00, 0x00, 0x00, 0x40],
+            ),
+            (
+                Message::Heartbeat {
+                    axis_error: axis_error::WATCHDOG_TIMER_EXPIRED,
+                    axis_state: AxisState::Idle,
+                    procedure_result: 0,
+                    trajectory_done: true,
+                },
+                0x021,
+                &[0, 0, 0, 0x01, 1, 0, 1, 0],
+            ),
+            (Message::Estop, 0x022, &[]),
+            (
+                Message::SetAxisState {
+                    state: AxisState::ClosedLoopControl,
+                },
+                0x027,
+                &[8, 0, 0, 0],
+            ),
+            (
+                Message::SetControllerMode {
+                    control_mode: 1,
+                    input_mode: 1,
+                },
+                0x02B,
+                &[1, 0, 0, 0, 1, 0, 0, 0],
+            ),
+            (Message::ClearErrors { identify: false }, 0x038, &[0]),
+            (
+                Message::Torques {
+                    target_nm: 0.0,
+                    estimate_nm: -2.0,
+                },
+                0x03C,
+                &[0, 0, 0, 0, 0, 0, 0, 0xC0],
+            ),
+        ];
+        for (m, id, bytes) in cases {
+            let f = m.emit(node(1));
+            assert_eq!((f.id(), f.data()), (id, bytes), "{m:?}");
+            assert_eq!(Message::parse(&f), Ok((node(1), m)));
+        }
+    }
+
+    #[test]
+    fn wrong_lengths_and_unknown_commands_are_errors() {
+        let f = RawFrame::new(CmdId::SetInputTorque.frame_id(node(2)), &[0, 0, 0]).unwrap();
+        assert_eq!(
+            Message::parse(&f),
+            Err(DecodeError::BadLength {
+                cmd: CmdId::SetInputTorque,
+                expected: 4,
+                got: 3
+            })
+        );
+        let f = RawFrame::new(2 << 5 | 0x0C, &[0; 8]).unwrap();
+        assert_eq!(
+            Message::parse(&f),
+            Err(DecodeError::UnknownCommand { cmd: 0x0C })
+        );
+        assert_eq!(
+            format!("{}", DecodeError::UnknownCommand { cmd: 0x0C }),
+            "unknown CAN Simple command 0x0C"
+        );
+    }
+
+    fn any_message() -> impl Strategy<Value = Message> {
+        let f = any::<u32>().prop_map(f32::from_bits);
+        prop_oneof![
+            (any::<u32>(), any::<u8>(), any::<u8>(), any::<bool>()).prop_map(|(e, s, p, t)| {
+                Message::Heartbeat {
+                    axis_error: e,
+                    axis_state: AxisState::from_raw(s),
+                    procedure_result: p,
+                    trajectory_done: t,
+                }
+            }),
+            Just(Message::Estop),
+            any::<u8>().prop_map(|s| Message::SetAxisState {
+                state: AxisState::from_raw(s)
+            }),
+            (f.clone(), f.clone()).prop_map(|(p, v)| Message::EncoderEstimates {
+                pos_turns: p,
+                vel_turns_s: v
+            }),
+            (any::<u32>(), any::<u32>()).prop_map(|(c, i)| Message::SetControllerMode {
+                control_mode: c,
+                input_mode: i
+            }),
+            f.clone()
+                .prop_map(|t| Message::SetInputTorque { torque_nm: t }),
+            any::<bool>().prop_map(|i| Message::ClearErrors { identify: i }),
+            (f.clone(), f).prop_map(|(a, b)| Message::Torques {
+                target_nm: a,
+                estimate_nm: b
+            }),
+        ]
+    }
+
+    /// Compares through the bytes so NaN payloads count as equal when their bits are.
+    fn same(a: &Message, b: &Message, n: NodeId) -> bool {
+        a.emit(n) == b.emit(n)
+    }
+
+    proptest! {
+        #[test]
+        fn parse_emit_round_trips(m in any_message(), n in 0u8..64) {
+            let f = m.emit(node(n));
+            let (back_node, back) = Message::parse(&f).unwrap();
+            prop_assert_eq!(back_node, node(n));
+            prop_assert!(same(&m, &back, node(n)), "{:?} -> {:?}", m, back);
+        }
+
+        #[test]
+        fn decoding_arbitrary_bytes_never_panics(id in 0u16..0x800, data in prop::collection::vec(any::<u8>(), 0..=8)) {
+            let f = RawFrame::new(id, &data).unwrap();
+            if let Ok((n, m)) = Message::parse(&f) {
+                // Whatever decodes re-encodes to the same id and length.
+                let back = m.emit(n);
+                prop_assert_eq!(back.id(), f.id());
+                prop_assert_eq!(back.len(), f.len());
+            }
+        }
+    }
+}

@@ -1,0 +1,187 @@
+//! The protocol-neutral seam between the control cycle and a drive protocol: the cycle speaks
+//! [`DriveCommand`]s and hears [`DriveEvent`]s in SI units; a [`DriveProtocol`] turns them into
+//! frames. ODrive CAN Simple ([`OdriveCanSimple`]) is the one implemented; CiA 402 cyclic
+//! synchronous torque can follow behind the same trait.
+
+use core::f32::consts::TAU;
+
+use crate::odrive::{CONTROL_MODE_TORQUE, INPUT_MODE_PASSTHROUGH};
+use crate::{AxisState, DecodeError, Message, NodeId, RawFrame};
+
+/// What the cycle asks of a drive.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum DriveCommand {
+    /// Torque setpoint at the joint, Nm.
+    Torque(f32),
+    /// Enter torque control with the setpoint passed through.
+    TorqueMode,
+    /// Enter closed-loop control.
+    Enable,
+    /// Go idle (0 Nm).
+    Disable,
+    /// Emergency stop.
+    Estop,
+    /// Clear latched errors.
+    ClearErrors,
+}
+
+/// What a drive reports, in joint units.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum DriveEvent {
+    /// Status: error bits and whether the axis is in closed-loop control.
+    Status {
+        /// Protocol-specific error bits (0 = none).
+        error_bits: u32,
+        /// The axis is in closed-loop control.
+        closed_loop: bool,
+    },
+    /// Joint position and velocity from the drive's encoder.
+    Encoder {
+        /// rad.
+        pos_rad: f32,
+        /// rad/s.
+        vel_rad_s: f32,
+    },
+    /// Torque the drive reports, Nm.
+    Torque {
+        /// Setpoint, Nm.
+        target_nm: f32,
+        /// Estimate, Nm.
+        estimate_nm: f32,
+    },
+    /// A frame addressed by the host to a drive (seen on a shared bus); not feedback.
+    HostCommand,
+}
+
+/// A drive protocol: how commands and feedback travel as frames.
+pub trait DriveProtocol {
+    /// Encodes `cmd` for drive `node`.
+    fn encode(&self, node: NodeId, cmd: DriveCommand) -> RawFrame;
+    /// Decodes a received frame into the node it concerns and the event.
+    ///
+    /// # Errors
+    /// The frame is not a valid message of this protocol.
+    fn decode(&self, frame: &RawFrame) -> Result<(NodeId, DriveEvent), DecodeError>;
+}
+
+/// ODrive CAN Simple with the joint-to-motor ratio `rad_per_turn` (2 pi for a direct drive; a
+/// gearbox of ratio r gives 2 pi / r) and the torque scaled at the joint.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OdriveCanSimple {
+    /// Joint radians per motor turn.
+    pub rad_per_turn: f32,
+}
+
+impl Default for OdriveCanSimple {
+    fn default() -> Self {
+        Self { rad_per_turn: TAU }
+    }
+}
+
+impl DriveProtocol for OdriveCanSimple {
+    fn encode(&self, node: NodeId, cmd: DriveCommand) -> RawFrame {
+        let m = match cmd {
+            DriveCommand::Torque(t) => Message::SetInputTorque { torque_nm: t },
+            DriveCommand::TorqueMode => Message::SetControllerMode {
+                control_mode: CONTROL_MODE_TORQUE,
+                input_mode: INPUT_MODE_PASSTHROUGH,
+            },
+            DriveCommand::Enable => Message::SetAxisState {
+                state: AxisState::ClosedLoopControl,
+            },
+            DriveCommand::Disable => Message::SetAxisState {
+                state: AxisState::Idle,
+            },
+            DriveCommand::Estop => Message::Estop,
+            DriveCommand::ClearErrors => Message::ClearErrors { identify: false },
+        };
+        m.emit(node)
+    }
+
+    fn decode(&self, frame: &RawFrame) -> Result<(NodeId, DriveEvent), DecodeError> {
+        let (node, m) = Message::parse(frame)?;
+        let e = match m {
+            Message::Heartbeat {
+                axis_error,
+                axis_state,
+                ..
+            } => DriveEvent::Status {
+                error_bits: axis_error,
+                closed_loop: axis_state == AxisState::ClosedLoopControl,
+            },
+            Message::EncoderEstimates {
+                pos_turns,
+                vel_turns_s,
+            } => DriveEvent::Encoder {
+                pos_rad: pos_turns * self.rad_per_turn,
+                vel_rad_s: vel_turns_s * self.rad_per_turn,
+            },
+            Message::Torques {
+                target_nm,
+                estimate_nm,
+            } => DriveEvent::Torque {
+                target_nm,
+                estimate_nm,
+            },
+            Message::Estop
+            | Message::SetAxisState { .. }
+            | Message::SetControllerMode { .. }
+            | Message::SetInputTorque { .. }
+            | Message::ClearErrors { .. } => DriveEvent::HostCommand,
+        };
+        Ok((node, e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn commands_map_to_can_simple_frames_and_feedback_to_joint_units() {
+        let p = OdriveCanSimple::default();
+        let n = NodeId::new(4).unwrap();
+        assert_eq!(
+            Message::parse(&p.encode(n, DriveCommand::Torque(2.5))),
+            Ok((n, Message::SetInputTorque { torque_nm: 2.5 }))
+        );
+        assert_eq!(
+            Message::parse(&p.encode(n, DriveCommand::Enable)),
+            Ok((
+                n,
+                Message::SetAxisState {
+                    state: AxisState::ClosedLoopControl
+                }
+            ))
+        );
+        let enc = Message::EncoderEstimates {
+            pos_turns: 0.25,
+            vel_turns_s: -1.0,
+        }
+        .emit(n);
+        match p.decode(&enc) {
+            Ok((m, DriveEvent::Encoder { pos_rad, vel_rad_s })) => {
+                assert_eq!(m, n);
+                assert!((pos_rad - TAU / 4.0).abs() < 1e-6 && (vel_rad_s + TAU).abs() < 1e-6);
+            }
+            other => panic!("{other:?}"),
+        }
+        let hb = Message::Heartbeat {
+            axis_error: 0,
+            axis_state: AxisState::ClosedLoopControl,
+            procedure_result: 0,
+            trajectory_done: false,
+        }
+        .emit(n);
+        assert_eq!(
+            p.decode(&hb),
+            Ok((
+                n,
+                DriveEvent::Status {
+                    error_bits: 0,
+                    closed_loop: true
+                }
+            ))
+        );
+    }
+}
