@@ -96,9 +96,16 @@ fn panel(
         let style = ShapeStyle {
             color: color.to_rgba(),
             filled: false,
-            stroke_width: if l.dashed { 1 } else { 2 },
+            stroke_width: 2,
         };
-        let s = chart.draw_series(LineSeries::new(pts, style))?;
+        // Dashed series stay visible where they coincide with a solid one (two healthy drives
+        // get the same command; the reference under a tracking position).
+        let s = if l.dashed {
+            let pts: Vec<(f64, f64)> = pts.collect();
+            chart.draw_series(DashedLineSeries::new(pts, 6, 6, style))?
+        } else {
+            chart.draw_series(LineSeries::new(pts, style))?
+        };
         s.label(l.label.clone()).legend(move |(x, y)| {
             PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
         });
@@ -212,7 +219,7 @@ pub fn write_all(dir: &Path, s: &Scenario, tr: &Trace, label: &str) -> Res {
                 format!("drive {}.{}", i + 1, j + 1),
                 tr.drive_col(i, j),
                 COLORS[j % 4],
-                true,
+                j > 0,
             ));
         }
         panel(
