@@ -20,7 +20,7 @@ cargo fmt --all -- --check
 
 stage "clippy (host, all targets; MCU build of the no_std crates)"
 cargo clippy --all-targets -- -D warnings
-cargo clippy --release --target "$THUMB" -p ctrl -p manipulator -p canproto -p no-alloc-check -- -D warnings
+cargo clippy --release --target "$THUMB" -p ctrl -p manipulator -p canproto -p cycle -p drive-emu -p no-alloc-check -- -D warnings
 
 stage "test (host: unit, property, closed-loop scenario and CLI tests)"
 cargo test

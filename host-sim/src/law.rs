@@ -2,7 +2,8 @@
 //! controller in f64 or f32 (the `ctrl` crate, unchanged), the same with lambda_hat and h_hat
 //! frozen, and PD with gravity compensation from the true model.
 
-use ctrl::{AnyBasis, CentresBasis, Controller, Fault, GridBasis, Real, Reference};
+use ctrl::{AnyBasis, CentresBasis, Controller, GridBasis, Real, Reference};
+use cycle::{ControlLaw, LawOutput};
 use manipulator::{Dynamics, TwoLinkArm};
 
 use crate::scenario::{JOINTS, MAX_CENTRES, PdGains, Precision, RbfSpec, Scenario};
@@ -20,54 +21,25 @@ pub enum ControllerKind {
     Pd,
 }
 
-/// What a law reports each period (in f64 whatever it computes in).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LawOutput {
-    /// Command to every drive of joint i, Nm.
-    pub command_nm: [f64; JOINTS],
-    /// Latched fault.
-    pub fault: Option<Fault>,
-    /// h_hat per joint (0 for PD).
-    pub h_hat: [f64; JOINTS],
-    /// lambda_hat per joint (1/M for PD).
-    pub lambda_hat: [f64; JOINTS],
-    /// |W_hat_i| (0 for PD).
-    pub w_norm: [f64; JOINTS],
+struct Paper<T: Real, const N: usize, B: ctrl::Basis<T, JOINTS, N>> {
+    controller: Controller<T, JOINTS, N, B>,
+    reference: Reference<JOINTS>,
 }
 
-/// One control period.
-pub trait ControlLaw {
-    /// Runs the period at `t_s` on measured `q`, `q_dot`; the law samples `reference` itself, in
-    /// its own precision.
-    fn step(
-        &mut self,
-        t_s: f64,
-        q: &[f64; JOINTS],
-        q_dot: &[f64; JOINTS],
-        reference: &Reference<JOINTS>,
-    ) -> LawOutput;
-}
-
-struct Paper<T: Real, const N: usize, B: ctrl::Basis<T, JOINTS, N>>(Controller<T, JOINTS, N, B>);
-
-impl<T: Real, const N: usize, B: ctrl::Basis<T, JOINTS, N>> ControlLaw for Paper<T, N, B> {
-    fn step(
-        &mut self,
-        t_s: f64,
-        q: &[f64; JOINTS],
-        q_dot: &[f64; JOINTS],
-        reference: &Reference<JOINTS>,
-    ) -> LawOutput {
-        let r = reference.sample::<T>(t_s);
+impl<T: Real, const N: usize, B: ctrl::Basis<T, JOINTS, N>> ControlLaw<JOINTS> for Paper<T, N, B> {
+    fn step(&mut self, t_s: f64, q: &[f32; JOINTS], q_dot: &[f32; JOINTS]) -> LawOutput<JOINTS> {
+        let r = self.reference.sample::<T>(t_s);
+        let to_t = |x: f32| T::lit(f64::from(x));
         let out = self
-            .0
-            .step(T::lit(t_s), &q.map(T::lit), &q_dot.map(T::lit), &r);
+            .controller
+            .step(T::lit(t_s), &q.map(to_t), &q_dot.map(to_t), &r);
+        let f = |x: T| x.to_f64() as f32;
         LawOutput {
-            command_nm: out.command_nm.map(Real::to_f64),
+            command_nm: out.command_nm.map(f),
             fault: out.fault,
-            h_hat: out.joints.map(|d| d.h_hat_nm.to_f64()),
-            lambda_hat: out.joints.map(|d| d.lambda_hat.to_f64()),
-            w_norm: out.joints.map(|d| d.w_norm.to_f64()),
+            h_hat: out.joints.map(|d| f(d.h_hat_nm)),
+            lambda_hat: out.joints.map(|d| f(d.lambda_hat)),
+            w_norm: out.joints.map(|d| f(d.w_norm)),
         }
     }
 }
@@ -76,37 +48,34 @@ struct Pd {
     arm: TwoLinkArm<f64>,
     gains: PdGains,
     drives: f64,
+    reference: Reference<JOINTS>,
 }
 
-impl ControlLaw for Pd {
-    fn step(
-        &mut self,
-        t_s: f64,
-        q: &[f64; JOINTS],
-        q_dot: &[f64; JOINTS],
-        reference: &Reference<JOINTS>,
-    ) -> LawOutput {
-        let r = reference.sample::<f64>(t_s);
-        let g = self.arm.gravity(q);
+impl ControlLaw<JOINTS> for Pd {
+    fn step(&mut self, t_s: f64, q: &[f32; JOINTS], q_dot: &[f32; JOINTS]) -> LawOutput<JOINTS> {
+        let r = self.reference.sample::<f64>(t_s);
+        let q = q.map(f64::from);
+        let g = self.arm.gravity(&q);
         let command_nm = core::array::from_fn(|i| {
             let e = q[i] - r.q_rad[i];
-            let e_dot = q_dot[i] - r.q_dot_rad_s[i];
-            (g[i] - self.gains.kp_nm_rad[i] * e - self.gains.kd_nm_s_rad[i] * e_dot) / self.drives
+            let e_dot = f64::from(q_dot[i]) - r.q_dot_rad_s[i];
+            ((g[i] - self.gains.kp_nm_rad[i] * e - self.gains.kd_nm_s_rad[i] * e_dot) / self.drives)
+                as f32
         });
         LawOutput {
             command_nm,
             fault: None,
             h_hat: [0.0; JOINTS],
-            lambda_hat: [1.0 / self.drives; JOINTS],
+            lambda_hat: [(1.0 / self.drives) as f32; JOINTS],
             w_norm: [0.0; JOINTS],
         }
     }
 }
 
-fn paper_law<T: Real>(
-    s: &Scenario,
-    cfg: ctrl::Config<f64, JOINTS>,
-) -> Result<Box<dyn ControlLaw>, String> {
+/// A law the cycle can call, boxed so the controller can be chosen at run time.
+pub type BoxedLaw = Box<dyn ControlLaw<JOINTS>>;
+
+fn paper_law<T: Real>(s: &Scenario, cfg: ctrl::Config<f64, JOINTS>) -> Result<BoxedLaw, String> {
     let cfg = cfg.cast::<T>();
     let e0 = s.e0_rad().map(T::lit);
     let msg = |e: ctrl::ConfigError| crate::scenario::config_error_message(&e);
@@ -115,13 +84,18 @@ fn paper_law<T: Real>(
             let l: Vec<T> = levels.iter().map(|x| T::lit(*x)).collect();
             let g = GridBasis::new(&l, T::lit(*width)).map_err(msg)?;
             match levels.len() {
-                1 => Box::new(Paper::<T, 1, _>(Controller::new(cfg, g, e0).map_err(msg)?)),
-                2 => Box::new(Paper::<T, 256, _>(
-                    Controller::new(cfg, g, e0).map_err(msg)?,
-                )),
-                3 => Box::new(Paper::<T, 6561, _>(
-                    Controller::new(cfg, g, e0).map_err(msg)?,
-                )),
+                1 => Box::new(Paper::<T, 1, _> {
+                    controller: Controller::new(cfg, g, e0).map_err(msg)?,
+                    reference: s.reference,
+                }),
+                2 => Box::new(Paper::<T, 256, _> {
+                    controller: Controller::new(cfg, g, e0).map_err(msg)?,
+                    reference: s.reference,
+                }),
+                3 => Box::new(Paper::<T, 6561, _> {
+                    controller: Controller::new(cfg, g, e0).map_err(msg)?,
+                    reference: s.reference,
+                }),
                 n => {
                     return Err(format!(
                         "controller.rbf.levels: {n} levels are not supported (1 to 3)"
@@ -137,9 +111,10 @@ fn paper_law<T: Real>(
                 c.push(z, T::lit(*w)).map_err(msg)?;
             }
             let basis = AnyBasis::Centres(*c);
-            Box::new(Paper::<T, MAX_CENTRES, _>(
-                Controller::new(cfg, basis, e0).map_err(msg)?,
-            ))
+            Box::new(Paper::<T, MAX_CENTRES, _> {
+                controller: Controller::new(cfg, basis, e0).map_err(msg)?,
+                reference: s.reference,
+            })
         }
     })
 }
@@ -149,11 +124,7 @@ fn paper_law<T: Real>(
 /// # Errors
 /// A message naming the scenario field when the controller rejects its configuration, or when
 /// `pd` is asked for and the scenario has no `[baseline_pd]`.
-pub fn build(
-    s: &Scenario,
-    kind: ControllerKind,
-    precision: Precision,
-) -> Result<Box<dyn ControlLaw>, String> {
+pub fn build(s: &Scenario, kind: ControllerKind, precision: Precision) -> Result<BoxedLaw, String> {
     let mut cfg = s.controller;
     match kind {
         ControllerKind::Pd => {
@@ -164,6 +135,7 @@ pub fn build(
                 arm: s.arm,
                 gains,
                 drives: s.drives_per_joint() as f64,
+                reference: s.reference,
             }));
         }
         ControllerKind::Frozen => {

@@ -5,7 +5,7 @@
 //! |---|---|
 //! | [`scenario`] | TOML scenario format, validated before anything runs |
 //! | [`law`] | the paper's controller (f64/f32), frozen-compensation and PD baselines |
-//! | [`sim`] | the closed loop: law -> drives (with faults) -> RK4 plant, one row per period |
+//! | [`sim`] | the closed loop through the protocol: emulated drives -> in-process bus -> control cycle -> drives -> RK4 plant |
 //! | [`trace`] | the per-period table and its CSV |
 //! | [`summary`] | figures of merit per joint, `summary.json`, the terminal table |
 //! | [`plot`] | PNG figures like the paper's Figures 3-7 |
@@ -37,8 +37,8 @@ pub fn simulate(
     precision: Precision,
     progress: &mut dyn FnMut(f64),
 ) -> Result<RunResult, String> {
-    let mut law = law::build(s, kind, precision)?;
-    Ok(sim::run(s, law.as_mut(), kind, precision, progress))
+    let law = law::build(s, kind, precision)?;
+    sim::run(s, law, kind, precision, progress)
 }
 
 /// Writes `trace.csv`, `summary.json` and, if `plots`, the figures into `dir` (created).

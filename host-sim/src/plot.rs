@@ -137,7 +137,7 @@ pub fn write_all(dir: &Path, s: &Scenario, tr: &Trace, label: &str) -> Res {
     let windows: Vec<(f64, f64)> = s
         .faults
         .iter()
-        .map(|f| (f.window.start_s, f.window.end_s.unwrap_or(t_end)))
+        .map(|f| (f.start_s, f.end_s.unwrap_or(t_end)))
         .collect();
     let joints = tr.joints();
     let line = |label: String, col: usize, color: RGBColor, dashed: bool| Line {

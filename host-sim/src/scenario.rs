@@ -9,6 +9,7 @@ use std::fmt;
 use std::path::Path;
 
 use ctrl::{BoundParams, Config, ConfigError, JointConfig, K3Form, Reference, Sinusoid};
+use drive_emu::{CanFault, CanFaultWindow};
 use manipulator::{FaultKind, FaultWindow, TwoLinkArm};
 use serde::Deserialize;
 
@@ -78,15 +79,85 @@ pub struct PdGains {
     pub kd_nm_s_rad: [f64; JOINTS],
 }
 
-/// One scheduled drive fault (0-based joint and drive).
+/// What a scheduled fault does.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FaultAction {
+    /// A physical fault of the drive (stuck, loss, frozen, idle): silent on the bus.
+    Drive(FaultKind<f64>),
+    /// A fault the drive shows on the bus (reported error, gone from the bus).
+    Bus(CanFault),
+}
+
+/// One scheduled drive fault (0-based joint and drive), active on `[start_s, end_s)`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FaultSpec {
     /// Joint, 0-based.
     pub joint: usize,
     /// Drive, 0-based.
     pub drive: usize,
-    /// What happens and when.
-    pub window: FaultWindow<f64>,
+    /// What happens.
+    pub action: FaultAction,
+    /// Onset, s of physics time.
+    pub start_s: f64,
+    /// Repair (None: permanent).
+    pub end_s: Option<f64>,
+}
+
+impl FaultSpec {
+    /// The physical fault window, if this is a physical fault.
+    pub fn drive_window(&self) -> Option<FaultWindow<f64>> {
+        match self.action {
+            FaultAction::Drive(kind) => Some(FaultWindow {
+                kind,
+                start_s: self.start_s,
+                end_s: self.end_s,
+            }),
+            FaultAction::Bus(_) => None,
+        }
+    }
+
+    /// The bus-visible fault window, if this is one.
+    pub fn can_window(&self) -> Option<CanFaultWindow> {
+        match self.action {
+            FaultAction::Bus(fault) => Some(CanFaultWindow {
+                fault,
+                start_s: self.start_s,
+                end_s: self.end_s,
+            }),
+            FaultAction::Drive(_) => None,
+        }
+    }
+}
+
+/// The drives on the bus and the cycle's timing.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BusSpec {
+    /// Node id of drive j of joint i.
+    pub node_ids: Vec<Vec<u8>>,
+    /// Bit rate, bit/s (for the load figure).
+    pub bitrate_bps: u32,
+    /// Encoder report rate of each drive, Hz; the drives of a joint take turns.
+    pub encoder_hz: f64,
+    /// Heartbeat interval, ms.
+    pub heartbeat_ms: u64,
+    /// Drive watchdog timeout, ms.
+    pub watchdog_ms: u64,
+    /// Encoder reports older than this are not used by the cycle, ms.
+    pub encoder_max_age_ms: f64,
+    /// A drive with no heartbeat for this long is silent, ms.
+    pub heartbeat_timeout_ms: u64,
+    /// Start-up must finish within this, ms.
+    pub startup_timeout_ms: u64,
+    /// A period starting later than this latches a timing fault, us.
+    pub max_lateness_us: u64,
+    /// Probability that a frame is lost.
+    pub drop_rate: f64,
+    /// Probability that a frame is delayed.
+    pub delay_rate: f64,
+    /// Delay of a delayed frame, us.
+    pub delay_us: u64,
+    /// Seed of the bus-fault generator.
+    pub seed: u64,
 }
 
 /// A validated scenario.
@@ -122,6 +193,8 @@ pub struct Scenario {
     pub drive_limits_nm: Vec<Vec<f64>>,
     /// Scheduled faults.
     pub faults: Vec<FaultSpec>,
+    /// The bus.
+    pub bus: BusSpec,
 }
 
 #[derive(Deserialize)]
@@ -134,8 +207,27 @@ struct File {
     controller: ControllerT,
     baseline_pd: Option<PdGains>,
     plant: PlantT,
+    bus: BusT,
     #[serde(default)]
     fault: Vec<FaultT>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BusT {
+    node_ids: Vec<Vec<u8>>,
+    bitrate_bps: u32,
+    encoder_hz: f64,
+    heartbeat_ms: u64,
+    watchdog_ms: u64,
+    encoder_max_age_ms: f64,
+    heartbeat_timeout_ms: u64,
+    startup_timeout_ms: u64,
+    max_lateness_us: u64,
+    drop_rate: f64,
+    delay_rate: f64,
+    delay_us: u64,
+    seed: u64,
 }
 
 #[derive(Deserialize)]
@@ -255,6 +347,7 @@ struct FaultT {
     end_s: Option<f64>,
     torque_nm: Option<f64>,
     effectiveness: Option<f64>,
+    error_bits: Option<u32>,
 }
 
 #[derive(Deserialize, Clone, Copy, PartialEq, Eq, Debug)]
@@ -264,6 +357,8 @@ enum FaultKindT {
     Loss,
     Frozen,
     Idle,
+    Reported,
+    Gone,
 }
 
 impl Scenario {
@@ -381,9 +476,93 @@ pub fn config_error_message(e: &ConfigError) -> String {
     }
 }
 
+fn whole_micros(name: &str, period_s: f64) -> Result<u64, String> {
+    let us = period_s * 1e6;
+    if (us - us.round()).abs() > 1e-6 || us.round() < 1.0 {
+        return Err(format!(
+            "{name} must give a period of a whole number of microseconds (got {us} us)"
+        ));
+    }
+    Ok(us.round() as u64)
+}
+
+fn build_bus(b: &BusT, drives: usize, control_period_s: f64) -> Result<BusSpec, String> {
+    if b.node_ids.len() != JOINTS || b.node_ids.iter().any(|r| r.len() != drives) {
+        return Err(format!(
+            "bus.node_ids: must list {drives} node ids for each of the {JOINTS} joints"
+        ));
+    }
+    let mut seen = [false; 64];
+    for id in b.node_ids.iter().flatten() {
+        let slot = seen
+            .get_mut(usize::from(*id))
+            .ok_or_else(|| format!("bus.node_ids: {id} is not a node id (0 to 63)"))?;
+        if *slot {
+            return Err(format!("bus.node_ids: node {id} appears twice"));
+        }
+        *slot = true;
+    }
+    positive("bus.encoder_hz", b.encoder_hz)?;
+    whole_micros("bus.encoder_hz", 1.0 / b.encoder_hz)?;
+    positive("bus.encoder_max_age_ms", b.encoder_max_age_ms)?;
+    for (n, v) in [
+        ("bus.bitrate_bps", u64::from(b.bitrate_bps)),
+        ("bus.heartbeat_ms", b.heartbeat_ms),
+        ("bus.watchdog_ms", b.watchdog_ms),
+        ("bus.heartbeat_timeout_ms", b.heartbeat_timeout_ms),
+        ("bus.startup_timeout_ms", b.startup_timeout_ms),
+    ] {
+        if v == 0 {
+            return Err(format!("{n} = 0 must be > 0"));
+        }
+    }
+    if b.heartbeat_timeout_ms <= b.heartbeat_ms {
+        return Err(format!(
+            "bus.heartbeat_timeout_ms = {} must be > bus.heartbeat_ms = {} (a drive would look silent between heartbeats)",
+            b.heartbeat_timeout_ms, b.heartbeat_ms
+        ));
+    }
+    if b.watchdog_ms <= b.heartbeat_ms {
+        return Err(format!(
+            "bus.watchdog_ms = {} must be > bus.heartbeat_ms = {}: start-up waits one heartbeat for closed loop before commands flow",
+            b.watchdog_ms, b.heartbeat_ms
+        ));
+    }
+    if b.encoder_max_age_ms * 1e-3 < control_period_s {
+        return Err(format!(
+            "bus.encoder_max_age_ms = {} is shorter than one control period",
+            b.encoder_max_age_ms
+        ));
+    }
+    for (n, v) in [
+        ("bus.drop_rate", b.drop_rate),
+        ("bus.delay_rate", b.delay_rate),
+    ] {
+        if !(0.0..1.0).contains(&v) {
+            return Err(format!("{n} = {v} must be in [0, 1)"));
+        }
+    }
+    Ok(BusSpec {
+        node_ids: b.node_ids.clone(),
+        bitrate_bps: b.bitrate_bps,
+        encoder_hz: b.encoder_hz,
+        heartbeat_ms: b.heartbeat_ms,
+        watchdog_ms: b.watchdog_ms,
+        encoder_max_age_ms: b.encoder_max_age_ms,
+        heartbeat_timeout_ms: b.heartbeat_timeout_ms,
+        startup_timeout_ms: b.startup_timeout_ms,
+        max_lateness_us: b.max_lateness_us,
+        drop_rate: b.drop_rate,
+        delay_rate: b.delay_rate,
+        delay_us: b.delay_us,
+        seed: b.seed,
+    })
+}
+
 fn build(f: File) -> Result<Scenario, String> {
     positive("run.duration_s", f.run.duration_s)?;
     positive("run.control_hz", f.run.control_hz)?;
+    whole_micros("run.control_hz", 1.0 / f.run.control_hz)?;
     if f.run.plant_substeps == 0 {
         return Err("run.plant_substeps = 0 must be >= 1".into());
     }
@@ -611,39 +790,60 @@ fn build(f: File) -> Result<Scenario, String> {
             )),
             None => Ok(()),
         };
-        let kind = match ft.kind {
+        let no_bits = || match ft.error_bits {
+            Some(_) => Err(format!(
+                "{at}.error_bits does not apply to kind = {:?}",
+                ft.kind
+            )),
+            None => Ok(()),
+        };
+        let action = match ft.kind {
             FaultKindT::Stuck => {
                 extra("effectiveness", ft.effectiveness)?;
+                no_bits()?;
                 let t = need("torque_nm", ft.torque_nm)?;
                 finite(&format!("{at}.torque_nm"), &[t])?;
-                FaultKind::Stuck { torque_nm: t }
+                FaultAction::Drive(FaultKind::Stuck { torque_nm: t })
             }
             FaultKindT::Loss => {
                 extra("torque_nm", ft.torque_nm)?;
+                no_bits()?;
                 let k = need("effectiveness", ft.effectiveness)?;
                 if !(0.0..1.0).contains(&k) {
                     return Err(format!("{at}.effectiveness = {k} must be in [0, 1)"));
                 }
-                FaultKind::LossOfEffectiveness { effectiveness: k }
+                FaultAction::Drive(FaultKind::LossOfEffectiveness { effectiveness: k })
             }
-            FaultKindT::Frozen | FaultKindT::Idle => {
+            FaultKindT::Frozen | FaultKindT::Idle | FaultKindT::Gone => {
                 extra("torque_nm", ft.torque_nm)?;
                 extra("effectiveness", ft.effectiveness)?;
-                if ft.kind == FaultKindT::Frozen {
-                    FaultKind::StuckAtLast
-                } else {
-                    FaultKind::Idle
+                no_bits()?;
+                match ft.kind {
+                    FaultKindT::Frozen => FaultAction::Drive(FaultKind::StuckAtLast),
+                    FaultKindT::Idle => FaultAction::Drive(FaultKind::Idle),
+                    _ => FaultAction::Bus(CanFault::Gone),
                 }
+            }
+            FaultKindT::Reported => {
+                extra("torque_nm", ft.torque_nm)?;
+                extra("effectiveness", ft.effectiveness)?;
+                let bits = ft
+                    .error_bits
+                    .ok_or_else(|| format!("{at}.error_bits is required for kind = Reported"))?;
+                if bits == 0 {
+                    return Err(format!(
+                        "{at}.error_bits = 0 must name at least one error bit"
+                    ));
+                }
+                FaultAction::Bus(CanFault::Reported { error_bits: bits })
             }
         };
         faults.push(FaultSpec {
             joint: ft.joint - 1,
             drive: ft.drive - 1,
-            window: FaultWindow {
-                kind,
-                start_s: ft.start_s,
-                end_s: ft.end_s,
-            },
+            action,
+            start_s: ft.start_s,
+            end_s: ft.end_s,
         });
     }
     for d in 0..m {
@@ -662,6 +862,7 @@ fn build(f: File) -> Result<Scenario, String> {
             }
         }
     }
+    let bus = build_bus(&f.bus, m, 1.0 / f.run.control_hz)?;
     let s = Scenario {
         name: f.name,
         source: String::new(),
@@ -678,6 +879,7 @@ fn build(f: File) -> Result<Scenario, String> {
         arm,
         drive_limits_nm: joint.into_iter().map(|j| j.drive_torque_limit_nm).collect(),
         faults,
+        bus,
     };
     // The initial error must lie inside the funnel; the same check the controller makes.
     for (i, (e, j)) in s.e0_rad().iter().zip(&s.controller.joints).enumerate() {
@@ -710,10 +912,11 @@ mod tests {
         assert_eq!(s.arm, TwoLinkArm::paper());
         assert_eq!(s.faults.len(), 2);
         assert_eq!(
-            s.faults[0].window.kind,
-            FaultKind::Stuck { torque_nm: -5.0 }
+            s.faults[0].action,
+            FaultAction::Drive(FaultKind::Stuck { torque_nm: -5.0 })
         );
-        assert_eq!(s.faults[1].window.end_s, Some(10.0));
+        assert_eq!(s.faults[1].end_s, Some(10.0));
+        assert_eq!(s.bus.node_ids, vec![vec![1, 2], vec![3, 4]]);
         let e0 = s.e0_rad();
         assert!((e0[0] - 0.2).abs() < 1e-15 && (e0[1] + 0.2).abs() < 1e-15);
     }

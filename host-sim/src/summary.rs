@@ -1,7 +1,12 @@
 //! The figures of merit of a run, per joint, computed from the trace (f64 truth: the plant's q
 //! and the bounds of the scenario, whatever precision the controller ran in).
 
+use std::collections::BTreeMap;
+
+use canproto::CmdId;
 use serde::Serialize;
+
+use crate::sim::BusStats;
 
 use crate::scenario::Scenario;
 use crate::sim::RunResult;
@@ -31,6 +36,56 @@ pub struct JointSummary {
     pub final_h_hat: f64,
 }
 
+/// Bus figures of the run (both directions, worst-case bit stuffing).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BusSummary {
+    /// Bit rate the load is computed against, bit/s.
+    pub bitrate_bps: u32,
+    /// Worst-case bus load, % of the bit rate, over the whole run.
+    pub load_percent: f64,
+    /// Frames per second by message name.
+    pub frames_per_s: BTreeMap<String, f64>,
+    /// Frames lost to the drop fault.
+    pub dropped: u32,
+    /// Frames delayed by the delay fault.
+    pub delayed: u32,
+    /// Frames the cycle could not decode.
+    pub rejected: u32,
+    /// Valid frames from unknown nodes.
+    pub unknown_node: u32,
+}
+
+impl BusSummary {
+    fn new(bitrate_bps: u32, b: &BusStats) -> Self {
+        let mut frames_per_s = BTreeMap::new();
+        for (cmd, (a, c)) in b
+            .drives_tx
+            .frames_by_cmd
+            .iter()
+            .zip(&b.cycle_tx.frames_by_cmd)
+            .enumerate()
+        {
+            let n = a + c;
+            if n > 0 {
+                let name = CmdId::from_raw(cmd as u8)
+                    .map_or_else(|| format!("cmd_0x{cmd:02x}"), |c| format!("{c:?}"));
+                frames_per_s.insert(name, n as f64 / b.elapsed_s.max(1e-9));
+            }
+        }
+        let mut all = b.drives_tx;
+        all.bits += b.cycle_tx.bits;
+        BusSummary {
+            bitrate_bps,
+            load_percent: all.load_percent(bitrate_bps, b.elapsed_s),
+            frames_per_s,
+            dropped: b.dropped,
+            delayed: b.delayed,
+            rejected: b.rejected,
+            unknown_node: b.unknown_node,
+        }
+    }
+}
+
 /// The whole summary (`summary.json`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Summary {
@@ -46,8 +101,15 @@ pub struct Summary {
     pub plant_hz: f64,
     /// Control periods run.
     pub steps: usize,
-    /// Fault latched by the controller, if any: "time_s: message".
-    pub controller_fault: Option<String>,
+    /// Fault latched by the control cycle (controller faults included), if any:
+    /// "physics time s: message".
+    pub fault: Option<String>,
+    /// Virtual time from power-up until control started (start-up over the bus), s.
+    pub startup_s: Option<f64>,
+    /// Bus figures.
+    pub bus: BusSummary,
+    /// Drive health changes the cycle saw, after start-up: "t s: joint i drive j (node n): health".
+    pub drive_events: Vec<String>,
     /// Per joint.
     pub joints: Vec<JointSummary>,
     /// Simulated seconds.
@@ -63,7 +125,7 @@ impl Summary {
         let windows: Vec<(f64, f64)> = s
             .faults
             .iter()
-            .map(|f| (f.window.start_s, f.window.end_s.unwrap_or(f64::INFINITY)))
+            .map(|f| (f.start_s, f.end_s.unwrap_or(f64::INFINITY)))
             .collect();
         let in_fault = |t: f64| windows.iter().any(|(a, b)| t >= *a && t < *b);
         let joints = (0..tr.joints())
@@ -130,7 +192,28 @@ impl Summary {
             control_hz: s.control_hz,
             plant_hz: s.control_hz * f64::from(s.plant_substeps),
             steps: tr.rows(),
-            controller_fault: run.fault.map(|(t, f)| format!("{t}: {f}")),
+            fault: run.fault.map(|(t, f)| format!("{t}: {f}")),
+            startup_s: run.startup_s,
+            bus: BusSummary::new(s.bus.bitrate_bps, &run.bus),
+            drive_events: run
+                .health_events
+                .iter()
+                .filter(|(t, ..)| *t > 0.0)
+                .map(|(t, i, j, h)| {
+                    let node = s
+                        .bus
+                        .node_ids
+                        .get(*i)
+                        .and_then(|r| r.get(*j))
+                        .copied()
+                        .unwrap_or(0);
+                    format!(
+                        "{t:.3} s: joint {} drive {} (node {node}): {h:?}",
+                        i + 1,
+                        j + 1
+                    )
+                })
+                .collect(),
             joints,
             sim_s: run.sim_s,
             wall_s: run.wall_s,
@@ -166,8 +249,19 @@ impl Summary {
                 j.peak_tau_nm
             );
         }
-        if let Some(f) = &self.controller_fault {
-            out += &format!("controller fault latched at t = {f}\n");
+        out += &format!(
+            "bus: {:.1} % worst-case load of {} kbit/s, {} frames dropped, {} rejected; start-up {:.3} s\n",
+            self.bus.load_percent,
+            self.bus.bitrate_bps / 1000,
+            self.bus.dropped,
+            self.bus.rejected,
+            self.startup_s.unwrap_or(f64::NAN)
+        );
+        for e in &self.drive_events {
+            out += &format!("drive: {e}\n");
+        }
+        if let Some(f) = &self.fault {
+            out += &format!("fault latched at t = {f}\n");
         }
         out
     }

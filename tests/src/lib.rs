@@ -2,8 +2,9 @@
 //! variant of it) on virtual time and get its trace and summary.
 #![allow(clippy::expect_used)] // test helpers: a set-up that fails must stop the test
 
+use host_sim::scenario::{FaultAction, FaultSpec};
 use host_sim::{ControllerKind, Precision, RunResult, Scenario, Summary};
-use manipulator::{FaultKind, FaultWindow};
+use manipulator::FaultKind;
 
 /// A finished run.
 #[derive(Debug)]
@@ -41,24 +42,25 @@ pub fn run(s: &Scenario, kind: ControllerKind, precision: Precision) -> Outcome 
 }
 
 /// A fault as (joint, drive, kind, start_s, end_s), 0-based joint and drive.
-pub type Fault = (usize, usize, FaultKind<f64>, f64, Option<f64>);
+pub type Fault = (usize, usize, FaultAction, f64, Option<f64>);
+
+/// A physical (silent) drive fault.
+pub fn drive(kind: FaultKind<f64>) -> FaultAction {
+    FaultAction::Drive(kind)
+}
 
 /// The paper's scenario with its faults replaced by `faults`.
 pub fn paper_with_faults(faults: &[Fault]) -> Scenario {
     let mut s = Scenario::paper();
     s.faults = faults
         .iter()
-        .map(
-            |&(joint, drive, kind, start_s, end_s)| host_sim::scenario::FaultSpec {
-                joint,
-                drive,
-                window: FaultWindow {
-                    kind,
-                    start_s,
-                    end_s,
-                },
-            },
-        )
+        .map(|&(joint, drive, action, start_s, end_s)| FaultSpec {
+            joint,
+            drive,
+            action,
+            start_s,
+            end_s,
+        })
         .collect();
     s
 }

@@ -2,14 +2,14 @@
 //! and the controller holds the funnel over a sweep of stuck torques, onset times and fault
 //! kinds, with no knowledge of which drive failed.
 
-use closed_loop_tests::{paper_with_faults, run};
+use closed_loop_tests::{drive, paper_with_faults, run};
 use host_sim::{ControllerKind, Precision, Scenario};
 use manipulator::FaultKind;
 
 fn stuck(t1: f64, t2: f64, start: f64, end: Option<f64>) -> Scenario {
     paper_with_faults(&[
-        (0, 1, FaultKind::Stuck { torque_nm: t1 }, start, end),
-        (1, 1, FaultKind::Stuck { torque_nm: t2 }, start, end),
+        (0, 1, drive(FaultKind::Stuck { torque_nm: t1 }), start, end),
+        (1, 1, drive(FaultKind::Stuck { torque_nm: t2 }), start, end),
     ])
 }
 
@@ -97,7 +97,10 @@ fn other_fault_kinds_stay_inside_and_frozen_compensation_does_not() {
         ("stuck at last command", FaultKind::StuckAtLast),
         ("idle", FaultKind::Idle),
     ] {
-        let s = paper_with_faults(&[(0, 1, kind, 5.0, Some(10.0)), (1, 1, kind, 5.0, Some(10.0))]);
+        let s = paper_with_faults(&[
+            (0, 1, drive(kind), 5.0, Some(10.0)),
+            (1, 1, drive(kind), 5.0, Some(10.0)),
+        ]);
         let o = run(&s, ControllerKind::Paper, Precision::F64);
         assert!(o.inside(), "{name}: margin {}", o.min_margin());
         let f = run(&s, ControllerKind::Frozen, Precision::F64);

@@ -12,7 +12,7 @@ fn paper_scenario_stays_inside_the_bounds_in_f64() {
         20_000,
         "one row per 1 kHz period for 20 s"
     );
-    assert!(o.summary.controller_fault.is_none());
+    assert!(o.summary.fault.is_none());
     for j in &o.summary.joints {
         assert!(j.inside_bounds, "joint {} left its bounds: {j:?}", j.joint);
         assert!(
@@ -32,7 +32,7 @@ fn paper_scenario_stays_inside_the_bounds_in_f64() {
 #[test]
 fn paper_scenario_stays_inside_the_bounds_in_f32() {
     let o = run(&Scenario::paper(), ControllerKind::Paper, Precision::F32);
-    assert!(o.summary.controller_fault.is_none());
+    assert!(o.summary.fault.is_none());
     for j in &o.summary.joints {
         assert!(
             j.inside_bounds,

@@ -33,7 +33,7 @@ fn initial_errors_near_the_bound_stay_inside() {
         s.q0_rad = [r.q_rad[0] + a, r.q_rad[1] + b];
         for p in [Precision::F64, Precision::F32] {
             let o = run(&s, ControllerKind::Paper, p);
-            assert!(o.summary.controller_fault.is_none());
+            assert!(o.summary.fault.is_none());
             assert!(
                 o.inside(),
                 "e(0) = ({a}, {b}) {p:?}: margin {}",

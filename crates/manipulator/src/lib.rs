@@ -33,6 +33,12 @@ pub trait Real: nalgebra::RealField + Copy {
     fn lit(x: f64) -> Self {
         nalgebra::convert(x)
     }
+
+    /// This value as `f64` (exact for `f32` and `f64`).
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self.to_subset().unwrap_or(f64::NAN)
+    }
 }
 
 impl<T: nalgebra::RealField + Copy> Real for T {}

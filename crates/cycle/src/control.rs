@@ -1,0 +1,584 @@
+//! The cycle state machine: start-up, running, safe stop.
+//!
+//! - **Starting**: every drive is put in torque control and asked for CLOSED_LOOP, again every
+//!   `retry` until every heartbeat shows closed loop. When all do, the cycle runs; when the start-up
+//!   timeout passes first, it stops with [`CycleFault::StartupTimeout`] naming a drive that did not
+//!   answer.
+//! - **Running**: each period the law gets q, q_dot of every joint from the freshest encoder report
+//!   of a healthy drive of that joint (failover is implicit: a stale, errored or silent drive is
+//!   simply not a candidate), and every drive of joint i gets Set_Input_Torque v_i.
+//! - **Stopped**: zero torque and Estop to every drive, once, then Estop again every `retry`.
+//!   Faults latch; only a new [`Cycle`] restarts.
+
+use canproto::{DriveCommand, DriveProtocol, NodeId, RawFrame};
+use ctrl::Fault;
+
+use crate::drives::{DriveHealth, DriveState};
+use crate::{Bus, BusMeter, Duration, Instant};
+
+/// What the law returns each period.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LawOutput<const J: usize> {
+    /// Command to every drive of joint i, Nm.
+    pub command_nm: [f32; J],
+    /// A fault latched by the law.
+    pub fault: Option<Fault>,
+    /// Diagnostics: h_hat per joint.
+    pub h_hat: [f32; J],
+    /// Diagnostics: lambda_hat per joint.
+    pub lambda_hat: [f32; J],
+    /// Diagnostics: |W_hat_i|.
+    pub w_norm: [f32; J],
+}
+
+/// A control law the cycle can drive: measured q, q_dot in, commands out.
+pub trait ControlLaw<const J: usize> {
+    /// One period at `t_s` seconds since the cycle started running.
+    fn step(&mut self, t_s: f64, q_rad: &[f32; J], q_dot_rad_s: &[f32; J]) -> LawOutput<J>;
+}
+
+/// Faults of the cycle. Codes travel in logs and telemetry; they are explicit and never reused
+/// (the controller's own faults are 32-33).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CycleFault {
+    /// A period started later than the allowed lateness.
+    TimingViolation {
+        /// How late, us.
+        late_us: u64,
+    },
+    /// Joint `joint` (0-based) has no fresh feedback from any healthy drive.
+    NoFeedback {
+        /// The joint.
+        joint: usize,
+    },
+    /// Drive `node` did not reach closed-loop control within the start-up timeout.
+    StartupTimeout {
+        /// The first drive that did not answer.
+        node: NodeId,
+    },
+    /// The controller latched a fault.
+    Controller(Fault),
+}
+
+impl CycleFault {
+    /// The wire code.
+    pub const fn code(self) -> u8 {
+        match self {
+            Self::TimingViolation { .. } => 48,
+            Self::NoFeedback { .. } => 49,
+            Self::StartupTimeout { .. } => 50,
+            Self::Controller(f) => f.code(),
+        }
+    }
+}
+
+impl core::fmt::Display for CycleFault {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match *self {
+            Self::TimingViolation { late_us } => {
+                write!(f, "timing violation: period started {late_us} us late")
+            }
+            Self::NoFeedback { joint } => write!(
+                f,
+                "joint {}: no fresh feedback from any healthy drive",
+                joint + 1
+            ),
+            Self::StartupTimeout { node } => {
+                write!(
+                    f,
+                    "drive node {} did not reach closed-loop control at start-up",
+                    node.as_raw()
+                )
+            }
+            Self::Controller(c) => write!(f, "controller fault: {c}"),
+        }
+    }
+}
+
+/// Where the cycle is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// Bringing the drives to closed loop, since the given time.
+    Starting {
+        /// When start-up began.
+        since: Instant,
+    },
+    /// Controlling, since the given time (t = 0 of the law).
+    Running {
+        /// Start of control.
+        t0: Instant,
+    },
+    /// Safe stop after a fault.
+    Stopped(CycleFault),
+}
+
+/// Timing and topology of the cycle for `J` joints with `M` drives each.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CycleConfig<const J: usize, const M: usize> {
+    /// Node id of drive j of joint i.
+    pub nodes: [[NodeId; M]; J],
+    /// Encoder reports older than this are not used.
+    pub encoder_max_age: Duration,
+    /// A drive with no heartbeat for this long is silent.
+    pub heartbeat_timeout: Duration,
+    /// Start-up must finish within this.
+    pub startup_timeout: Duration,
+    /// A period starting later than this latches a timing fault.
+    pub max_lateness: Duration,
+    /// Interval of start-up requests and of Estop repeats while stopped.
+    pub retry: Duration,
+}
+
+/// What one period did.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CycleReport<const J: usize, const M: usize> {
+    /// Phase after the period.
+    pub phase: Phase,
+    /// Torque sent to the drives of each joint this period (None: nothing sent).
+    pub command_nm: Option<[f32; J]>,
+    /// Feedback used: (drive index, q, q_dot) per joint, when running.
+    pub feedback: [Option<(usize, f32, f32)>; J],
+    /// The law's output, when it ran.
+    pub law: Option<LawOutput<J>>,
+    /// Health of every drive at the end of the period.
+    pub health: [[DriveHealth; M]; J],
+}
+
+/// The control cycle.
+#[derive(Debug)]
+pub struct Cycle<P, const J: usize, const M: usize> {
+    cfg: CycleConfig<J, M>,
+    proto: P,
+    drives: [[DriveState; M]; J],
+    phase: Phase,
+    last_retry: Option<Instant>,
+    /// Frames sent by the cycle.
+    pub tx: BusMeter,
+    /// Frames received and decoded.
+    pub rx: BusMeter,
+    /// Frames that failed to decode (wrong length, unknown command).
+    pub rejected: u32,
+    /// Valid frames from nodes that are not ours.
+    pub unknown_node: u32,
+    /// Frames the bus would not take.
+    pub tx_failed: u32,
+}
+
+impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
+    /// A cycle that starts bringing the drives up at `now`.
+    pub fn new(cfg: CycleConfig<J, M>, proto: P, now: Instant) -> Self {
+        Self {
+            drives: cfg.nodes.map(|row| row.map(DriveState::new)),
+            cfg,
+            proto,
+            phase: Phase::Starting { since: now },
+            last_retry: None,
+            tx: BusMeter::default(),
+            rx: BusMeter::default(),
+            rejected: 0,
+            unknown_node: 0,
+            tx_failed: 0,
+        }
+    }
+
+    /// The phase.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// The per-drive state.
+    pub fn drives(&self) -> &[[DriveState; M]; J] {
+        &self.drives
+    }
+
+    fn since(&self) -> Instant {
+        match self.phase {
+            Phase::Starting { since } => since,
+            Phase::Running { t0 } => t0,
+            Phase::Stopped(_) => Instant::ZERO,
+        }
+    }
+
+    fn send(&mut self, bus: &mut impl Bus, node: NodeId, cmd: DriveCommand) {
+        let f = self.proto.encode(node, cmd);
+        match bus.try_send(&f) {
+            Ok(()) => self.tx.count(&f),
+            Err(_) => self.tx_failed = self.tx_failed.wrapping_add(1),
+        }
+    }
+
+    fn send_all(&mut self, bus: &mut impl Bus, cmd: impl Fn(usize) -> DriveCommand) {
+        for i in 0..J {
+            for j in 0..M {
+                let node = self.cfg.nodes[i][j];
+                self.send(bus, node, cmd(i));
+            }
+        }
+    }
+
+    fn receive(&mut self, now: Instant, frame: &RawFrame) {
+        let Ok((node, event)) = self.proto.decode(frame) else {
+            self.rejected = self.rejected.wrapping_add(1);
+            return;
+        };
+        self.rx.count(frame);
+        match self.drives.iter_mut().flatten().find(|d| d.node == node) {
+            Some(d) => d.apply(now, event),
+            None if matches!(event, canproto::DriveEvent::HostCommand) => {}
+            None => self.unknown_node = self.unknown_node.wrapping_add(1),
+        }
+    }
+
+    fn stop(&mut self, bus: &mut impl Bus, now: Instant, fault: CycleFault) {
+        log::error!("cycle stopped: {fault}; zero torque and Estop to every drive");
+        self.phase = Phase::Stopped(fault);
+        self.send_all(bus, |_| DriveCommand::Torque(0.0));
+        self.send_all(bus, |_| DriveCommand::Estop);
+        self.last_retry = Some(now);
+    }
+
+    fn retry_due(&self, now: Instant) -> bool {
+        self.last_retry
+            .is_none_or(|t| now.saturating_since(t) >= self.cfg.retry)
+    }
+
+    /// Runs one period at `now`, which started `lateness` after its deadline.
+    pub fn poll<L: ControlLaw<J> + ?Sized>(
+        &mut self,
+        now: Instant,
+        lateness: Duration,
+        bus: &mut impl Bus,
+        law: &mut L,
+    ) -> CycleReport<J, M> {
+        while let Some(f) = bus.try_recv() {
+            self.receive(now, &f);
+        }
+        let since = self.since();
+        let timeout = self.cfg.heartbeat_timeout;
+        let health = self
+            .drives
+            .map(|row| row.map(|d| d.health(now, since, timeout)));
+        let mut report = CycleReport {
+            phase: self.phase,
+            command_nm: None,
+            feedback: [None; J],
+            law: None,
+            health,
+        };
+
+        if lateness > self.cfg.max_lateness && !matches!(self.phase, Phase::Stopped(_)) {
+            self.stop(
+                bus,
+                now,
+                CycleFault::TimingViolation {
+                    late_us: lateness.as_micros(),
+                },
+            );
+        }
+        match self.phase {
+            Phase::Starting { since } => {
+                let ready = self
+                    .drives
+                    .iter()
+                    .flatten()
+                    .all(|d| d.closed_loop && d.error_bits == 0);
+                if ready {
+                    log::info!(
+                        "all {} drives in closed-loop control; control starts",
+                        J * M
+                    );
+                    self.phase = Phase::Running { t0: now };
+                    self.run_period(now, bus, law, &mut report);
+                } else if now.saturating_since(since) > self.cfg.startup_timeout {
+                    let node = self
+                        .drives
+                        .iter()
+                        .flatten()
+                        .find(|d| !(d.closed_loop && d.error_bits == 0))
+                        .map_or(self.cfg.nodes[0][0], |d| d.node);
+                    self.stop(bus, now, CycleFault::StartupTimeout { node });
+                } else if self.retry_due(now) {
+                    // Every drive, ready or not: the requests also feed the watchdogs of the
+                    // drives already in closed loop while the others are awaited.
+                    self.last_retry = Some(now);
+                    for i in 0..J {
+                        for j in 0..M {
+                            let d = self.drives[i][j];
+                            if d.error_bits != 0 {
+                                self.send(bus, d.node, DriveCommand::ClearErrors);
+                            }
+                            self.send(bus, d.node, DriveCommand::TorqueMode);
+                            self.send(bus, d.node, DriveCommand::Enable);
+                        }
+                    }
+                }
+            }
+            Phase::Running { .. } => self.run_period(now, bus, law, &mut report),
+            Phase::Stopped(_) => {
+                if self.retry_due(now) {
+                    self.last_retry = Some(now);
+                    self.send_all(bus, |_| DriveCommand::Estop);
+                }
+            }
+        }
+        report.phase = self.phase;
+        report
+    }
+
+    fn run_period<L: ControlLaw<J> + ?Sized>(
+        &mut self,
+        now: Instant,
+        bus: &mut impl Bus,
+        law: &mut L,
+        report: &mut CycleReport<J, M>,
+    ) {
+        let Phase::Running { t0 } = self.phase else {
+            return;
+        };
+        let mut q = [0.0f32; J];
+        let mut qd = [0.0f32; J];
+        for i in 0..J {
+            let best = (0..M)
+                .filter(|&j| report.health[i][j] == DriveHealth::Ok)
+                .filter_map(|j| {
+                    self.drives[i][j]
+                        .fresh_encoder(now, self.cfg.encoder_max_age)
+                        .map(|e| (j, e))
+                })
+                .max_by_key(|(_, (at, _, _))| *at);
+            match best {
+                Some((j, (_, p, v))) => {
+                    q[i] = p;
+                    qd[i] = v;
+                    report.feedback[i] = Some((j, p, v));
+                }
+                None => {
+                    self.stop(bus, now, CycleFault::NoFeedback { joint: i });
+                    return;
+                }
+            }
+        }
+        let t_s = now.saturating_since(t0).as_secs_f64();
+        let out = law.step(t_s, &q, &qd);
+        report.law = Some(out);
+        if let Some(f) = out.fault {
+            self.stop(bus, now, CycleFault::Controller(f));
+            return;
+        }
+        self.send_all(bus, |i| DriveCommand::Torque(out.command_nm[i]));
+        report.command_nm = Some(out.command_nm);
+        log::trace!(
+            "t = {t_s:.4} s: q = {q:?}, command = {:?} Nm",
+            out.command_nm
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::VecDeque;
+
+    use canproto::{AxisState, Message, OdriveCanSimple};
+
+    use super::*;
+    use crate::BusError;
+
+    #[derive(Default)]
+    struct Loopback {
+        rx: VecDeque<RawFrame>,
+        tx: Vec<RawFrame>,
+    }
+
+    impl Bus for Loopback {
+        fn try_recv(&mut self) -> Option<RawFrame> {
+            self.rx.pop_front()
+        }
+        fn try_send(&mut self, f: &RawFrame) -> Result<(), BusError> {
+            self.tx.push(*f);
+            Ok(())
+        }
+    }
+
+    struct Echo;
+
+    impl ControlLaw<1> for Echo {
+        fn step(&mut self, _t: f64, q: &[f32; 1], _qd: &[f32; 1]) -> LawOutput<1> {
+            LawOutput {
+                command_nm: [-q[0]],
+                fault: None,
+                h_hat: [0.0],
+                lambda_hat: [0.5],
+                w_norm: [0.0],
+            }
+        }
+    }
+
+    fn n(k: u8) -> NodeId {
+        NodeId::new(k).unwrap()
+    }
+
+    fn cfg() -> CycleConfig<1, 2> {
+        CycleConfig {
+            nodes: [[n(1), n(2)]],
+            encoder_max_age: Duration::from_millis(3),
+            heartbeat_timeout: Duration::from_millis(350),
+            startup_timeout: Duration::from_millis(1000),
+            max_lateness: Duration::from_micros(500),
+            retry: Duration::from_millis(100),
+        }
+    }
+
+    fn ms(t: u64) -> Instant {
+        Instant::from_micros(t * 1000)
+    }
+
+    fn heartbeat(node: u8) -> RawFrame {
+        Message::Heartbeat {
+            axis_error: 0,
+            axis_state: AxisState::ClosedLoopControl,
+            procedure_result: 0,
+            trajectory_done: false,
+        }
+        .emit(n(node))
+    }
+
+    fn encoder(node: u8, turns: f32) -> RawFrame {
+        Message::EncoderEstimates {
+            pos_turns: turns,
+            vel_turns_s: 0.0,
+        }
+        .emit(n(node))
+    }
+
+    fn running() -> (Cycle<OdriveCanSimple, 1, 2>, Loopback) {
+        let mut c = Cycle::new(cfg(), OdriveCanSimple::default(), ms(0));
+        let mut bus = Loopback::default();
+        c.poll(ms(0), Duration::ZERO, &mut bus, &mut Echo);
+        // Torque mode and closed loop requested from both drives.
+        let sent: Vec<_> = bus
+            .tx
+            .drain(..)
+            .map(|f| Message::parse(&f).unwrap())
+            .collect();
+        assert!(sent.contains(&(
+            n(2),
+            Message::SetAxisState {
+                state: AxisState::ClosedLoopControl
+            }
+        )));
+        bus.rx
+            .extend([heartbeat(1), heartbeat(2), encoder(1, 0.25)]);
+        let rep = c.poll(ms(1), Duration::ZERO, &mut bus, &mut Echo);
+        assert_eq!(rep.phase, Phase::Running { t0: ms(1) });
+        (c, bus)
+    }
+
+    #[test]
+    fn runs_once_every_drive_is_closed_loop_and_commands_every_drive() {
+        let (_c, bus) = running();
+        let cmds: Vec<_> = bus.tx.iter().map(|f| Message::parse(f).unwrap()).collect();
+        let q = 0.25 * core::f32::consts::TAU;
+        assert_eq!(
+            cmds,
+            vec![
+                (n(1), Message::SetInputTorque { torque_nm: -q }),
+                (n(2), Message::SetInputTorque { torque_nm: -q })
+            ]
+        );
+    }
+
+    #[test]
+    fn a_late_period_latches_the_timing_fault_in_that_period() {
+        let (mut c, mut bus) = running();
+        bus.tx.clear();
+        bus.rx.push_back(encoder(2, 0.1));
+        let rep = c.poll(ms(2), Duration::from_micros(501), &mut bus, &mut Echo);
+        assert_eq!(
+            rep.phase,
+            Phase::Stopped(CycleFault::TimingViolation { late_us: 501 })
+        );
+        assert_eq!(
+            rep.command_nm, None,
+            "the late period commands nothing but the safe stop"
+        );
+        let sent: Vec<_> = bus
+            .tx
+            .iter()
+            .map(|f| Message::parse(f).unwrap().1)
+            .collect();
+        assert_eq!(
+            sent,
+            vec![
+                Message::SetInputTorque { torque_nm: 0.0 },
+                Message::SetInputTorque { torque_nm: 0.0 },
+                Message::Estop,
+                Message::Estop
+            ]
+        );
+        // Latched: good periods do not restart it.
+        bus.rx.extend([heartbeat(1), encoder(1, 0.1)]);
+        assert!(matches!(
+            c.poll(ms(3), Duration::ZERO, &mut bus, &mut Echo).phase,
+            Phase::Stopped(_)
+        ));
+        assert_eq!(CycleFault::TimingViolation { late_us: 0 }.code(), 48);
+    }
+
+    #[test]
+    fn bad_frames_and_unknown_nodes_are_counted_and_ignored() {
+        let (mut c, mut bus) = running();
+        bus.rx.extend([
+            RawFrame::new(1 << 5 | 0x09, &[1, 2, 3]).unwrap(), // wrong length
+            RawFrame::new(1 << 5 | 0x0C, &[0; 8]).unwrap(),    // command not in use
+            heartbeat(9),                                      // not one of ours
+            encoder(1, 0.1),
+        ]);
+        let rep = c.poll(ms(2), Duration::ZERO, &mut bus, &mut Echo);
+        assert!(matches!(rep.phase, Phase::Running { .. }));
+        assert_eq!((c.rejected, c.unknown_node), (2, 1));
+    }
+
+    #[test]
+    fn feedback_fails_over_and_a_joint_without_feedback_stops_safely() {
+        let (mut c, mut bus) = running();
+        // Drive 1's reports stop; drive 2's take over.
+        bus.rx.push_back(encoder(2, 0.5));
+        let rep = c.poll(ms(2), Duration::ZERO, &mut bus, &mut Echo);
+        assert_eq!(rep.feedback[0].map(|f| f.0), Some(1));
+        // NaN reports are not feedback: once the last good one is 3 ms old, the cycle stops.
+        for t in 3..=5 {
+            bus.rx.push_back(encoder(2, f32::NAN));
+            let rep = c.poll(ms(t), Duration::ZERO, &mut bus, &mut Echo);
+            assert!(matches!(rep.phase, Phase::Running { .. }), "t = {t}");
+        }
+        bus.tx.clear();
+        let rep = c.poll(ms(6), Duration::ZERO, &mut bus, &mut Echo);
+        assert_eq!(
+            rep.phase,
+            Phase::Stopped(CycleFault::NoFeedback { joint: 0 })
+        );
+        assert!(
+            bus.tx
+                .iter()
+                .any(|f| Message::parse(f).unwrap().1 == Message::Estop)
+        );
+    }
+
+    #[test]
+    fn start_up_timeout_names_the_drive_that_did_not_answer() {
+        let mut c = Cycle::new(cfg(), OdriveCanSimple::default(), ms(0));
+        let mut bus = Loopback::default();
+        for t in (0..=1050).step_by(50) {
+            bus.rx.push_back(heartbeat(1));
+            c.poll(ms(t), Duration::ZERO, &mut bus, &mut Echo);
+        }
+        assert_eq!(
+            c.phase(),
+            Phase::Stopped(CycleFault::StartupTimeout { node: n(2) })
+        );
+        assert_eq!(
+            format!("{}", CycleFault::StartupTimeout { node: n(2) }),
+            "drive node 2 did not reach closed-loop control at start-up"
+        );
+    }
+}

@@ -1,0 +1,35 @@
+//! The control cycle: one period of the product, the same code on the MCU and on the host.
+//!
+//! ```text
+//! tick (now, lateness) -> drain received frames -> per-drive state (feedback age, axis state,
+//!   error bits, heartbeat age) -> q, q_dot of each joint from its freshest healthy drive
+//!   -> law.step(t, q, q_dot) -> Set_Input_Torque v_i to every drive of joint i ([15])
+//! ```
+//!
+//! It joins the controller ([`ctrl`]) and the drive protocol ([`canproto`]), which know nothing of
+//! each other, and knows nothing of the clock or the bus hardware: the shell passes `now` and how
+//! late the period started, and a [`Bus`] (bxCAN on the MCU, SocketCAN on Linux, an in-process
+//! queue in tests).
+//!
+//! | module | what |
+//! |---|---|
+//! | [`time`] | [`Instant`] and [`Duration`], microseconds, never read from a clock here |
+//! | [`bus`] | the [`Bus`] seam, the `embedded-can` adapter, the bus-load meter |
+//! | [`drives`] | per-drive feedback state and health |
+//! | [`control`] | the [`Cycle`] state machine: start-up, running, safe stop |
+//!
+//! Safety behaviour: a drive that reports errors or goes silent is flagged and its feedback is
+//! not used; when a joint has no fresh feedback left, the controller latches a fault, or a period
+//! starts too late, the cycle commands zero torque, sends Estop to every drive and stays stopped.
+#![cfg_attr(not(test), no_std)]
+#![deny(missing_docs)]
+
+pub mod bus;
+pub mod control;
+pub mod drives;
+pub mod time;
+
+pub use bus::{Bus, BusError, BusMeter, CanBus};
+pub use control::{ControlLaw, Cycle, CycleConfig, CycleFault, CycleReport, LawOutput, Phase};
+pub use drives::{DriveHealth, DriveState};
+pub use time::{Duration, Instant};

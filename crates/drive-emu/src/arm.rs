@@ -1,0 +1,200 @@
+//! The emulated arm as the bus sees it: M emulated ODrives on each of J joints around the plant.
+//!
+//! Per period the shell calls, in this order: [`EmulatedArm::emit`] (frames due now: heartbeats,
+//! encoder reports of the current state, delayed frames that came due), then delivers the host's
+//! frames with [`EmulatedArm::receive`], then [`EmulatedArm::advance`] (each drive's motor torque
+//! through its physical fault model, RK4 over the period). The physics starts, like a brake
+//! releasing, at the first torque setpoint; physics time, which the fault schedules use, counts
+//! from there.
+
+use canproto::{Message, RawFrame};
+use cycle::{Bus, BusMeter, Duration, Instant};
+use heapless::Vec;
+use manipulator::{Dynamics, Plant, Real, StepTorques};
+
+use crate::{BusFaults, CanFault, CanFaultWindow, OdriveConfig, OdriveEmu};
+
+/// Bus-visible faults one drive can carry.
+pub const MAX_CAN_FAULTS: usize = 4;
+/// Frames held back by delay faults at once; more are dropped.
+pub const MAX_DELAYED: usize = 64;
+
+/// The drives of the arm and the bus faults.
+#[derive(Clone, Debug)]
+pub struct ArmConfig<const J: usize, const M: usize> {
+    /// Drive j of joint i.
+    pub drives: [[OdriveConfig; M]; J],
+    /// Bus-visible faults of drive j of joint i.
+    pub can_faults: [[Vec<CanFaultWindow, MAX_CAN_FAULTS>; M]; J],
+    /// Dropped and delayed frames.
+    pub bus_faults: BusFaults,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Dir {
+    ToHost,
+    ToDrives,
+}
+
+/// Drives, faults and plant.
+#[derive(Debug)]
+pub struct EmulatedArm<T, A, const J: usize, const M: usize> {
+    plant: Plant<T, A, J, M>,
+    emus: [[OdriveEmu; M]; J],
+    can_faults: [[Vec<CanFaultWindow, MAX_CAN_FAULTS>; M]; J],
+    bus_faults: BusFaults,
+    delayed: Vec<(Instant, Dir, RawFrame), MAX_DELAYED>,
+    released_at: Option<Instant>,
+    /// Frames the drives put on the bus.
+    pub tx: BusMeter,
+    /// Frames lost to the drop fault (both directions).
+    pub dropped: u32,
+    /// Frames delayed (both directions).
+    pub delayed_count: u32,
+}
+
+impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, A, J, M> {
+    /// The arm `plant` with drives as in `cfg`, all IDLE, brakes on.
+    pub fn new(plant: Plant<T, A, J, M>, cfg: ArmConfig<J, M>) -> Self {
+        Self {
+            plant,
+            emus: cfg.drives.map(|row| row.map(OdriveEmu::new)),
+            can_faults: cfg.can_faults,
+            bus_faults: cfg.bus_faults,
+            delayed: Vec::new(),
+            released_at: None,
+            tx: BusMeter::default(),
+            dropped: 0,
+            delayed_count: 0,
+        }
+    }
+
+    /// The plant.
+    pub fn plant(&self) -> &Plant<T, A, J, M> {
+        &self.plant
+    }
+
+    /// The emulated drives.
+    pub fn drives(&self) -> &[[OdriveEmu; M]; J] {
+        &self.emus
+    }
+
+    /// When the brakes released (physics time zero), if they have.
+    pub fn released_at(&self) -> Option<Instant> {
+        self.released_at
+    }
+
+    /// Physics time at `now`, s (0 before release).
+    pub fn physics_s(&self, now: Instant) -> f64 {
+        self.released_at
+            .map_or(0.0, |r| now.saturating_since(r).as_secs_f64())
+    }
+
+    fn can_fault(&self, i: usize, j: usize, t_s: f64) -> Option<CanFault> {
+        self.can_faults[i][j]
+            .iter()
+            .find(|w| w.active_at(t_s))
+            .map(|w| w.fault)
+    }
+
+    fn hold_or(&mut self, now: Instant, dir: Dir, f: RawFrame) -> Option<RawFrame> {
+        match self.bus_faults.fate() {
+            None => {
+                self.dropped = self.dropped.wrapping_add(1);
+                None
+            }
+            Some(d) if d > Duration::ZERO => {
+                self.delayed_count = self.delayed_count.wrapping_add(1);
+                if self.delayed.push((now + d, dir, f)).is_err() {
+                    self.dropped = self.dropped.wrapping_add(1);
+                }
+                None
+            }
+            Some(_) => Some(f),
+        }
+    }
+
+    /// Delivers a frame sent by the host at `now` (subject to the bus faults).
+    pub fn receive(&mut self, now: Instant, frame: &RawFrame) {
+        if let Some(f) = self.hold_or(now, Dir::ToDrives, *frame) {
+            self.deliver(now, &f);
+        }
+    }
+
+    fn deliver(&mut self, now: Instant, frame: &RawFrame) {
+        // A real drive ignores frames it cannot parse and frames for other nodes.
+        let Ok((node, m)) = Message::parse(frame) else {
+            return;
+        };
+        let t = self.physics_s(now);
+        for i in 0..J {
+            for j in 0..M {
+                if self.emus[i][j].node() != node || self.can_fault(i, j, t) == Some(CanFault::Gone)
+                {
+                    continue;
+                }
+                if self.emus[i][j].handle(now, &m) && self.released_at.is_none() {
+                    self.released_at = Some(now);
+                }
+            }
+        }
+    }
+
+    /// Sends what the drives have due at `now`, and delayed frames that came due.
+    pub fn emit(&mut self, now: Instant, bus: &mut impl Bus) {
+        let mut k = 0;
+        while k < self.delayed.len() {
+            if self.delayed[k].0 <= now {
+                let (_, dir, f) = self.delayed.swap_remove(k);
+                match dir {
+                    Dir::ToHost => self.send(bus, &f),
+                    Dir::ToDrives => self.deliver(now, &f),
+                }
+            } else {
+                k += 1;
+            }
+        }
+        let t = self.physics_s(now);
+        let state = *self.plant.state();
+        let mut out: Vec<RawFrame, { 2 * MAX_DELAYED }> = Vec::new();
+        for i in 0..J {
+            let (q, qd) = (
+                state.q_rad[i].to_f64() as f32,
+                state.q_dot_rad_s[i].to_f64() as f32,
+            );
+            for j in 0..M {
+                let fault = self.can_fault(i, j, t);
+                let bits = match fault {
+                    Some(CanFault::Reported { error_bits }) => error_bits,
+                    _ => 0,
+                };
+                let silent = fault == Some(CanFault::Gone);
+                self.emus[i][j].poll(now, q, qd, bits, silent, |f| {
+                    let _ = out.push(f);
+                });
+            }
+        }
+        for f in out {
+            if let Some(f) = self.hold_or(now, Dir::ToHost, f) {
+                self.send(bus, &f);
+            }
+        }
+    }
+
+    fn send(&mut self, bus: &mut impl Bus, f: &RawFrame) {
+        if bus.try_send(f).is_ok() {
+            self.tx.count(f);
+        }
+    }
+
+    /// Integrates one period of `dt_s` from `now` if the brakes have released; returns the torques
+    /// the drives delivered.
+    pub fn advance(&mut self, now: Instant, dt_s: T) -> Option<StepTorques<T, J, M>> {
+        self.released_at?;
+        let t = T::lit(self.physics_s(now));
+        let cmd = self
+            .emus
+            .map(|row| row.map(|d| T::lit(f64::from(d.commanded_nm()))));
+        Some(self.plant.step(t, &cmd, dt_s))
+    }
+}

@@ -1,0 +1,180 @@
+//! The product through its bus: every closed-loop run goes emulated drives -> CAN Simple frames ->
+//! control cycle -> frames -> drives. These tests check what the bus adds: the load budget,
+//! drives that report errors or leave the bus (flagged, feedback fails over), the safe stop when a
+//! joint has no feedback left, start-up errors that name the drive, and lossy buses.
+
+use closed_loop_tests::{drive, paper_with_faults, run};
+use cycle::{CycleFault, DriveHealth};
+use drive_emu::CanFault;
+use host_sim::scenario::FaultAction;
+use host_sim::{ControllerKind, Precision, Scenario};
+use manipulator::FaultKind;
+
+fn bus(f: CanFault) -> FaultAction {
+    FaultAction::Bus(f)
+}
+
+/// 2 joints x 2 drives at 1 kHz on 1 Mbit/s: 4 torque commands per period and one encoder report
+/// per joint (the drives take turns), heartbeats included, computed from the frames really sent
+/// with worst-case bit stuffing: at most 70 %.
+#[test]
+fn bus_load_stays_within_budget() {
+    let o = run(&Scenario::paper(), ControllerKind::Paper, Precision::F64);
+    let b = &o.summary.bus;
+    assert!(b.load_percent <= 70.0, "load {} %", b.load_percent);
+    // The figure is real: 4 commands (95 bits) + 2 encoder reports (135 bits) per ms is 65 %.
+    assert!(b.load_percent > 60.0, "load {} %", b.load_percent);
+    let fps = |name: &str| b.frames_per_s.get(name).copied().unwrap_or(0.0);
+    assert!(
+        (fps("SetInputTorque") - 4000.0).abs() < 50.0,
+        "{:?}",
+        b.frames_per_s
+    );
+    assert!((fps("GetEncoderEstimates") - 2000.0).abs() < 10.0);
+    assert!((fps("Heartbeat") - 40.0).abs() < 1.0);
+    assert_eq!((b.rejected, b.unknown_node, b.dropped), (0, 0, 0));
+}
+
+/// The paper's fault on a real bus is silent: the stuck drives keep reporting CLOSED_LOOP with no
+/// error, so the cycle never flags them, and the adaptive law alone compensates.
+#[test]
+fn silent_stuck_drives_are_invisible_to_the_cycle() {
+    let o = run(&Scenario::paper(), ControllerKind::Paper, Precision::F64);
+    assert!(
+        o.run
+            .health_events
+            .iter()
+            .all(|(t, .., h)| *t == 0.0 || *h == DriveHealth::Ok),
+        "{:?}",
+        o.run.health_events
+    );
+    assert!(o.inside());
+}
+
+#[test]
+fn a_reported_drive_error_is_flagged_and_control_fails_over() {
+    let s = paper_with_faults(&[(
+        0,
+        0,
+        bus(CanFault::Reported {
+            error_bits: canproto::axis_error::DRV_FAULT,
+        }),
+        5.0,
+        None,
+    )]);
+    let o = run(&s, ControllerKind::Paper, Precision::F64);
+    let flagged = o
+        .run
+        .health_events
+        .iter()
+        .find(|(t, i, j, h)| *t > 0.0 && (*i, *j, *h) == (0, 0, DriveHealth::Errored));
+    let (t, ..) = flagged.expect("drive 1.1 flagged");
+    // Flagged at its next heartbeat.
+    assert!((5.0..5.11).contains(t), "flagged at {t}");
+    assert!(o.summary.fault.is_none());
+    assert!(o.inside(), "margin {}", o.min_margin());
+    // The drive went IDLE: it delivers nothing after the fault.
+    let tr = &o.run.trace;
+    let c = tr.drive_col(0, 0);
+    assert!(tr.iter_rows().filter(|r| r[0] > 5.01).all(|r| r[c] == 0.0));
+}
+
+#[test]
+fn a_drive_gone_from_the_bus_is_flagged_silent_and_control_continues() {
+    let s = paper_with_faults(&[(1, 0, bus(CanFault::Gone), 5.0, None)]);
+    let o = run(&s, ControllerKind::Paper, Precision::F64);
+    let (t, ..) = o
+        .run
+        .health_events
+        .iter()
+        .find(|(t, i, j, h)| *t > 0.0 && (*i, *j, *h) == (1, 0, DriveHealth::Silent))
+        .expect("drive 2.1 flagged silent");
+    // Last heartbeat at or before 5.0 s, timeout 350 ms.
+    assert!((5.25..5.46).contains(t), "flagged at {t}");
+    assert!(o.summary.fault.is_none(), "{:?}", o.summary.fault);
+    assert!(o.inside(), "margin {}", o.min_margin());
+    // Its watchdog expired: no torque from it 200 ms after it left.
+    let tr = &o.run.trace;
+    let c = tr.drive_col(1, 0);
+    assert!(tr.iter_rows().filter(|r| r[0] > 5.21).all(|r| r[c] == 0.0));
+}
+
+/// With no drive of joint 1 left on the bus, the cycle stops within the encoder age limit: zero
+/// torque and Estop to every drive; joint 2's drives obey at once, joint 1's go IDLE when their
+/// watchdogs expire.
+#[test]
+fn losing_every_drive_of_a_joint_stops_safely() {
+    let s = paper_with_faults(&[
+        (0, 0, bus(CanFault::Gone), 5.0, None),
+        (0, 1, bus(CanFault::Gone), 5.0, None),
+    ]);
+    let o = run(&s, ControllerKind::Paper, Precision::F64);
+    let (t, f) = o.run.fault.expect("safe stop");
+    assert_eq!(f, CycleFault::NoFeedback { joint: 0 });
+    assert!((5.0..=5.004).contains(&t), "stopped at {t}");
+    let tr = &o.run.trace;
+    let (j1, j2) = (tr.joint(0), tr.joint(1));
+    for r in tr.iter_rows().filter(|r| r[0] > t) {
+        assert_eq!(
+            (r[j1.cmd()], r[j2.cmd()]),
+            (0.0, 0.0),
+            "commands after the stop at {}",
+            r[0]
+        );
+        assert_eq!(
+            r[j2.joint()],
+            0.0,
+            "joint 2 drives obey the Estop at {}",
+            r[0]
+        );
+        if r[0] > 5.21 {
+            assert_eq!(r[j1.joint()], 0.0, "joint 1 drives' watchdogs at {}", r[0]);
+        }
+    }
+}
+
+#[test]
+fn a_drive_missing_at_start_up_is_an_error_naming_it() {
+    let s = paper_with_faults(&[(0, 1, bus(CanFault::Gone), 0.0, None)]);
+    let Err(err) = host_sim::simulate(&s, ControllerKind::Paper, Precision::F64, &mut |_| {})
+    else {
+        panic!("start-up with a drive missing must fail");
+    };
+    assert!(
+        err.contains("drive node 2 did not reach closed-loop control at start-up"),
+        "{err}"
+    );
+}
+
+/// Seeded lossy bus: 1 % of frames lost and 1 % held for 1.5 ms, both directions. Commands a drive
+/// misses are held from the previous period; feedback falls back to the other drive.
+#[test]
+fn dropped_and_delayed_frames_are_tolerated() {
+    let mut s = Scenario::paper();
+    s.bus.drop_rate = 0.01;
+    s.bus.delay_rate = 0.01;
+    s.bus.delay_us = 1500;
+    let o = run(&s, ControllerKind::Paper, Precision::F64);
+    assert!(
+        o.summary.bus.dropped > 800 && o.summary.bus.delayed > 800,
+        "{:?}",
+        o.summary.bus
+    );
+    assert!(o.summary.fault.is_none(), "{:?}", o.summary.fault);
+    assert!(o.inside(), "margin {}", o.min_margin());
+    // Seeded: the same run twice is identical.
+    let again = run(&s, ControllerKind::Paper, Precision::F64);
+    assert_eq!(o.run.trace.column(1), again.run.trace.column(1));
+}
+
+#[test]
+fn loss_of_effectiveness_through_the_bus_stays_inside() {
+    let s = paper_with_faults(&[(
+        0,
+        0,
+        drive(FaultKind::LossOfEffectiveness { effectiveness: 0.2 }),
+        2.0,
+        None,
+    )]);
+    assert!(run(&s, ControllerKind::Paper, Precision::F32).inside());
+}
