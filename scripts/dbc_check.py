@@ -58,7 +58,11 @@ def candump(db, path):
             continue
         ident, _, payload = parts[2].partition("#")
         frame_id = int(ident, 16)
-        msg = message_for(db, frame_id)
+        try:
+            msg = message_for(db, frame_id)
+        except KeyError:
+            print(f"line {n}: frame id {frame_id:#05x} is not in the DBC", file=sys.stderr)
+            return 1
         msg.decode(bytes.fromhex(payload), decode_choices=False)
         counts[(msg.name, frame_id >> 5)] += 1
     for (name, node), c in sorted(counts.items()):

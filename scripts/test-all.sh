@@ -11,6 +11,13 @@ stage "toolchain (rust-toolchain.toml: 1.95.0 + $THUMB, clippy, rustfmt)"
 rustup toolchain install
 rustup target list --installed | grep -qx "$THUMB" || { echo "target $THUMB missing after install" >&2; exit 1; }
 
+stage "Debian tools (rt-tests for the jitter yardstick; the vcan VM provisions its own)"
+if ! command -v cyclictest >/dev/null; then
+    apt-get update -q
+    apt-get install -y -q --no-install-recommends rt-tests
+fi
+command -v cyclictest
+
 stage "python tools (cantools for the DBC checks)"
 python3 -c "import cantools" 2>/dev/null || pip install --quiet "cantools==45.1.0"
 python3 -c "import cantools; print('cantools', cantools.__version__)"
@@ -49,6 +56,12 @@ for f in ["trace.csv", "fig3_tracking.png", "fig4_error.png", "fig5_torque.png",
     assert os.path.getsize(os.path.join("out/paper", f)) > 0, f
 print(f"paper scenario: both joints inside their bounds at every step; {s['sim_s'] / s['wall_s']:.0f} simulated s per wall s")
 PY
+
+stage "HIL: host-sim drives + host-sim controller as two processes over vcan0 (QEMU-booted kernel)"
+bash scripts/hil-vcan.sh
+
+stage "jitter: the real control cycle at 1 kHz for 10 s against cyclictest in the same run"
+target/release/host-sim jitter --seconds 10 --check
 
 stage "benchmarks compile and run once (criterion --test)"
 cargo bench -p host-sim --bench step -- --test

@@ -9,10 +9,18 @@
 //! | [`trace`] | the per-period table and its CSV |
 //! | [`summary`] | figures of merit per joint, `summary.json`, the terminal table |
 //! | [`plot`] | PNG figures like the paper's Figures 3-7 |
+//! | [`can`] | SocketCAN as the cycle's bus; the lockstep sync / ack frames |
+//! | [`hil`] | the drives and the controller over a real CAN interface, real time or lockstep |
+//! | [`jitter`] | the control loop's timing against cyclictest in the same run |
+//! | [`rt`] | absolute-deadline periodic loop, SCHED_FIFO, latency histograms |
 #![warn(missing_docs)]
 
+pub mod can;
+pub mod hil;
+pub mod jitter;
 pub mod law;
 pub mod plot;
+pub mod rt;
 pub mod scenario;
 pub mod sim;
 pub mod summary;

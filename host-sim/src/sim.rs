@@ -188,6 +188,43 @@ pub fn emulated_arm<const M: usize>(
     EmulatedArm::new(plant, cfg)
 }
 
+/// Appends one trace row: the plant's state `st` at physics time `t` (before the period), the
+/// command sent, the law's diagnostics if known, and the torques delivered over the period.
+pub fn record<const M: usize>(
+    trace: &mut Trace,
+    s: &Scenario,
+    t: f64,
+    st: &PlantState<f64, JOINTS>,
+    command_nm: Option<[f64; JOINTS]>,
+    law: Option<&cycle::LawOutput<JOINTS>>,
+    tq: &manipulator::StepTorques<f64, JOINTS, M>,
+) {
+    let r = s.reference.sample::<f64>(t);
+    let row = trace.push_row();
+    row.push(t);
+    for i in 0..JOINTS {
+        let b = s.controller.joints[i].bounds.sample(t);
+        let d = |f: fn(&cycle::LawOutput<JOINTS>) -> [f32; JOINTS]| {
+            law.map_or(f64::NAN, |o| f64::from(f(o)[i]))
+        };
+        row.extend_from_slice(&[
+            st.q_rad[i],
+            r.q_rad[i],
+            st.q_rad[i] - r.q_rad[i],
+            b.lo,
+            b.hi,
+            command_nm.map_or(0.0, |c| c[i]),
+            tq.joint_nm[i],
+            d(|o| o.h_hat),
+            d(|o| o.lambda_hat),
+            d(|o| o.w_norm),
+        ]);
+    }
+    for i in 0..JOINTS {
+        row.extend_from_slice(&tq.drive_nm[i]);
+    }
+}
+
 fn run_m<const M: usize>(
     s: &Scenario,
     mut law: BoxedLaw,
@@ -252,32 +289,15 @@ fn run_m<const M: usize>(
         let t = arm.physics_s(now);
         match arm.advance(now, dt) {
             Some(tq) => {
-                let r = s.reference.sample::<f64>(t);
-                let law_out = rep.law;
-                let row = trace.push_row();
-                row.push(t);
-                for i in 0..JOINTS {
-                    let b = s.controller.joints[i].bounds.sample(t);
-                    let cmd = rep.command_nm.map_or(0.0, |c| f64::from(c[i]));
-                    let d = |f: fn(&cycle::LawOutput<JOINTS>) -> [f32; JOINTS]| {
-                        law_out.as_ref().map_or(f64::NAN, |o| f64::from(f(o)[i]))
-                    };
-                    row.extend_from_slice(&[
-                        st.q_rad[i],
-                        r.q_rad[i],
-                        st.q_rad[i] - r.q_rad[i],
-                        b.lo,
-                        b.hi,
-                        cmd,
-                        tq.joint_nm[i],
-                        d(|o| o.h_hat),
-                        d(|o| o.lambda_hat),
-                        d(|o| o.w_norm),
-                    ]);
-                }
-                for i in 0..JOINTS {
-                    row.extend_from_slice(&tq.drive_nm[i]);
-                }
+                record(
+                    &mut trace,
+                    s,
+                    t,
+                    &st,
+                    rep.command_nm.map(|c| c.map(f64::from)),
+                    rep.law.as_ref(),
+                    &tq,
+                );
                 rows += 1;
                 if rows.is_multiple_of(1000) {
                     progress(rows as f64 / steps as f64);

@@ -1,0 +1,385 @@
+//! Hardware-in-the-loop style runs over a real CAN interface (SocketCAN: `vcan0`, or a real
+//! `can0`): the emulated drives and arm on one side, the control cycle on the other, as two
+//! processes (`host-sim drives`, `host-sim controller`) or two threads (`host-sim run --can`).
+//!
+//! Two timing modes:
+//! - **real time**: both sides run on absolute 1 kHz deadlines of the host clock;
+//! - **lockstep**: the drives send `Sim_Sync(k)` after period k's feedback, the controller runs
+//!   period k on it and answers `Sim_Ack(k)` after its commands, and the drives advance the
+//!   physics once the ack is in; deterministic on a slow or emulated machine (see [`crate::can`]).
+
+use std::collections::VecDeque;
+use std::time::Duration as StdDuration;
+
+use canproto::{OdriveCanSimple, RawFrame};
+use cycle::{Bus, BusError, BusMeter, Cycle, CycleFault, DriveHealth, Duration, Instant, Phase};
+
+use crate::can::{SIM_DONE, SocketBus, lockstep, lockstep_frame};
+use crate::law::{BoxedLaw, ControllerKind};
+use crate::rt::{self, Timing};
+use crate::scenario::{JOINTS, MAX_DRIVES, Precision, Scenario};
+use crate::sim::{BusStats, RunResult, cycle_config, emulated_arm, record};
+use crate::trace::Trace;
+
+/// How the two sides keep time.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    /// Absolute deadlines of the host clock.
+    Realtime,
+    /// Sync / ack frames: deterministic, as fast as the machine allows.
+    Lockstep,
+}
+
+/// How long a lockstep side waits for the other before giving up.
+const LOCKSTEP_TIMEOUT: StdDuration = StdDuration::from_secs(10);
+
+fn period_of(s: &Scenario) -> Duration {
+    Duration::from_micros((s.dt_s() * 1e6).round() as u64)
+}
+
+/// Runs the emulated drives and arm of `s` on `bus`; returns the run (trace from the plant's
+/// truth, bus figures as seen by the drives).
+///
+/// # Errors
+/// The controller never released the brakes, or (lockstep) stopped answering.
+pub fn run_drives(s: &Scenario, bus: SocketBus, mode: Mode) -> Result<RunResult, String> {
+    match s.drives_per_joint() {
+        1 => drives_m::<1>(s, bus, mode),
+        2 => drives_m::<2>(s, bus, mode),
+        3 => drives_m::<3>(s, bus, mode),
+        _ => drives_m::<MAX_DRIVES>(s, bus, mode),
+    }
+}
+
+fn drives_m<const M: usize>(
+    s: &Scenario,
+    mut bus: SocketBus,
+    mode: Mode,
+) -> Result<RunResult, String> {
+    let wall = std::time::Instant::now();
+    let period = period_of(s);
+    let dt = s.dt_s();
+    let steps = s.steps();
+    let mut arm = emulated_arm::<M>(s);
+    let mut trace = Trace::new(JOINTS, M, steps);
+    let mut host_tx = BusMeter::default();
+    let mut rows = 0usize;
+    let give_up = Instant::ZERO + Duration::from_millis(s.bus.startup_timeout_ms + 1000);
+    let mut now = Instant::ZERO;
+    let mut k: u32 = 0;
+    let mut err = None;
+    let mut step = |now: Instant,
+                    arm: &mut drive_emu::EmulatedArm<f64, _, JOINTS, M>,
+                    frames: &mut dyn Iterator<Item = RawFrame>| {
+        for f in frames {
+            if lockstep(&f).is_none() {
+                host_tx.count(&f);
+                arm.receive(now, &f);
+            }
+        }
+        let st = *arm.plant().state();
+        let t = arm.physics_s(now);
+        let sent: Option<[f64; JOINTS]> = arm
+            .released_at()
+            .map(|_| core::array::from_fn(|i| f64::from(arm.drives()[i][0].commanded_nm())));
+        match arm.advance(now, dt) {
+            Some(tq) => {
+                record(&mut trace, s, t, &st, sent, None, &tq);
+                rows += 1;
+                Ok(rows < steps)
+            }
+            None if now > give_up => {
+                Err("the controller never sent torque: no control started".to_string())
+            }
+            None => Ok(true),
+        }
+    };
+    let timing = match mode {
+        Mode::Lockstep => {
+            loop {
+                arm.emit(now, &mut bus);
+                bus.try_send(&lockstep_frame(true, k))
+                    .map_err(|e| format!("sending Sim_Sync: {e}"))?;
+                let mut got = Vec::new();
+                let waiting = std::time::Instant::now();
+                loop {
+                    // A sync sent before the controller was listening is lost: send it again
+                    // (the controller runs each period once).
+                    let Some(f) = bus.recv_timeout(StdDuration::from_millis(500)) else {
+                        if waiting.elapsed() > LOCKSTEP_TIMEOUT {
+                            return Err(format!(
+                                "lockstep: no Sim_Ack for period {k} within 10 s; is `host-sim controller --mode lockstep` running on this interface?"
+                            ));
+                        }
+                        bus.try_send(&lockstep_frame(true, k))
+                            .map_err(|e| format!("sending Sim_Sync: {e}"))?;
+                        continue;
+                    };
+                    if lockstep(&f) == Some((false, k)) {
+                        break;
+                    }
+                    got.push(f);
+                }
+                match step(now, &mut arm, &mut got.into_iter()) {
+                    Ok(true) => {}
+                    Ok(false) => break,
+                    Err(e) => return Err(e),
+                }
+                now += period;
+                k = k.wrapping_add(1);
+            }
+            let _ = bus.try_send(&lockstep_frame(true, SIM_DONE));
+            None
+        }
+        Mode::Realtime => {
+            let start = rt::now();
+            let t = rt::periodic(period, |wall_now, _late| {
+                let now = Instant::ZERO + wall_now.saturating_since(start);
+                let mut got = Vec::new();
+                while let Some(f) = bus.try_recv() {
+                    got.push(f);
+                }
+                let go = match step(now, &mut arm, &mut got.into_iter()) {
+                    Ok(go) => go,
+                    Err(e) => {
+                        err = Some(e);
+                        false
+                    }
+                };
+                arm.emit(now, &mut bus);
+                go
+            });
+            Some(t)
+        }
+    };
+    if let Some(e) = err {
+        return Err(e);
+    }
+    if let Some(t) = &timing {
+        eprintln!(
+            "drives: {} periods, {} missed, wake-up latency p50 {} us p99 {} us max {} us",
+            t.periods,
+            t.missed,
+            t.latency.quantile(0.5),
+            t.latency.quantile(0.99),
+            t.latency.max()
+        );
+    }
+    let elapsed_s = now
+        .saturating_since(Instant::ZERO)
+        .as_secs_f64()
+        .max(rows as f64 * dt);
+    Ok(RunResult {
+        trace,
+        controller: ControllerKind::Paper,
+        precision: Precision::F64,
+        sim_s: rows as f64 * dt,
+        wall_s: wall.elapsed().as_secs_f64(),
+        startup_s: arm.released_at().map(|r| r.as_micros() as f64 * 1e-6),
+        fault: None,
+        bus: BusStats {
+            drives_tx: arm.tx,
+            cycle_tx: host_tx,
+            rejected: 0,
+            unknown_node: 0,
+            dropped: arm.dropped,
+            delayed: arm.delayed_count,
+            elapsed_s,
+        },
+        health_events: Vec::new(),
+    })
+}
+
+/// What the controller side saw.
+#[derive(Debug)]
+pub struct ControllerRun {
+    /// Periods run.
+    pub periods: u64,
+    /// The cycle's final phase.
+    pub phase: Phase,
+    /// The latched fault, if any.
+    pub fault: Option<CycleFault>,
+    /// Frames sent and received by the cycle.
+    pub tx_frames: u64,
+    /// Frames received and decoded.
+    pub rx_frames: u64,
+    /// Frames rejected by the decoder.
+    pub rejected: u32,
+    /// Frames from unknown nodes.
+    pub unknown_node: u32,
+    /// Health changes: (seconds since start, joint, drive, health).
+    pub health_events: Vec<(f64, usize, usize, DriveHealth)>,
+    /// Real-time timing (None in lockstep).
+    pub timing: Option<Timing>,
+}
+
+/// The cycle's bus in lockstep: frames buffered until the sync, sent straight to the socket.
+struct Buffered<'a> {
+    rx: &'a mut VecDeque<RawFrame>,
+    sock: &'a mut SocketBus,
+}
+
+impl Bus for Buffered<'_> {
+    fn try_recv(&mut self) -> Option<RawFrame> {
+        self.rx.pop_front()
+    }
+    fn try_send(&mut self, f: &RawFrame) -> Result<(), BusError> {
+        self.sock.try_send(f)
+    }
+}
+
+/// Runs the control cycle of `s` with `law` on `bus` until the run is over.
+///
+/// # Errors
+/// (lockstep) the drives stopped sending syncs.
+pub fn run_controller(
+    s: &Scenario,
+    bus: SocketBus,
+    mode: Mode,
+    law: BoxedLaw,
+) -> Result<ControllerRun, String> {
+    match s.drives_per_joint() {
+        1 => controller_m::<1>(s, bus, mode, law),
+        2 => controller_m::<2>(s, bus, mode, law),
+        3 => controller_m::<3>(s, bus, mode, law),
+        _ => controller_m::<MAX_DRIVES>(s, bus, mode, law),
+    }
+}
+
+fn controller_m<const M: usize>(
+    s: &Scenario,
+    mut bus: SocketBus,
+    mode: Mode,
+    mut law: BoxedLaw,
+) -> Result<ControllerRun, String> {
+    let period = period_of(s);
+    let mut cycle = Cycle::new(
+        cycle_config::<M>(s),
+        OdriveCanSimple::default(),
+        Instant::ZERO,
+    );
+    let mut health = [[DriveHealth::Unknown; M]; JOINTS];
+    let mut events = Vec::new();
+    let mut periods = 0u64;
+    let run_for = Duration::from_micros((s.duration_s * 1e6).round() as u64);
+    let mut note = |now: Instant, rep: &cycle::CycleReport<JOINTS, M>, periods: &mut u64| {
+        *periods += 1;
+        for i in 0..JOINTS {
+            for j in 0..M {
+                if rep.health[i][j] != health[i][j] {
+                    health[i][j] = rep.health[i][j];
+                    events.push((now.as_micros() as f64 * 1e-6, i, j, health[i][j]));
+                }
+            }
+        }
+    };
+    let done = |now: Instant, phase: Phase| match phase {
+        Phase::Running { t0 } => now.saturating_since(t0) >= run_for,
+        Phase::Stopped(_) => true,
+        Phase::Starting { .. } => false,
+    };
+    let timing = match mode {
+        Mode::Lockstep => {
+            let mut pending = VecDeque::new();
+            let mut last: Option<u32> = None;
+            loop {
+                // The drives may start after the controller: wait longer for the first sync.
+                let wait = if last.is_none() {
+                    6 * LOCKSTEP_TIMEOUT
+                } else {
+                    LOCKSTEP_TIMEOUT
+                };
+                let f = bus.recv_timeout(wait).ok_or(
+                    "lockstep: no Sim_Sync in time; is `host-sim drives --mode lockstep` running on this interface?",
+                )?;
+                match lockstep(&f) {
+                    Some((true, SIM_DONE)) => break,
+                    // A repeated sync (the drives resend when unsure we heard): answer, don't rerun.
+                    Some((true, k)) if last.is_some_and(|l| k <= l) => {
+                        bus.try_send(&lockstep_frame(false, k))
+                            .map_err(|e| format!("sending Sim_Ack: {e}"))?;
+                    }
+                    Some((true, k)) => {
+                        last = Some(k);
+                        let now = Instant::ZERO
+                            + Duration::from_micros(u64::from(k) * period.as_micros());
+                        let rep = cycle.poll(
+                            now,
+                            Duration::ZERO,
+                            &mut Buffered {
+                                rx: &mut pending,
+                                sock: &mut bus,
+                            },
+                            law.as_mut(),
+                        );
+                        note(now, &rep, &mut periods);
+                        bus.try_send(&lockstep_frame(false, k))
+                            .map_err(|e| format!("sending Sim_Ack: {e}"))?;
+                    }
+                    Some((false, _)) => {}
+                    None => pending.push_back(f),
+                }
+            }
+            None
+        }
+        Mode::Realtime => {
+            let start = rt::now();
+            let t = rt::periodic(period, |wall_now, late| {
+                let now = Instant::ZERO + wall_now.saturating_since(start);
+                let rep = cycle.poll(now, late, &mut bus, law.as_mut());
+                note(now, &rep, &mut periods);
+                !done(now, rep.phase)
+            });
+            Some(t)
+        }
+    };
+    let phase = cycle.phase();
+    Ok(ControllerRun {
+        periods,
+        phase,
+        fault: match phase {
+            Phase::Stopped(f) => Some(f),
+            _ => None,
+        },
+        tx_frames: cycle.tx.frames(),
+        rx_frames: cycle.rx.frames(),
+        rejected: cycle.rejected,
+        unknown_node: cycle.unknown_node,
+        health_events: events,
+        timing,
+    })
+}
+
+impl ControllerRun {
+    /// A short report for the terminal.
+    pub fn report(&self) -> String {
+        let mut out = format!(
+            "controller: {} periods, phase {:?}; {} frames sent, {} received, {} rejected, {} from unknown nodes\n",
+            self.periods,
+            self.phase,
+            self.tx_frames,
+            self.rx_frames,
+            self.rejected,
+            self.unknown_node
+        );
+        if let Some(t) = &self.timing {
+            out += &format!(
+                "timing: wake-up latency p50 {} us, p99 {} us, p99.9 {} us, max {} us; cycle time p50 {} us, max {} us; {} periods missed\n",
+                t.latency.quantile(0.5),
+                t.latency.quantile(0.99),
+                t.latency.quantile(0.999),
+                t.latency.max(),
+                t.exec.quantile(0.5),
+                t.exec.max(),
+                t.missed
+            );
+        }
+        for (t, i, j, h) in &self.health_events {
+            out += &format!("drive: {t:.3} s: joint {} drive {}: {h:?}\n", i + 1, j + 1);
+        }
+        if let Some(f) = self.fault {
+            out += &format!("fault: {f}\n");
+        }
+        out
+    }
+}

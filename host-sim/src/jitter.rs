@@ -1,0 +1,297 @@
+//! Timing jitter of the real control cycle on this host, against `cyclictest` (Debian `rt-tests`)
+//! measured at the same time, with the same period and priority, as the yardstick of what the
+//! kernel allows. These machines are shared and their kernel is not real-time: only a comparison
+//! with the yardstick of the same run means anything, never a fixed maximum.
+//!
+//! Our loop runs the whole period of `host-sim run` in real time: the emulated drives, the
+//! in-process bus, the control cycle with the paper's controller, the plant. Wake-up latency is
+//! the start of the period minus its deadline; execution time is the period's work.
+
+use std::collections::VecDeque;
+use std::process::{Command, Stdio};
+
+use canproto::{OdriveCanSimple, RawFrame};
+use cycle::{Bus, BusError, Cycle, Duration, Instant};
+
+use crate::law::{self, ControllerKind};
+use crate::rt::{self, Timing};
+use crate::scenario::{Precision, Scenario};
+use crate::sim::{cycle_config, emulated_arm};
+
+/// The cyclictest yardstick's figures, us.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Yardstick {
+    /// Median latency.
+    pub p50: u64,
+    /// 99th percentile.
+    pub p99: u64,
+    /// 99.9th percentile.
+    pub p999: u64,
+    /// Maximum.
+    pub max: u64,
+    /// Samples.
+    pub count: u64,
+}
+
+/// The result: ours and cyclictest's.
+#[derive(Debug)]
+pub struct JitterReport {
+    /// Our control loop.
+    pub ours: Timing,
+    /// cyclictest.
+    pub cyclictest: Yardstick,
+    /// What real-time scheduling was granted.
+    pub rt: String,
+    /// Period, us.
+    pub period_us: u64,
+}
+
+struct Duplex<'a> {
+    rx: &'a mut VecDeque<RawFrame>,
+    tx: &'a mut VecDeque<RawFrame>,
+}
+
+impl Bus for Duplex<'_> {
+    fn try_recv(&mut self) -> Option<RawFrame> {
+        self.rx.pop_front()
+    }
+    fn try_send(&mut self, f: &RawFrame) -> Result<(), BusError> {
+        self.tx.push_back(*f);
+        Ok(())
+    }
+}
+
+/// Parses cyclictest's `-h` histogram output into quantiles.
+pub fn parse_cyclictest(text: &str) -> Result<Yardstick, String> {
+    let mut buckets: Vec<(u64, u64)> = Vec::new();
+    let mut max = None;
+    let mut overflow = 0u64;
+    for line in text.lines() {
+        let l = line.trim();
+        if let Some(rest) = l.strip_prefix("# Max Latencies:") {
+            max = rest
+                .split_whitespace()
+                .filter_map(|x| x.parse::<u64>().ok())
+                .max();
+        } else if let Some(rest) = l.strip_prefix("# Histogram Overflows:") {
+            overflow = rest
+                .split_whitespace()
+                .filter_map(|x| x.parse::<u64>().ok())
+                .sum();
+        } else if !l.starts_with('#') {
+            let mut it = l.split_whitespace();
+            if let (Some(us), Some(n)) = (it.next(), it.next())
+                && let (Ok(us), Ok(n)) = (us.parse::<u64>(), n.parse::<u64>())
+            {
+                buckets.push((us, n));
+            }
+        }
+    }
+    let max = max.ok_or("cyclictest output has no '# Max Latencies' line")?;
+    let count: u64 = buckets.iter().map(|b| b.1).sum::<u64>() + overflow;
+    if count == 0 {
+        return Err("cyclictest recorded no samples".into());
+    }
+    let q = |p: f64| {
+        let target = ((count as f64) * p).ceil() as u64;
+        let mut acc = 0;
+        for (us, n) in &buckets {
+            acc += n;
+            if acc >= target {
+                return *us;
+            }
+        }
+        max
+    };
+    Ok(Yardstick {
+        p50: q(0.5),
+        p99: q(0.99),
+        p999: q(0.999),
+        max,
+        count,
+    })
+}
+
+/// Runs our loop and cyclictest side by side for `seconds` at `period_us` and SCHED_FIFO
+/// `priority`.
+///
+/// # Errors
+/// cyclictest missing or failing.
+pub fn measure(seconds: u64, period_us: u64, priority: i32) -> Result<JitterReport, String> {
+    let loops = seconds * 1_000_000 / period_us;
+    let child = Command::new("cyclictest")
+        .args([
+            "-q",
+            "-m",
+            "-p",
+            &priority.to_string(),
+            "-i",
+            &period_us.to_string(),
+            "-l",
+            &loops.to_string(),
+            "-h",
+            "20000",
+            "-t",
+            "1",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .map_err(|e| format!("cannot run cyclictest (Debian package rt-tests): {e}"))?;
+
+    let granted = rt::make_realtime(priority);
+    let s = Scenario::paper();
+    let period = Duration::from_micros(period_us);
+    let mut arm = emulated_arm::<2>(&s);
+    // The timing fault would stop the controller at the first late period of this non-real-time
+    // kernel and the rest would time an idle cycle; here lateness is measured, not enforced.
+    let mut ccfg = cycle_config::<2>(&s);
+    ccfg.max_lateness = Duration::from_millis(1000);
+    let mut cycle = Cycle::new(ccfg, OdriveCanSimple::default(), Instant::ZERO);
+    let mut law = law::build(&s, ControllerKind::Paper, Precision::F32)?;
+    let (mut up, mut down) = (VecDeque::new(), VecDeque::new());
+    let start = rt::now();
+    let dt = period_us as f64 * 1e-6;
+    let mut n = 0u64;
+    let ours = rt::periodic(period, |wall_now, late| {
+        let now = Instant::ZERO + wall_now.saturating_since(start);
+        arm.emit(
+            now,
+            &mut Duplex {
+                rx: &mut down,
+                tx: &mut up,
+            },
+        );
+        cycle.poll(
+            now,
+            late,
+            &mut Duplex {
+                rx: &mut up,
+                tx: &mut down,
+            },
+            law.as_mut(),
+        );
+        while let Some(f) = down.pop_front() {
+            arm.receive(now, &f);
+        }
+        arm.advance(now, dt);
+        n += 1;
+        n < loops
+    });
+    let out = child
+        .wait_with_output()
+        .map_err(|e| format!("cyclictest: {e}"))?;
+    if !out.status.success() {
+        return Err(format!(
+            "cyclictest failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
+    let cyclictest = parse_cyclictest(&String::from_utf8_lossy(&out.stdout))?;
+    Ok(JitterReport {
+        ours,
+        cyclictest,
+        rt: granted,
+        period_us,
+    })
+}
+
+impl JitterReport {
+    /// Missed deadlines as a fraction of the periods.
+    pub fn missed_fraction(&self) -> f64 {
+        self.ours.missed as f64 / (self.ours.periods + self.ours.missed).max(1) as f64
+    }
+
+    /// The CI bound on our p99 latency: 1.5 x cyclictest's p99 + 50 us.
+    pub fn p99_bound_us(&self) -> f64 {
+        1.5 * self.cyclictest.p99 as f64 + 50.0
+    }
+
+    /// Whether the run meets the CI bounds, with the reasons it does not.
+    pub fn check(&self) -> Result<(), String> {
+        let mut why = Vec::new();
+        let p99 = self.ours.latency.quantile(0.99) as f64;
+        if p99 > self.p99_bound_us() {
+            why.push(format!(
+                "p99 latency {p99} us > 1.5 x cyclictest p99 + 50 us = {} us",
+                self.p99_bound_us()
+            ));
+        }
+        if self.missed_fraction() >= 0.01 {
+            why.push(format!(
+                "{:.2} % missed deadlines (limit 1 %)",
+                self.missed_fraction() * 100.0
+            ));
+        }
+        if why.is_empty() {
+            Ok(())
+        } else {
+            Err(why.join("; "))
+        }
+    }
+
+    /// The side-by-side table.
+    pub fn table(&self) -> String {
+        let o = &self.ours;
+        let c = &self.cyclictest;
+        format!(
+            "jitter at {} us, {} ({} periods)\n\
+             {:<22} {:>8} {:>8} {:>8} {:>8} {:>10}\n\
+             {:<22} {:>8} {:>8} {:>8} {:>8} {:>10}\n\
+             {:<22} {:>8} {:>8} {:>8} {:>8} {:>10}\n\
+             {:<22} {:>8} {:>8} {:>8} {:>8}\n\
+             bound: our p99 <= 1.5 x {} + 50 = {:.0} us; missed < 1 % (ours {:.3} %)\n",
+            self.period_us,
+            self.rt,
+            o.periods,
+            "wake-up latency (us)",
+            "p50",
+            "p99",
+            "p99.9",
+            "max",
+            "missed",
+            "control loop",
+            o.latency.quantile(0.5),
+            o.latency.quantile(0.99),
+            o.latency.quantile(0.999),
+            o.latency.max(),
+            o.missed,
+            "cyclictest",
+            c.p50,
+            c.p99,
+            c.p999,
+            c.max,
+            "-",
+            "cycle time (us)",
+            o.exec.quantile(0.5),
+            o.exec.quantile(0.99),
+            o.exec.quantile(0.999),
+            o.exec.max(),
+            c.p99,
+            self.p99_bound_us(),
+            self.missed_fraction() * 100.0
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cyclictest_histogram_is_parsed() {
+        let text = "# /dev/cpu_dma_latency set to 0us\n000000 000000\n000001 000010\n000002 000080\n000003 000009\n000040 000001\n# Total: 000000100\n# Min Latencies: 00001\n# Avg Latencies: 00002\n# Max Latencies: 00040\n# Histogram Overflows: 00000\n";
+        let y = parse_cyclictest(text).unwrap();
+        assert_eq!(
+            y,
+            Yardstick {
+                p50: 2,
+                p99: 3,
+                p999: 40,
+                max: 40,
+                count: 100
+            }
+        );
+        assert!(parse_cyclictest("nothing").is_err());
+    }
+}

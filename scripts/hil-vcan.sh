@@ -1,0 +1,99 @@
+#!/usr/bin/env bash
+# Hardware-in-the-loop style test over a real SocketCAN interface: `host-sim drives` (emulated
+# ODrives and arm) and `host-sim controller` (the control cycle) as two processes over vcan0 on
+# the paper's scenario (drive 2 of each joint silently stuck from 5 s to 10 s), in lockstep,
+# with the traffic captured by `candump -L`. Then, on the host: both errors inside their bounds at
+# every period, the stuck drives' frames in the capture (still CLOSED_LOOP, no error, commanded
+# every period), and every captured frame decoded by cantools with the project's DBC.
+#
+# The kernel here has no CAN, so the two processes run inside a QEMU-booted kernel
+# (scripts/vcan-vm.sh); where vcan0 already exists and is up, they run natively.
+# Needs target/release/host-sim (built by scripts/test-all.sh). Fails loudly; never skips.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+out=out/hil
+rm -rf "$out"
+mkdir -p "$out"
+bin=target/release/host-sim
+[ -x "$bin" ] || { echo "missing $bin: cargo build --release -p host-sim" >&2; exit 1; }
+
+inner='set -u
+# The capture goes to RAM inside the VM first: writing it through 9p as it comes is too slow and
+# the socket buffer would overflow (candump drops frames silently).
+mkdir -p /tmp/hil
+candump -L -r 268435456 vcan0 > /tmp/hil/candump.log &
+dump=$!
+target/release/host-sim controller --can vcan0 --mode lockstep > out/hil/controller.log 2>&1 &
+ctl=$!
+sleep 0.5
+target/release/host-sim drives --can vcan0 --mode lockstep --out out/hil --no-plots > out/hil/drives.log 2>&1
+d=$?
+wait $ctl
+c=$?
+sleep 0.5
+kill $dump
+cp /tmp/hil/candump.log out/hil/candump.log
+echo "drives exit $d, controller exit $c"
+exit $(( d | c ))'
+
+start=$(date +%s)
+# Where this kernel can make vcan0 itself, no VM is needed.
+if [ ! -e /sys/class/net/vcan0 ]; then
+    { modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0; } 2>/dev/null || true
+fi
+if [ -e /sys/class/net/vcan0 ] && grep -q 0x1 /sys/class/net/vcan0/flags 2>/dev/null; then
+    echo "vcan0 is up on this kernel: running natively"
+    bash -c "$inner"
+else
+    echo "no vcan0 on this kernel: running inside a QEMU-booted kernel"
+    bash scripts/vcan-vm.sh --memory 2G --rwdir "$out" -- bash -c "$inner"
+fi
+echo "HIL run: $(( $(date +%s) - start )) s wall"
+cat "$out/controller.log"
+tail -n 8 "$out/drives.log"
+
+python3 - <<'PY'
+import json
+s = json.load(open("out/hil/summary.json"))
+for j in s["joints"]:
+    assert j["inside_bounds"], f"joint {j['joint']} left its bounds over vcan0: {j}"
+assert s["steps"] == 20000, s["steps"]
+print(f"over vcan0: both joints inside their bounds at all {s['steps']} periods; "
+      f"min margins {[round(j['min_margin_rad'], 4) for j in s['joints']]} rad")
+
+# The silently stuck drives (node 2 = joint 1 drive 2, node 4 = joint 2 drive 2): on the bus they
+# look healthy and are commanded like the others.
+hb = {2: [], 4: []}
+torque_to = {2: 0, 4: 0}
+enc_from = {2: 0, 4: 0}
+frames = 0
+for line in open("out/hil/candump.log"):
+    parts = line.split()
+    if len(parts) < 3:
+        continue
+    frames += 1
+    ident, _, data = parts[2].partition("#")
+    fid = int(ident, 16)
+    node, cmd = fid >> 5, fid & 0x1F
+    if node in hb:
+        b = bytes.fromhex(data)
+        if cmd == 0x01:
+            hb[node].append((int.from_bytes(b[0:4], "little"), b[4]))
+        elif cmd == 0x0E:
+            torque_to[node] += 1
+        elif cmd == 0x09:
+            enc_from[node] += 1
+for n in hb:
+    assert len(hb[n]) >= 200, f"node {n}: {len(hb[n])} heartbeats"
+    # The first heartbeats come before start-up put the drive in closed loop.
+    first = next(i for i, (e, st) in enumerate(hb[n]) if st == 8)
+    assert first <= 2, f"node {n}: not in closed loop after {first} heartbeats"
+    assert all(e == 0 and st == 8 for e, st in hb[n][first:]), f"node {n} reported an error or left closed loop"
+    assert torque_to[n] >= 20000, f"node {n}: {torque_to[n]} torque commands"
+    assert enc_from[n] >= 9000, f"node {n}: {enc_from[n]} encoder reports"
+print(f"capture: {frames} frames; stuck drives 2 and 4: {len(hb[2])} and {len(hb[4])} heartbeats, all CLOSED_LOOP "
+      f"without error; {torque_to[2]} and {torque_to[4]} torque commands")
+PY
+python3 scripts/dbc_check.py crates/canproto/odrive-cansimple-0.6.dbc candump out/hil/candump.log
+echo "HIL over vcan0: passed"
