@@ -57,11 +57,11 @@ for f in ["trace.csv", "fig3_tracking.png", "fig4_error.png", "fig5_torque.png",
 print(f"paper scenario: both joints inside their bounds at every step; {s['sim_s'] / s['wall_s']:.0f} simulated s per wall s")
 PY
 
-stage "HIL: host-sim drives + host-sim controller as two processes over vcan0 (QEMU-booted kernel)"
-bash scripts/hil-vcan.sh
-
 stage "jitter: the real control cycle at 1 kHz for 10 s against cyclictest in the same run"
 target/release/host-sim jitter --seconds 10 --check
+
+stage "HIL: host-sim drives + host-sim controller as two processes over vcan0 (QEMU-booted kernel)"
+bash scripts/hil-vcan.sh
 
 stage "benchmarks compile and run once (criterion --test)"
 cargo bench -p host-sim --bench step -- --test

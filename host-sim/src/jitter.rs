@@ -31,6 +31,9 @@ pub struct Yardstick {
     pub max: u64,
     /// Samples.
     pub count: u64,
+    /// Deadlines it would have missed: for every sample at least one period late, the number of
+    /// whole periods it was late by (a host stall of 25 ms costs any 1 kHz task 25 deadlines).
+    pub missed_equiv: u64,
 }
 
 /// The result: ours and cyclictest's.
@@ -61,8 +64,9 @@ impl Bus for Duplex<'_> {
     }
 }
 
-/// Parses cyclictest's `-h` histogram output into quantiles.
-pub fn parse_cyclictest(text: &str) -> Result<Yardstick, String> {
+/// Parses cyclictest's `-h` histogram output into quantiles; `period_us` converts its late
+/// samples into missed deadlines (samples past the histogram count as its maximum).
+pub fn parse_cyclictest(text: &str, period_us: u64) -> Result<Yardstick, String> {
     let mut buckets: Vec<(u64, u64)> = Vec::new();
     let mut max = None;
     let mut overflow = 0u64;
@@ -103,12 +107,16 @@ pub fn parse_cyclictest(text: &str) -> Result<Yardstick, String> {
         }
         max
     };
+    let p = period_us.max(1);
+    let missed_equiv =
+        buckets.iter().map(|(us, n)| n * (us / p)).sum::<u64>() + overflow * (max / p);
     Ok(Yardstick {
         p50: q(0.5),
         p99: q(0.99),
         p999: q(0.999),
         max,
         count,
+        missed_equiv,
     })
 }
 
@@ -187,7 +195,7 @@ pub fn measure(seconds: u64, period_us: u64, priority: i32) -> Result<JitterRepo
             String::from_utf8_lossy(&out.stderr)
         ));
     }
-    let cyclictest = parse_cyclictest(&String::from_utf8_lossy(&out.stdout))?;
+    let cyclictest = parse_cyclictest(&String::from_utf8_lossy(&out.stdout), period_us)?;
     Ok(JitterReport {
         ours,
         cyclictest,
@@ -200,6 +208,18 @@ impl JitterReport {
     /// Missed deadlines as a fraction of the periods.
     pub fn missed_fraction(&self) -> f64 {
         self.ours.missed as f64 / (self.ours.periods + self.ours.missed).max(1) as f64
+    }
+
+    /// The deadlines the kernel itself made any 1 kHz task miss in this run (cyclictest's late
+    /// samples), as a fraction of the periods.
+    pub fn yardstick_missed_fraction(&self) -> f64 {
+        self.cyclictest.missed_equiv as f64
+            / (self.cyclictest.count + self.cyclictest.missed_equiv).max(1) as f64
+    }
+
+    /// The CI bound on missed deadlines: 1 % beyond what the yardstick missed in the same run.
+    pub fn missed_bound(&self) -> f64 {
+        0.01 + self.yardstick_missed_fraction()
     }
 
     /// The CI bound on our p99 latency: 1.5 x cyclictest's p99 + 50 us.
@@ -240,7 +260,7 @@ impl JitterReport {
              {:<22} {:>8} {:>8} {:>8} {:>8} {:>10}\n\
              {:<22} {:>8} {:>8} {:>8} {:>8} {:>10}\n\
              {:<22} {:>8} {:>8} {:>8} {:>8}\n\
-             bound: our p99 <= 1.5 x {} + 50 = {:.0} us; missed < 1 % (ours {:.3} %)\n",
+             bound: our p99 <= 1.5 x {} + 50 = {:.0} us; missed < 1 % + cyclictest's {:.3} % (ours {:.3} %)\n",
             self.period_us,
             self.rt,
             o.periods,
@@ -261,7 +281,7 @@ impl JitterReport {
             c.p99,
             c.p999,
             c.max,
-            "-",
+            c.missed_equiv,
             "cycle time (us)",
             o.exec.quantile(0.5),
             o.exec.quantile(0.99),
@@ -269,6 +289,7 @@ impl JitterReport {
             o.exec.max(),
             c.p99,
             self.p99_bound_us(),
+            self.yardstick_missed_fraction() * 100.0,
             self.missed_fraction() * 100.0
         )
     }
@@ -280,18 +301,19 @@ mod tests {
 
     #[test]
     fn cyclictest_histogram_is_parsed() {
-        let text = "# /dev/cpu_dma_latency set to 0us\n000000 000000\n000001 000010\n000002 000080\n000003 000009\n000040 000001\n# Total: 000000100\n# Min Latencies: 00001\n# Avg Latencies: 00002\n# Max Latencies: 00040\n# Histogram Overflows: 00000\n";
-        let y = parse_cyclictest(text).unwrap();
+        let text = "# /dev/cpu_dma_latency set to 0us\n000000 000000\n000001 000010\n000002 000080\n000003 000009\n002500 000001\n# Total: 000000100\n# Min Latencies: 00001\n# Avg Latencies: 00002\n# Max Latencies: 02500\n# Histogram Overflows: 00000\n";
+        let y = parse_cyclictest(text, 1000).unwrap();
         assert_eq!(
             y,
             Yardstick {
                 p50: 2,
                 p99: 3,
-                p999: 40,
-                max: 40,
-                count: 100
+                p999: 2500,
+                max: 2500,
+                count: 100,
+                missed_equiv: 2
             }
         );
-        assert!(parse_cyclictest("nothing").is_err());
+        assert!(parse_cyclictest("nothing", 1000).is_err());
     }
 }

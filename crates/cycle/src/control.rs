@@ -51,10 +51,10 @@ pub enum CycleFault {
         /// The joint.
         joint: usize,
     },
-    /// Drive `node` did not reach closed-loop control within the start-up timeout.
+    /// These drives did not reach closed-loop control within the start-up timeout.
     StartupTimeout {
-        /// The first drive that did not answer.
-        node: NodeId,
+        /// Bit n set: node n did not answer.
+        missing: u64,
     },
     /// The controller latched a fault.
     Controller(Fault),
@@ -83,12 +83,13 @@ impl core::fmt::Display for CycleFault {
                 "joint {}: no fresh feedback from any healthy drive",
                 joint + 1
             ),
-            Self::StartupTimeout { node } => {
-                write!(
-                    f,
-                    "drive node {} did not reach closed-loop control at start-up",
-                    node.as_raw()
-                )
+            Self::StartupTimeout { missing } => {
+                let one = missing.count_ones() == 1;
+                f.write_str(if one { "drive node" } else { "drive nodes" })?;
+                for (k, n) in (0..64).filter(|n| missing >> n & 1 == 1).enumerate() {
+                    write!(f, "{}{n}", if k == 0 { " " } else { ", " })?;
+                }
+                f.write_str(" did not reach closed-loop control at start-up")
             }
             Self::Controller(c) => write!(f, "controller fault: {c}"),
         }
@@ -290,13 +291,13 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                     self.phase = Phase::Running { t0: now };
                     self.run_period(now, bus, law, &mut report);
                 } else if now.saturating_since(since) > self.cfg.startup_timeout {
-                    let node = self
+                    let missing = self
                         .drives
                         .iter()
                         .flatten()
-                        .find(|d| !(d.closed_loop && d.error_bits == 0))
-                        .map_or(self.cfg.nodes[0][0], |d| d.node);
-                    self.stop(bus, now, CycleFault::StartupTimeout { node });
+                        .filter(|d| !(d.closed_loop && d.error_bits == 0))
+                        .fold(0u64, |m, d| m | 1 << d.node.as_raw());
+                    self.stop(bus, now, CycleFault::StartupTimeout { missing });
                 } else if self.retry_due(now) {
                     // Every drive, ready or not: the requests also feed the watchdogs of the
                     // drives already in closed loop while the others are awaited.
@@ -574,11 +575,20 @@ mod tests {
         }
         assert_eq!(
             c.phase(),
-            Phase::Stopped(CycleFault::StartupTimeout { node: n(2) })
+            Phase::Stopped(CycleFault::StartupTimeout { missing: 1 << 2 })
         );
         assert_eq!(
-            format!("{}", CycleFault::StartupTimeout { node: n(2) }),
+            format!("{}", CycleFault::StartupTimeout { missing: 1 << 2 }),
             "drive node 2 did not reach closed-loop control at start-up"
+        );
+        assert_eq!(
+            format!(
+                "{}",
+                CycleFault::StartupTimeout {
+                    missing: 1 << 2 | 1 << 4
+                }
+            ),
+            "drive nodes 2, 4 did not reach closed-loop control at start-up"
         );
     }
 }
