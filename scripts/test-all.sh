@@ -27,7 +27,7 @@ cargo fmt --all -- --check
 
 stage "clippy (host, all targets; MCU build of the no_std crates)"
 cargo clippy --all-targets -- -D warnings
-cargo clippy --release --target "$THUMB" -p ctrl -p manipulator -p canproto -p cycle -p drive-emu -p no-alloc-check -- -D warnings
+cargo clippy --release --target "$THUMB" -p ctrl -p manipulator -p canproto -p cycle -p drive-emu -p no-alloc-check -p firmware -- -D warnings
 
 stage "test (host: unit, property, closed-loop scenario and CLI tests)"
 cargo test
@@ -43,6 +43,9 @@ if nm "$bin" | grep -Ei '__rust_(alloc|dealloc|realloc)|__rdl_alloc|__rg_alloc';
     exit 1
 fi
 size "$bin"
+
+stage "firmware: the closed loop on a Cortex-M4F under QEMU mps2-an386 (scripts/fw-qemu.sh)"
+bash scripts/fw-qemu.sh
 
 stage "main job: cargo run --release -p host-sim -- run --out out/paper"
 rm -rf out/paper

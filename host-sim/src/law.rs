@@ -39,7 +39,7 @@ impl<T: Real, const N: usize, B: ctrl::Basis<T, JOINTS, N>> ControlLaw<JOINTS> f
             fault: out.fault,
             h_hat: out.joints.map(|d| f(d.h_hat_nm)),
             lambda_hat: out.joints.map(|d| f(d.lambda_hat)),
-            w_norm: out.joints.map(|d| f(d.w_norm)),
+            w_norm: self.controller.w_norm().map(f),
         }
     }
 }

@@ -43,7 +43,7 @@ pub fn h_step<T: Real>(h_hat: T, gain: T, z: T, dt_s: T) -> T {
 
 /// The NN pass of one period for joint i, fused: returns f_hat_i = W_hat_i^T S(Z) ([48], with
 /// the weights as they were) and performs one Euler step of [50] in place,
-/// `W_hat_i += dt Q_i (z_i S - m_i W_hat_i)`, returning |W_hat_i| after it.
+/// `W_hat_i += dt Q_i (z_i S - m_i W_hat_i)`.
 ///
 /// One pass over the weights instead of two: on the MCU the weights are the largest array and
 /// the pass is memory-bound. z does not depend on f_hat, so the update needs nothing the output
@@ -57,31 +57,23 @@ pub fn nn_pass<T: Real, const N: usize>(
     nn_gain: T,
     sigma_mod: T,
     dt_s: T,
-) -> (T, T) {
+) -> T {
     let a = nn_gain * z * dt_s;
     let b = T::one() - nn_gain * sigma_mod * dt_s;
     let mut f = [T::zero(); 4];
-    let mut n2 = [T::zero(); 4];
     let mut wc = w.chunks_exact_mut(4);
     let mut sc = s.chunks_exact(4);
     for (wk, sk) in (&mut wc).zip(&mut sc) {
         for l in 0..4 {
             f[l] += wk[l] * sk[l];
-            let v = wk[l] * b + a * sk[l];
-            wk[l] = v;
-            n2[l] += v * v;
+            wk[l] = wk[l] * b + a * sk[l];
         }
     }
     for (wk, sk) in wc.into_remainder().iter_mut().zip(sc.remainder()) {
         f[0] += *wk * *sk;
-        let v = *wk * b + a * *sk;
-        *wk = v;
-        n2[0] += v * v;
+        *wk = *wk * b + a * *sk;
     }
-    (
-        (f[0] + f[1]) + (f[2] + f[3]),
-        ((n2[0] + n2[1]) + (n2[2] + n2[3])).sqrt(),
-    )
+    (f[0] + f[1]) + (f[2] + f[3])
 }
 
 #[cfg(test)]
@@ -118,19 +110,16 @@ mod tests {
         let w0 = [1.0f64, -0.5, 0.2, 0.3, -0.1, 2.0];
         let mut w = w0;
         let (z, q, m, dt) = (2.0, 0.16, 0.01, 1e-3);
-        let (f, norm) = nn_pass(&mut w, &s, z, q, m, dt);
+        let f = nn_pass(&mut w, &s, z, q, m, dt);
         let f_expect: f64 = w0.iter().zip(&s).map(|(a, b)| a * b).sum();
         assert!(
             (f - f_expect).abs() < 1e-15,
             "f_hat uses the weights before the update"
         );
-        let mut n2 = 0.0;
         for k in 0..6 {
             // w += dt Q (z s - m w)
             let expect = w0[k] + dt * q * (z * s[k] - m * w0[k]);
             assert!((w[k] - expect).abs() < 1e-15);
-            n2 += expect * expect;
         }
-        assert!((norm - n2.sqrt()).abs() < 1e-15);
     }
 }

@@ -34,8 +34,6 @@ pub struct JointDiag<T> {
     pub h_hat_nm: T,
     /// lambda_hat after this period's update.
     pub lambda_hat: T,
-    /// |W_hat_i| after this period's update.
-    pub w_norm: T,
 }
 
 /// The result of one period.
@@ -96,7 +94,6 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             f_hat_nm: T::zero(),
             h_hat_nm: T::zero(),
             lambda_hat: T::zero(),
-            w_norm: T::zero(),
         };
         let mut c = Self {
             cfg,
@@ -142,6 +139,13 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
     /// h_hat per joint, Nm.
     pub fn h_hat(&self) -> [T; J] {
         self.h_hat
+    }
+
+    /// |W_hat_i| per joint. Computed on demand, not in `step`: it is a diagnostic, and a pass
+    /// over the weights costs about 1,000 instructions on the MCU.
+    pub fn w_norm(&self) -> [T; J] {
+        self.w
+            .map(|w| w.iter().fold(T::zero(), |acc, x| acc + *x * *x).sqrt())
     }
 
     /// Runs one control period at time `t_s` (seconds since the start of the funnel) with the
@@ -211,10 +215,8 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         // One sweep reads the weights for f_hat and applies [50] to them (z does not depend on
         // f_hat). With z and S finite the new weights are finite too.
         let mut f_hat = [T::zero(); J];
-        let mut w_norm = [T::zero(); J];
         for (i, j) in cfg.joints.iter().enumerate() {
-            (f_hat[i], w_norm[i]) =
-                nn_pass(&mut self.w[i], &self.s, z[i], j.nn_gain, j.sigma_mod, dt);
+            f_hat[i] = nn_pass(&mut self.w[i], &self.s, z[i], j.nn_gain, j.sigma_mod, dt);
         }
 
         let mut cmd = [T::zero(); J];
@@ -259,7 +261,6 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             .chain(&f_hat)
             .chain(&lam)
             .chain(&h)
-            .chain(&w_norm)
             .all(|x| x.is_finite()))
         {
             self.fault = Some(Fault::NonFiniteState);
@@ -270,7 +271,6 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         for i in 0..J {
             d[i].lambda_hat = lam[i];
             d[i].h_hat_nm = h[i];
-            d[i].w_norm = w_norm[i];
         }
         self.last = d;
         Output {
@@ -384,7 +384,7 @@ mod tests {
                 assert!((a.command_nm[i] - b.command_nm[i]).abs() < 1e-12);
             }
         }
-        assert!(grid.last[0].w_norm > 0.0);
+        assert!(grid.w_norm()[0] > 0.0);
     }
 
     proptest! {

@@ -63,8 +63,10 @@ pub use reference::{RefSample, Reference, Sinusoid};
 
 /// The scalar the controller runs on: `f32` on the MCU (single-precision FPU), `f64` on the host.
 ///
-/// Any `nalgebra::RealField` that is `Copy` qualifies; on `no_std` builds its transcendental
-/// functions come from `libm`, on host builds from `std`.
+/// On `no_std` builds nalgebra's transcendental functions come from `libm`, on host builds from
+/// `std`. One exception: [`Real::sin_cos_2pi`], which the reference needs every period, has its
+/// own `f32` polynomial, because `libm`'s `sinf`/`cosf` compute in `f64`, which a Cortex-M4F
+/// emulates in software (about 1,300 instructions each).
 pub trait Real: nalgebra::RealField + Copy {
     /// Converts an `f64` literal or configuration value into this scalar (rounding for `f32`).
     #[inline(always)]
@@ -77,9 +79,60 @@ pub trait Real: nalgebra::RealField + Copy {
     fn to_f64(self) -> f64 {
         self.to_subset().unwrap_or(f64::NAN)
     }
+
+    /// (sin x, cos x) for x in [0, 2 pi); other arguments fall back to the general `sin_cos`.
+    fn sin_cos_2pi(self) -> (Self, Self);
 }
 
-impl<T: nalgebra::RealField + Copy> Real for T {}
+impl Real for f64 {
+    #[inline]
+    fn sin_cos_2pi(self) -> (f64, f64) {
+        nalgebra::ComplexField::sin_cos(self)
+    }
+}
+
+impl Real for f32 {
+    /// Folds x into [-pi/2, pi/2] and evaluates Taylor polynomials to x^11 (sin) and x^12 (cos):
+    /// truncation below 6e-8, the f32 rounding unit, in about 30 instructions. The folding
+    /// subtracts pi and 2 pi in two parts (Cody-Waite): the high part is exact by Sterbenz's lemma
+    /// over these ranges, so the reduced argument keeps the input's full precision.
+    #[inline]
+    fn sin_cos_2pi(self) -> (f32, f32) {
+        use core::f32::consts::{FRAC_PI_2, PI, TAU};
+        const PI_LO: f32 = -8.742_278e-8; // pi - f32(pi)
+        const TAU_LO: f32 = -1.748_455_6e-7; // 2 pi - f32(2 pi)
+        if !(0.0..TAU).contains(&self) {
+            return nalgebra::ComplexField::sin_cos(self);
+        }
+        let x = if self > PI {
+            (self - TAU) - TAU_LO
+        } else {
+            self
+        };
+        // sin(pi - x) = sin x, cos(pi - x) = -cos x (and the mirror for negative x).
+        let (r, flip) = if x > FRAC_PI_2 {
+            ((PI - x) + PI_LO, true)
+        } else if x < -FRAC_PI_2 {
+            (-((PI + x) + PI_LO), true)
+        } else {
+            (x, false)
+        };
+        let r2 = r * r;
+        let s = r
+            * (1.0
+                + r2 * (-1.0 / 6.0
+                    + r2 * (1.0 / 120.0
+                        + r2 * (-1.0 / 5040.0
+                            + r2 * (1.0 / 362_880.0 + r2 * (-1.0 / 39_916_800.0))))));
+        let c = 1.0
+            + r2 * (-0.5
+                + r2 * (1.0 / 24.0
+                    + r2 * (-1.0 / 720.0
+                        + r2 * (1.0 / 40_320.0
+                            + r2 * (-1.0 / 3_628_800.0 + r2 * (1.0 / 479_001_600.0))))));
+        (s, if flip { -c } else { c })
+    }
+}
 
 /// `sig^p(x) = |x|^p sign(x)` for p = 1/2 (the paper's Remark 1), zero at zero.
 #[inline]

@@ -107,9 +107,6 @@ impl<T: Real> GridBasis<T> {
     }
 }
 
-/// Largest half-grid kept on the stack by [`GridBasis`]'s two-level product (L^(2J) entries).
-const MAX_HALF: usize = 256;
-
 impl<T: Real> GridBasis<T> {
     #[inline(always)]
     fn factors(&self, zd: T) -> [T; MAX_GRID_LEVELS] {
@@ -150,28 +147,37 @@ impl<T: Real> GridBasis<T> {
 
 impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
     /// Two-level product: the grids over (q, q_dot) and over (alpha, alpha_dot) are built
-    /// separately (L^(2J) entries each), then S = prefix (x) suffix is one contiguous,
-    /// vectorisable multiply per prefix entry: N multiplications in all.
+    /// separately (L^(2J) entries each, the first at the front of S, the second at its end), then
+    /// S = prefix (x) suffix is one contiguous, vectorisable multiply per prefix entry: N
+    /// multiplications in all, and no scratch buffer.
     fn eval(&self, z: &[[T; J]; 4], s: &mut [T; N]) {
         let (front, back) = z.split_at(2);
-        let mut half = [T::zero(); MAX_HALF];
-        let q = self.kron_in_place(&mut half, back.iter().flatten().copied());
-        if q * q != N {
-            // Not a full grid of this size (validate() rejects it); keep S defined anyway.
+        let dims = 2 * J;
+        let q = (0..dims)
+            .try_fold(1usize, |acc, _| acc.checked_mul(self.n_levels))
+            .unwrap_or(0);
+        if q == 0 || q.saturating_mul(q) != N || 2 * q > N {
+            // Not a full grid of this size (validate() rejects it): the one-level product.
             s.fill(T::zero());
             self.kron_in_place(s, z.iter().flatten().copied());
             return;
         }
-        let p = self.kron_in_place(s, front.iter().flatten().copied());
-        let half = half.get(..q).unwrap_or(&[]);
-        for a in (0..p).rev() {
-            let base = s[a];
-            if let Some(dst) = s.get_mut(a * q..(a + 1) * q) {
-                for (d, h) in dst.iter_mut().zip(half) {
+        let (head, suffix) = s.split_at_mut(N - q);
+        self.kron_in_place(suffix, back.iter().flatten().copied());
+        let p = self.kron_in_place(head, front.iter().flatten().copied());
+        // Blocks a = p-2 .. 0 land in front of the suffix; block a writes [a q, (a+1) q), all at
+        // or after index a, so each prefix entry is read before it is overwritten. The last
+        // block is the suffix itself, scaled in place.
+        let last = head.get(p.wrapping_sub(1)).copied().unwrap_or(T::zero());
+        for a in (0..p.saturating_sub(1)).rev() {
+            let base = head[a];
+            if let Some(dst) = head.get_mut(a * q..(a + 1) * q) {
+                for (d, h) in dst.iter_mut().zip(suffix.iter()) {
                     *d = base * *h;
                 }
             }
         }
+        suffix.iter_mut().for_each(|h| *h *= last);
     }
 
     fn validate(&self) -> Result<(), ConfigError> {

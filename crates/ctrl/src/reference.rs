@@ -73,7 +73,7 @@ impl<const J: usize> Reference<J> {
         for (i, s) in self.joints.iter().enumerate() {
             let x = s.omega_rad_s * t_s + s.phase_rad;
             let phase = x - TAU * libm::floor(x / TAU);
-            let (sn, cs) = T::lit(phase).sin_cos();
+            let (sn, cs) = T::lit(phase).sin_cos_2pi();
             let (a, w) = (T::lit(s.amplitude_rad), T::lit(s.omega_rad_s));
             r.q_rad[i] = T::lit(s.offset_rad) + a * sn;
             r.q_dot_rad_s[i] = a * w * cs;
@@ -97,6 +97,21 @@ mod tests {
             assert!((s.q_dot_rad_s[1] + 0.6 * (0.3 * t).sin()).abs() < 1e-12);
             assert!((s.q_ddot_rad_s2[0] + 0.09 * (0.3 * t).sin()).abs() < 1e-12);
         }
+    }
+
+    #[test]
+    fn f32_sin_cos_polynomial_is_accurate_to_f32_rounding() {
+        for k in 0..100_000 {
+            let x = k as f64 * (core::f64::consts::TAU / 100_000.0);
+            let (s, c) = (x as f32).sin_cos_2pi();
+            let xr = f64::from(x as f32);
+            assert!((f64::from(s) - xr.sin()).abs() < 2.5e-7, "sin {x}");
+            assert!((f64::from(c) - xr.cos()).abs() < 2.5e-7, "cos {x}");
+        }
+        assert_eq!(
+            7.0f32.sin_cos_2pi(),
+            nalgebra::ComplexField::sin_cos(7.0f32)
+        );
     }
 
     #[test]

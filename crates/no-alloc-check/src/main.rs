@@ -43,7 +43,8 @@ impl ControlLaw<2> for Law {
             fault: out.fault,
             h_hat: out.joints.map(|d| d.h_hat_nm),
             lambda_hat: out.joints.map(|d| d.lambda_hat),
-            w_norm: out.joints.map(|d| d.w_norm),
+            // |W_hat| costs a pass over the weights; the MCU does not spend it every period.
+            w_norm: [f32::NAN; 2],
         }
     }
 }

@@ -1,0 +1,395 @@
+//! QEMU `mps2-an386` (Cortex-M4 with FPU): the whole closed loop on the target CPU. The bus is an
+//! in-memory loopback to the emulated ODrives and the arm, running on the same chip in f32.
+//! SysTick at 1 kHz of virtual time is the control interrupt; under `-icount shift=3` QEMU runs
+//! one instruction per 8 ns of virtual time (a 125 MHz CPU), so SysTick (25 MHz) counts the
+//! instructions of a control cycle deterministically, 5 per tick.
+//!
+//! The report goes out over semihosting and the run ends with a semihosting exit code: 0 when
+//! both errors stayed inside their bounds at every period and no fault latched.
+
+use core::cell::RefCell;
+use core::sync::atomic::{AtomicBool, Ordering};
+
+use cortex_m::interrupt::{self, Mutex};
+use cortex_m::peripheral::SYST;
+use cortex_m::peripheral::syst::SystClkSource;
+use cortex_m_rt::exception;
+use cortex_m_semihosting::{debug, hprintln};
+use cycle::{Cycle, Duration, Instant, Phase};
+use drive_emu::{ArmConfig, BusFaults, EmulatedArm, OdriveConfig};
+use heapless::Deque;
+use manipulator::{Drive, FaultKind, FaultWindow, Plant, PlantState, TwoLinkArm};
+
+use crate::app::{self, J, Law, M, QUEUE, QueueBus};
+use crate::logger::{Console, Logger};
+use crate::stack;
+use ctrl::Reference;
+
+/// SysTick ticks per period: 25 MHz x 1 ms.
+const RELOAD: u32 = 25_000;
+/// Instructions per SysTick tick under `-icount shift=3` (8 ns per instruction, that is a
+/// 125 MHz CPU, near the STM32F405's 168 MHz; SysTick at 25 MHz ticks every 40 ns).
+pub const INSTR_PER_TICK: u32 = 5;
+/// Periods of physics to run: the paper's 20 s.
+const PERIODS: u32 = 20_000;
+/// Instruction histogram: buckets of 100 instructions up to 25,000.
+const BUCKETS: usize = 250;
+
+struct Semihosting;
+
+impl Console for Semihosting {
+    fn write_line(&self, line: &str) {
+        hprintln!("{}", line);
+    }
+}
+
+static LOGGER: Logger<Semihosting> = Logger::new(Semihosting);
+
+type Arm = EmulatedArm<f32, TwoLinkArm<f32>, J, M>;
+
+struct State {
+    cycle: Cycle<canproto::OdriveCanSimple, J, M>,
+    law: Law,
+    arm: Arm,
+    up: Deque<canproto::RawFrame, QUEUE>,
+    down: Deque<canproto::RawFrame, QUEUE>,
+    k: u64,
+    rows: u32,
+    inside: bool,
+    min_margin: [f32; J],
+    hist: [u32; BUCKETS],
+    instr_max: u32,
+    late_max_us: u32,
+}
+
+static STATE: Mutex<RefCell<Option<State>>> = Mutex::new(RefCell::new(None));
+static DONE: AtomicBool = AtomicBool::new(false);
+
+fn arm() -> Arm {
+    let d = || Drive::new(50.0f32).unwrap_or_else(|| unreachable!("positive limit"));
+    let (a, mut b, c, mut e) = (d(), d(), d(), d());
+    // The paper's fault: drive 2 of each joint stuck at (-5, -2) Nm from 5 s to 10 s.
+    let stuck = |t: f32| FaultWindow {
+        kind: FaultKind::Stuck { torque_nm: t },
+        start_s: 5.0,
+        end_s: Some(10.0),
+    };
+    let _ = b.add_fault(stuck(-5.0));
+    let _ = e.add_fault(stuck(-2.0));
+    let plant = Plant::new(
+        TwoLinkArm::paper(),
+        PlantState {
+            q_rad: [0.2, 1.8],
+            q_dot_rad_s: [0.0, 0.0],
+        },
+        [[a, b], [c, e]],
+        10,
+    );
+    let cfg = ArmConfig {
+        drives: core::array::from_fn(|i| {
+            core::array::from_fn(|j| OdriveConfig {
+                node: canproto::NodeId::new(app::NODES[i][j]).unwrap_or_else(|| unreachable!()),
+                heartbeat_period: Duration::from_millis(100),
+                encoder_period: Duration::from_millis(2),
+                encoder_phase: Duration::from_millis(j as u64),
+                watchdog_timeout: Duration::from_millis(200),
+                rad_per_turn: core::f32::consts::TAU,
+            })
+        }),
+        can_faults: Default::default(),
+        bus_faults: BusFaults::NONE,
+    };
+    EmulatedArm::new(plant, cfg)
+}
+
+/// Board entry.
+pub fn run() -> ! {
+    let _ = log::set_logger(&LOGGER);
+    log::set_max_level(log::LevelFilter::Info);
+    let Some(mut cp) = cortex_m::Peripherals::take() else {
+        fail("core peripherals taken")
+    };
+    let law = match Law::paper([0.2, -0.2]) {
+        Ok(l) => l,
+        Err(_) => fail("invalid controller configuration"),
+    };
+    let state = State {
+        cycle: Cycle::new(
+            app::cycle_config(),
+            canproto::OdriveCanSimple::default(),
+            Instant::ZERO,
+        ),
+        law,
+        arm: arm(),
+        up: Deque::new(),
+        down: Deque::new(),
+        k: 0,
+        rows: 0,
+        inside: true,
+        min_margin: [f32::INFINITY; J],
+        hist: [0; BUCKETS],
+        instr_max: 0,
+        late_max_us: 0,
+    };
+    interrupt::free(|cs| STATE.borrow(cs).replace(Some(state)));
+    log::info!(
+        "firmware (qemu mps2-an386): paper scenario, 1 kHz SysTick, {} periods",
+        PERIODS
+    );
+    cp.SYST.set_clock_source(SystClkSource::Core);
+    cp.SYST.set_reload(RELOAD - 1);
+    cp.SYST.clear_current();
+    cp.SYST.enable_interrupt();
+    cp.SYST.enable_counter();
+    // Spin instead of WFI: under -icount a sleeping CPU lets virtual time follow the host's
+    // clock, which would make interrupt latency (and so the timing check) non-deterministic.
+    while !DONE.load(Ordering::Acquire) {
+        cortex_m::asm::nop();
+    }
+    // The counter keeps running for the breakdown, without interrupts.
+    cp.SYST.disable_interrupt();
+    breakdown();
+    cp.SYST.disable_counter();
+    report()
+}
+
+fn ticks_between(earlier: u32, later: u32) -> u32 {
+    // SysTick counts down and wraps at RELOAD.
+    if earlier >= later {
+        earlier - later
+    } else {
+        earlier + RELOAD - later
+    }
+}
+
+fn period(st: &mut State) {
+    let entry = SYST::get_current();
+    let late_us = (RELOAD - 1 - entry.min(RELOAD - 1)) / 25;
+    st.late_max_us = st.late_max_us.max(late_us);
+    let now = Instant::from_micros(st.k * 1000);
+    st.arm.emit(
+        now,
+        &mut QueueBus {
+            rx: &mut st.down,
+            tx: &mut st.up,
+        },
+    );
+
+    // The measured control cycle: frames in, controller step, frames out.
+    let t0 = SYST::get_current();
+    let rep = st.cycle.poll(
+        now,
+        Duration::from_micros(u64::from(late_us)),
+        &mut QueueBus {
+            rx: &mut st.up,
+            tx: &mut st.down,
+        },
+        &mut st.law,
+    );
+    let t1 = SYST::get_current();
+
+    if rep.law.is_some() {
+        let instr = ticks_between(t0, t1) * INSTR_PER_TICK;
+        st.instr_max = st.instr_max.max(instr);
+        let b = ((instr / 100) as usize).min(BUCKETS - 1);
+        st.hist[b] += 1;
+    }
+    while let Some(f) = st.down.pop_front() {
+        st.arm.receive(now, &f);
+    }
+    let s = *st.arm.plant().state();
+    let t = st.arm.physics_s(now);
+    if st.arm.advance(now, 1e-3).is_some() {
+        let r = st.law.reference().sample::<f32>(t);
+        for i in 0..J {
+            let e = s.q_rad[i] - r.q_rad[i];
+            let b = st.law.config().joints[i].bounds.sample(t as f32);
+            let margin = (b.hi - e).min(e - b.lo);
+            st.inside &= margin > 0.0;
+            st.min_margin[i] = st.min_margin[i].min(margin);
+        }
+        if st.rows.is_multiple_of(1000) {
+            let l = rep.law.map_or([f32::NAN; J], |o| o.lambda_hat);
+            hprintln!(
+                "sample t={:.3} e1={:e} e2={:e} lambda1={} lambda2={}",
+                t,
+                s.q_rad[0] - r.q_rad[0],
+                s.q_rad[1] - r.q_rad[1],
+                l[0],
+                l[1]
+            );
+        }
+        st.rows += 1;
+    }
+    st.k += 1;
+    if st.rows >= PERIODS
+        || matches!(rep.phase, Phase::Stopped(_))
+        || st.k > u64::from(PERIODS) + 2000
+    {
+        DONE.store(true, Ordering::Release);
+    }
+}
+
+#[exception]
+fn SysTick() {
+    if DONE.load(Ordering::Acquire) {
+        return;
+    }
+    interrupt::free(|cs| {
+        if let Some(st) = STATE.borrow(cs).borrow_mut().as_mut() {
+            period(st);
+        }
+    });
+}
+
+fn quantile(hist: &[u32; BUCKETS], p: f32) -> u32 {
+    let n: u32 = hist.iter().sum();
+    let target = ((n as f32) * p) as u32;
+    let mut acc = 0;
+    for (k, c) in hist.iter().enumerate() {
+        acc += c;
+        if acc > target {
+            return (k as u32 + 1) * 100;
+        }
+    }
+    BUCKETS as u32 * 100
+}
+
+/// Instructions of `f`, measured with SysTick (interrupts off; the counter runs freely).
+fn instructions(mut f: impl FnMut()) -> u32 {
+    let t0 = SYST::get_current();
+    f();
+    let t1 = SYST::get_current();
+    ticks_between(t0, t1) * INSTR_PER_TICK
+}
+
+/// Where the instructions of one cycle go, for the README and for optimisation.
+fn breakdown() {
+    use core::hint::black_box;
+    let Ok(mut law) = Law::paper([0.2, -0.2]) else {
+        return;
+    };
+    let q = [0.21f32, 1.79];
+    let qd = [0.01f32, -0.02];
+    let total = instructions(|| {
+        black_box(cycle::ControlLaw::step(&mut law, black_box(1.234), &q, &qd));
+    });
+    let r = Reference::paper();
+    let reference = instructions(|| {
+        black_box(r.sample::<f32>(black_box(1.234)));
+    });
+    let g = ctrl::GridBasis::<f32>::paper();
+    let z = [[0.2f32, 1.8], [0.01, -0.02], [0.3, -0.4], [1.0, -2.0]];
+    let mut sv = [0.0f32; 256];
+    let basis = instructions(|| ctrl::Basis::<f32, 2, 256>::eval(&g, black_box(&z), &mut sv));
+    let mut w = [0.01f32; 256];
+    let nn = instructions(|| {
+        black_box(ctrl::adapt::nn_pass(
+            &mut w,
+            black_box(&sv),
+            0.1,
+            0.16,
+            0.01,
+            1e-3,
+        ));
+    });
+    let x = black_box(1.7f32);
+    let sqrt = instructions(|| {
+        black_box(libm::sqrtf(black_box(x)));
+    });
+    let exp = instructions(|| {
+        black_box(libm::expf(black_box(-x)));
+    });
+    let sin = instructions(|| {
+        black_box(libm::sinf(black_box(x)));
+    });
+    hprintln!(
+        "breakdown law_step={} reference={} basis_eval={} nn_pass_one_joint={} sqrtf={} expf={} sinf={}",
+        total,
+        reference,
+        basis,
+        nn,
+        sqrt,
+        exp,
+        sin
+    );
+}
+
+fn report() -> ! {
+    let ok = interrupt::free(|cs| {
+        let st = STATE.borrow(cs).borrow();
+        let Some(st) = st.as_ref() else { return false };
+        let fault = match st.cycle.phase() {
+            Phase::Stopped(f) => Some(f),
+            _ => None,
+        };
+        hprintln!(
+            "result periods={} inside={} min_margin1={} min_margin2={}",
+            st.rows,
+            st.inside,
+            st.min_margin[0],
+            st.min_margin[1]
+        );
+        hprintln!(
+            "cycle_instructions p50<={} p99<={} max={} (frames in, controller step, frames out; {} per SysTick tick)",
+            quantile(&st.hist, 0.5),
+            quantile(&st.hist, 0.99),
+            st.instr_max,
+            INSTR_PER_TICK
+        );
+        hprintln!("lateness_max_us={}", st.late_max_us);
+        hprintln!("stack_used_bytes={}", stack::used_bytes());
+        match fault {
+            Some(f) => hprintln!("fault={}", f),
+            None => hprintln!("fault=none"),
+        }
+        st.inside && fault.is_none() && st.rows >= PERIODS
+    });
+    if ok {
+        debug::exit(debug::EXIT_SUCCESS)
+    } else {
+        debug::exit(debug::EXIT_FAILURE)
+    }
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+fn fail(why: &str) -> ! {
+    hprintln!("error: {}", why);
+    debug::exit(debug::EXIT_FAILURE);
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+/// The panic path: zero torque and Estop to every drive (here: the emulated ones on this chip),
+/// then report and halt.
+pub fn emergency_stop() {
+    let stopped = interrupt::free(|cs| {
+        let Ok(mut guard) = STATE.borrow(cs).try_borrow_mut() else {
+            return false;
+        };
+        let Some(st) = guard.as_mut() else {
+            return false;
+        };
+        let now = Instant::from_micros(st.k * 1000);
+        for n in app::NODES
+            .iter()
+            .flatten()
+            .filter_map(|n| canproto::NodeId::new(*n))
+        {
+            st.arm.receive(
+                now,
+                &canproto::Message::SetInputTorque { torque_nm: 0.0 }.emit(n),
+            );
+            st.arm.receive(now, &canproto::Message::Estop.emit(n));
+        }
+        true
+    });
+    hprintln!(
+        "panic: zero torque and Estop sent to every drive: {}",
+        stopped
+    );
+    debug::exit(debug::EXIT_FAILURE);
+}
