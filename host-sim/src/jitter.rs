@@ -64,89 +64,111 @@ impl Bus for Duplex<'_> {
     }
 }
 
-/// Parses cyclictest's `-h` histogram output into quantiles; `period_us` converts its late
-/// samples into missed deadlines (samples past the histogram count as its maximum).
-pub fn parse_cyclictest(text: &str, period_us: u64) -> Result<Yardstick, String> {
-    let mut buckets: Vec<(u64, u64)> = Vec::new();
-    let mut max = None;
-    let mut overflow = 0u64;
-    for line in text.lines() {
-        let l = line.trim();
-        if let Some(rest) = l.strip_prefix("# Max Latencies:") {
-            max = rest
-                .split_whitespace()
-                .filter_map(|x| x.parse::<u64>().ok())
-                .max();
-        } else if let Some(rest) = l.strip_prefix("# Histogram Overflows:") {
-            overflow = rest
-                .split_whitespace()
-                .filter_map(|x| x.parse::<u64>().ok())
-                .sum();
-        } else if !l.starts_with('#') {
-            let mut it = l.split_whitespace();
-            if let (Some(us), Some(n)) = (it.next(), it.next())
-                && let (Ok(us), Ok(n)) = (us.parse::<u64>(), n.parse::<u64>())
-            {
-                buckets.push((us, n));
-            }
-        }
-    }
-    let max = max.ok_or("cyclictest output has no '# Max Latencies' line")?;
-    let count: u64 = buckets.iter().map(|b| b.1).sum::<u64>() + overflow;
-    if count == 0 {
-        return Err("cyclictest recorded no samples".into());
-    }
-    let q = |p: f64| {
-        let target = ((count as f64) * p).ceil() as u64;
-        let mut acc = 0;
-        for (us, n) in &buckets {
-            acc += n;
-            if acc >= target {
-                return *us;
-            }
-        }
-        max
-    };
-    let p = period_us.max(1);
-    let missed_equiv =
-        buckets.iter().map(|(us, n)| n * (us / p)).sum::<u64>() + overflow * (max / p);
-    Ok(Yardstick {
-        p50: q(0.5),
-        p99: q(0.99),
-        p999: q(0.999),
-        max,
-        count,
-        missed_equiv,
-    })
+/// cyclictest's `-h` histogram: (us, count) buckets, overflow count, maximum.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CyclictestHistogram {
+    buckets: std::collections::BTreeMap<u64, u64>,
+    overflow: u64,
+    max: u64,
 }
 
-/// Runs our loop and cyclictest side by side for `seconds` at `period_us` and SCHED_FIFO
-/// `priority`.
+impl CyclictestHistogram {
+    /// Parses one run's output.
+    ///
+    /// # Errors
+    /// No `# Max Latencies` line (not cyclictest `-h` output).
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let mut h = Self::default();
+        let mut max = None;
+        for line in text.lines() {
+            let l = line.trim();
+            if let Some(rest) = l.strip_prefix("# Max Latencies:") {
+                max = rest
+                    .split_whitespace()
+                    .filter_map(|x| x.parse::<u64>().ok())
+                    .max();
+            } else if let Some(rest) = l.strip_prefix("# Histogram Overflows:") {
+                h.overflow = rest
+                    .split_whitespace()
+                    .filter_map(|x| x.parse::<u64>().ok())
+                    .sum();
+            } else if !l.starts_with('#') {
+                let mut it = l.split_whitespace();
+                if let (Some(us), Some(n)) = (it.next(), it.next())
+                    && let (Ok(us), Ok(n)) = (us.parse::<u64>(), n.parse::<u64>())
+                    && n > 0
+                {
+                    *h.buckets.entry(us).or_insert(0) += n;
+                }
+            }
+        }
+        h.max = max.ok_or("cyclictest output has no '# Max Latencies' line")?;
+        Ok(h)
+    }
+
+    /// Adds another run's histogram.
+    pub fn merge(&mut self, other: &Self) {
+        for (us, n) in &other.buckets {
+            *self.buckets.entry(*us).or_insert(0) += n;
+        }
+        self.overflow += other.overflow;
+        self.max = self.max.max(other.max);
+    }
+
+    /// Quantiles and missed-deadline equivalent; `period_us` converts late samples into missed
+    /// deadlines (samples past the histogram count as its maximum).
+    ///
+    /// # Errors
+    /// No samples.
+    pub fn yardstick(&self, period_us: u64) -> Result<Yardstick, String> {
+        let count: u64 = self.buckets.values().sum::<u64>() + self.overflow;
+        if count == 0 {
+            return Err("cyclictest recorded no samples".into());
+        }
+        let q = |p: f64| {
+            let target = ((count as f64) * p).ceil() as u64;
+            let mut acc = 0;
+            for (us, n) in &self.buckets {
+                acc += n;
+                if acc >= target {
+                    return *us;
+                }
+            }
+            self.max
+        };
+        let p = period_us.max(1);
+        let missed_equiv = self.buckets.iter().map(|(us, n)| n * (us / p)).sum::<u64>()
+            + self.overflow * (self.max / p);
+        Ok(Yardstick {
+            p50: q(0.5),
+            p99: q(0.99),
+            p999: q(0.999),
+            max: self.max,
+            count,
+            missed_equiv,
+        })
+    }
+}
+
+/// Parses cyclictest's `-h` histogram output into quantiles.
+///
+/// # Errors
+/// Not cyclictest output, or no samples.
+pub fn parse_cyclictest(text: &str, period_us: u64) -> Result<Yardstick, String> {
+    CyclictestHistogram::parse(text)?.yardstick(period_us)
+}
+
+/// Seconds per slice of the interleaved measurement.
+const SLICE_S: u64 = 2;
+
+/// Runs our loop and cyclictest for `seconds` each at `period_us` and SCHED_FIFO `priority`,
+/// interleaved in two-second slices (cyclictest, then ours, and so on): both see the same spells
+/// of host noise, and neither competes with the other for a CPU.
 ///
 /// # Errors
 /// cyclictest missing or failing.
 pub fn measure(seconds: u64, period_us: u64, priority: i32) -> Result<JitterReport, String> {
-    let loops = seconds * 1_000_000 / period_us;
-    let child = Command::new("cyclictest")
-        .args([
-            "-q",
-            "-m",
-            "-p",
-            &priority.to_string(),
-            "-i",
-            &period_us.to_string(),
-            "-l",
-            &loops.to_string(),
-            "-h",
-            "20000",
-            "-t",
-            "1",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .map_err(|e| format!("cannot run cyclictest (Debian package rt-tests): {e}"))?;
-
+    let slice = (SLICE_S * 1_000_000 / period_us).max(1);
     let granted = rt::make_realtime(priority);
     let s = Scenario::paper();
     let period = Duration::from_micros(period_us);
@@ -158,44 +180,68 @@ pub fn measure(seconds: u64, period_us: u64, priority: i32) -> Result<JitterRepo
     let mut cycle = Cycle::new(ccfg, OdriveCanSimple::default(), Instant::ZERO);
     let mut law = law::build(&s, ControllerKind::Paper, Precision::F32)?;
     let (mut up, mut down) = (VecDeque::new(), VecDeque::new());
-    let start = rt::now();
     let dt = period_us as f64 * 1e-6;
-    let mut n = 0u64;
-    let ours = rt::periodic(period, |wall_now, late| {
-        let now = Instant::ZERO + wall_now.saturating_since(start);
-        arm.emit(
-            now,
-            &mut Duplex {
-                rx: &mut down,
-                tx: &mut up,
-            },
-        );
-        cycle.poll(
-            now,
-            late,
-            &mut Duplex {
-                rx: &mut up,
-                tx: &mut down,
-            },
-            law.as_mut(),
-        );
-        while let Some(f) = down.pop_front() {
-            arm.receive(now, &f);
+    let mut ours = Timing::default();
+    let mut yard = CyclictestHistogram::default();
+    // Virtual time of the loop: it stands still while cyclictest has the machine.
+    let mut virtual_now = Instant::ZERO;
+    for _ in 0..seconds.div_ceil(SLICE_S).max(1) {
+        let out = Command::new("cyclictest")
+            .args([
+                "-q",
+                "-m",
+                "-p",
+                &priority.to_string(),
+                "-i",
+                &period_us.to_string(),
+            ])
+            .args(["-l", &slice.to_string(), "-h", "20000", "-t", "1"])
+            .stdin(Stdio::null())
+            .output()
+            .map_err(|e| format!("cannot run cyclictest (Debian package rt-tests): {e}"))?;
+        if !out.status.success() {
+            return Err(format!(
+                "cyclictest failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            ));
         }
-        arm.advance(now, dt);
-        n += 1;
-        n < loops
-    });
-    let out = child
-        .wait_with_output()
-        .map_err(|e| format!("cyclictest: {e}"))?;
-    if !out.status.success() {
-        return Err(format!(
-            "cyclictest failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        ));
+        yard.merge(&CyclictestHistogram::parse(&String::from_utf8_lossy(
+            &out.stdout,
+        ))?);
+
+        let start = rt::now();
+        let base = virtual_now;
+        let mut n = 0u64;
+        let t = rt::periodic(period, |wall_now, late| {
+            let now = base + wall_now.saturating_since(start);
+            virtual_now = now;
+            arm.emit(
+                now,
+                &mut Duplex {
+                    rx: &mut down,
+                    tx: &mut up,
+                },
+            );
+            cycle.poll(
+                now,
+                late,
+                &mut Duplex {
+                    rx: &mut up,
+                    tx: &mut down,
+                },
+                law.as_mut(),
+            );
+            while let Some(f) = down.pop_front() {
+                arm.receive(now, &f);
+            }
+            arm.advance(now, dt);
+            n += 1;
+            n < slice
+        });
+        ours.merge(&t);
+        virtual_now += period;
     }
-    let cyclictest = parse_cyclictest(&String::from_utf8_lossy(&out.stdout), period_us)?;
+    let cyclictest = yard.yardstick(period_us)?;
     Ok(JitterReport {
         ours,
         cyclictest,

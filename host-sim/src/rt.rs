@@ -39,8 +39,35 @@ pub fn sleep_until(deadline: Instant) {
     }
 }
 
-/// Asks for SCHED_FIFO at `priority` and locks memory; returns what was granted, in words.
+/// Held open for the life of the process: a PM QoS request for zero CPU wake-up latency (the
+/// kernel keeps the CPUs out of deep idle states while it is open), as cyclictest does.
+static DMA_LATENCY: std::sync::OnceLock<std::fs::File> = std::sync::OnceLock::new();
+
+fn hold_cpu_dma_latency_zero() -> bool {
+    use std::io::Write;
+    if DMA_LATENCY.get().is_some() {
+        return true;
+    }
+    let Ok(mut f) = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")
+    else {
+        return false;
+    };
+    if f.write_all(&0i32.to_ne_bytes()).is_err() {
+        return false;
+    }
+    DMA_LATENCY.set(f).is_ok()
+}
+
+/// Asks for SCHED_FIFO at `priority`, locks memory and requests zero CPU wake-up latency
+/// (`/dev/cpu_dma_latency`); returns what was granted, in words.
 pub fn make_realtime(priority: i32) -> String {
+    let qos = if hold_cpu_dma_latency_zero() {
+        ", cpu_dma_latency 0"
+    } else {
+        ", cpu_dma_latency not settable"
+    };
     // SAFETY: plain syscalls with valid arguments; failure is reported through the return value.
     let locked = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0;
     let param = libc::sched_param {
@@ -48,12 +75,13 @@ pub fn make_realtime(priority: i32) -> String {
     };
     // SAFETY: `param` is valid for the call; pid 0 is the calling thread.
     let fifo = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0;
-    match (fifo, locked) {
+    let what = match (fifo, locked) {
         (true, true) => format!("SCHED_FIFO priority {priority}, memory locked"),
         (true, false) => format!("SCHED_FIFO priority {priority}; mlockall not permitted (pages may fault)"),
         (false, true) => "SCHED_FIFO not permitted: running at normal priority (expect more jitter); memory locked".into(),
         (false, false) => "SCHED_FIFO and mlockall not permitted: running at normal priority (expect more jitter)".into(),
-    }
+    };
+    what + qos
 }
 
 /// A histogram of microsecond values in 1 us buckets up to `N - 1` us, plus an overflow bucket
@@ -98,6 +126,16 @@ impl<const N: usize> Histogram<N> {
         self.max_us
     }
 
+    /// Adds another histogram's values.
+    pub fn merge(&mut self, other: &Self) {
+        for (a, b) in self.buckets.iter_mut().zip(other.buckets.iter()) {
+            *a += b;
+        }
+        self.overflow += other.overflow;
+        self.max_us = self.max_us.max(other.max_us);
+        self.count += other.count;
+    }
+
     /// The `p`-quantile (0..1), us; values in the overflow bucket count as the maximum.
     pub fn quantile(&self, p: f64) -> u64 {
         let target = ((self.count as f64) * p).ceil().max(1.0) as u64;
@@ -123,6 +161,16 @@ pub struct Timing {
     pub missed: u64,
     /// Periods run.
     pub periods: u64,
+}
+
+impl Timing {
+    /// Adds another run's timing.
+    pub fn merge(&mut self, other: &Self) {
+        self.latency.merge(&other.latency);
+        self.exec.merge(&other.exec);
+        self.missed += other.missed;
+        self.periods += other.periods;
+    }
 }
 
 /// Runs `body(now, lateness)` every `period` from now on absolute deadlines until it returns
