@@ -14,7 +14,7 @@ fi
 out=out/fw
 rm -rf "$out"
 mkdir -p "$out"
-elf=target/thumbv7em-none-eabihf/release/firmware
+elf=target/thumbv7em-none-eabihf/firmware/firmware
 
 cargo fw
 if nm "$elf" | grep -Ei '__rust_(alloc|dealloc|realloc)|__rdl_alloc|__rg_alloc'; then

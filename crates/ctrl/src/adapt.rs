@@ -42,38 +42,51 @@ pub fn h_step<T: Real>(h_hat: T, gain: T, z: T, dt_s: T) -> T {
 }
 
 /// The NN pass of one period for joint i, fused: returns f_hat_i = W_hat_i^T S(Z) ([48], with
-/// the weights as they were) and performs one Euler step of [50] in place,
-/// `W_hat_i += dt Q_i (z_i S - m_i W_hat_i)`.
+/// the weights as they were) and performs one Euler step of [50],
+/// `W_hat_i += dt Q_i (z_i S - m_i W_hat_i)`, i.e. `W_hat <- b W_hat + a S` with
+/// `b = 1 - dt Q m`, `a = dt Q z`.
 ///
-/// One pass over the weights instead of two: on the MCU the weights are the largest array and
-/// the pass is memory-bound. z does not depend on f_hat, so the update needs nothing the output
-/// computes. Four partial sums break the floating-point dependency chain (the result is
-/// deterministic, but not bit-identical to a naive left-to-right sum).
+/// The weights are kept as `W_hat = scale * w`: the decay b then only changes `scale`
+/// (`scale' = b scale`, `w' = w + (a / scale') S`), one multiplication per weight fewer. When the
+/// scale has decayed below 1/2 it is folded back into the weights (a rare extra pass), so `w`
+/// never grows large. One pass over the weights serves f_hat and the update: on the MCU the
+/// weights are the largest array and the pass is memory-bound; z does not depend on f_hat. Four
+/// partial sums break the floating-point dependency chain (deterministic, but not bit-identical
+/// to a left-to-right sum).
 #[inline]
 pub fn nn_pass<T: Real, const N: usize>(
     w: &mut [T; N],
+    scale: &mut T,
     s: &[T; N],
     z: T,
     nn_gain: T,
     sigma_mod: T,
     dt_s: T,
 ) -> T {
-    let a = nn_gain * z * dt_s;
     let b = T::one() - nn_gain * sigma_mod * dt_s;
+    let old = *scale;
+    let new = old * b;
+    let a = nn_gain * z * dt_s / new;
     let mut f = [T::zero(); 4];
     let mut wc = w.chunks_exact_mut(4);
     let mut sc = s.chunks_exact(4);
     for (wk, sk) in (&mut wc).zip(&mut sc) {
         for l in 0..4 {
             f[l] += wk[l] * sk[l];
-            wk[l] = wk[l] * b + a * sk[l];
+            wk[l] += a * sk[l];
         }
     }
     for (wk, sk) in wc.into_remainder().iter_mut().zip(sc.remainder()) {
         f[0] += *wk * *sk;
-        *wk = *wk * b + a * *sk;
+        *wk += a * *sk;
     }
-    (f[0] + f[1]) + (f[2] + f[3])
+    if new < T::lit(0.5) {
+        w.iter_mut().for_each(|x| *x *= new);
+        *scale = T::one();
+    } else {
+        *scale = new;
+    }
+    old * ((f[0] + f[1]) + (f[2] + f[3]))
 }
 
 #[cfg(test)]
@@ -110,16 +123,30 @@ mod tests {
         let w0 = [1.0f64, -0.5, 0.2, 0.3, -0.1, 2.0];
         let mut w = w0;
         let (z, q, m, dt) = (2.0, 0.16, 0.01, 1e-3);
-        let f = nn_pass(&mut w, &s, z, q, m, dt);
+        let mut scale = 1.0;
+        let f = nn_pass(&mut w, &mut scale, &s, z, q, m, dt);
         let f_expect: f64 = w0.iter().zip(&s).map(|(a, b)| a * b).sum();
         assert!(
             (f - f_expect).abs() < 1e-15,
             "f_hat uses the weights before the update"
         );
         for k in 0..6 {
-            // w += dt Q (z s - m w)
+            // W_hat += dt Q (z s - m W_hat)
             let expect = w0[k] + dt * q * (z * s[k] - m * w0[k]);
-            assert!((w[k] - expect).abs() < 1e-15);
+            assert!((scale * w[k] - expect).abs() < 1e-15);
+        }
+        // With a strong decay the scale is folded back into the weights now and then; the
+        // product stays W_hat of the plain law.
+        let (mut w2, mut sc2, mut reference) = (w0, 1.0, w0);
+        for _ in 0..50 {
+            nn_pass(&mut w2, &mut sc2, &s, z, q, 100.0, 0.05);
+            for k in 0..6 {
+                reference[k] += 0.05 * q * (z * s[k] - 100.0 * reference[k]);
+            }
+        }
+        assert!((0.5..=1.0).contains(&sc2), "{sc2}");
+        for k in 0..6 {
+            assert!((sc2 * w2[k] - reference[k]).abs() < 1e-12 * (1.0 + reference[k].abs()));
         }
     }
 }

@@ -56,8 +56,11 @@ pub struct Controller<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>
     basis: B,
     lambda_hat: [T; J],
     h_hat: [T; J],
-    /// W_hat, joint-major: `w[i]` are joint i's N weights (contiguous for the fused pass).
+    /// W_hat = w_scale[i] * w[i], joint-major (`w[i]` are joint i's N weights, contiguous for
+    /// the fused pass). The sigma-modification decay of [50] multiplies every weight by the same
+    /// factor each period; keeping that factor apart saves a multiplication per weight.
     w: [[T; N]; J],
+    w_scale: [T; J],
     s: [T; N],
     fault: Option<Fault>,
     last: [JointDiag<T>; J],
@@ -101,6 +104,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             lambda_hat: [T::zero(); J],
             h_hat: [T::zero(); J],
             w: [[T::zero(); N]; J],
+            w_scale: [T::one(); J],
             s: [T::zero(); N],
             fault: None,
             last: [zero; J],
@@ -118,6 +122,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             self.last[i].h_hat_nm = j.h_hat0;
         }
         self.w = [[T::zero(); N]; J];
+        self.w_scale = [T::one(); J];
         self.fault = None;
     }
 
@@ -216,7 +221,15 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         // f_hat). With z and S finite the new weights are finite too.
         let mut f_hat = [T::zero(); J];
         for (i, j) in cfg.joints.iter().enumerate() {
-            f_hat[i] = nn_pass(&mut self.w[i], &self.s, z[i], j.nn_gain, j.sigma_mod, dt);
+            f_hat[i] = nn_pass(
+                &mut self.w[i],
+                &mut self.w_scale[i],
+                &self.s,
+                z[i],
+                j.nn_gain,
+                j.sigma_mod,
+                dt,
+            );
         }
 
         let mut cmd = [T::zero(); J];

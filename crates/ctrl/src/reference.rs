@@ -72,7 +72,8 @@ impl<const J: usize> Reference<J> {
         };
         for (i, s) in self.joints.iter().enumerate() {
             let x = s.omega_rad_s * t_s + s.phase_rad;
-            let phase = x - TAU * libm::floor(x / TAU);
+            // A multiplication by 1 / 2pi, not a division: f64 is emulated on the MCU.
+            let phase = x - TAU * libm::floor(x * (1.0 / TAU));
             let (sn, cs) = T::lit(phase).sin_cos_2pi();
             let (a, w) = (T::lit(s.amplitude_rad), T::lit(s.omega_rad_s));
             r.q_rad[i] = T::lit(s.offset_rad) + a * sn;

@@ -282,10 +282,17 @@ fn breakdown() {
     let z = [[0.2f32, 1.8], [0.01, -0.02], [0.3, -0.4], [1.0, -2.0]];
     let mut sv = [0.0f32; 256];
     let basis = instructions(|| ctrl::Basis::<f32, 2, 256>::eval(&g, black_box(&z), &mut sv));
+    // The same grid on 4 inputs (J = 1, 16 nodes): 8 exponentials and the small products.
+    let z1 = [[0.2f32], [0.01], [0.3], [1.0]];
+    let mut s16 = [0.0f32; 16];
+    let basis16 = instructions(|| ctrl::Basis::<f32, 1, 16>::eval(&g, black_box(&z1), &mut s16));
+    hprintln!("breakdown basis_eval_16_nodes={}", basis16);
     let mut w = [0.01f32; 256];
+    let mut scale = 1.0f32;
     let nn = instructions(|| {
         black_box(ctrl::adapt::nn_pass(
             &mut w,
+            &mut scale,
             black_box(&sv),
             0.1,
             0.16,
