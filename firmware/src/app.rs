@@ -3,7 +3,7 @@
 //! go to, the clock, and the log backend.
 
 use canproto::{NodeId, RawFrame};
-use ctrl::{Config, ConfigError, Controller, GridBasis, Reference};
+use ctrl::{Config, ConfigError, Controller, GridBasis, Reference, TickReference};
 use cycle::{Bus, BusError, ControlLaw, CycleConfig, Duration, LawOutput};
 use heapless::Deque;
 
@@ -16,10 +16,11 @@ pub const M: usize = 2;
 /// Capacity of each frame queue (interrupt <-> cycle).
 pub const QUEUE: usize = 32;
 
-/// The paper's controller in f32 following the paper's reference.
+/// The paper's controller in f32 following the paper's reference, sampled from integer
+/// microseconds (no f64 on the MCU).
 pub struct Law {
     controller: Controller<f32, J, 256>,
-    reference: Reference<J>,
+    reference: TickReference<f32, J>,
 }
 
 impl Law {
@@ -34,12 +35,12 @@ impl Law {
                 GridBasis::paper(),
                 e0_rad,
             )?,
-            reference: Reference::paper(),
+            reference: Reference::paper().ticked(),
         })
     }
 
     /// The reference.
-    pub fn reference(&self) -> &Reference<J> {
+    pub fn reference(&self) -> &TickReference<f32, J> {
         &self.reference
     }
 
@@ -50,9 +51,11 @@ impl Law {
 }
 
 impl ControlLaw<J> for Law {
-    fn step(&mut self, t_s: f64, q: &[f32; J], q_dot: &[f32; J]) -> LawOutput<J> {
-        let r = self.reference.sample::<f32>(t_s);
-        let out = self.controller.step(t_s as f32, q, q_dot, &r);
+    fn step(&mut self, t: Duration, q: &[f32; J], q_dot: &[f32; J]) -> LawOutput<J> {
+        let t_us = t.as_micros();
+        let r = self.reference.sample_us(t_us);
+        // The bounds only need t to saturate their exponential: f32 seconds are plenty.
+        let out = self.controller.step(t_us as f32 * 1e-6, q, q_dot, &r);
         LawOutput {
             command_nm: out.command_nm,
             fault: out.fault,

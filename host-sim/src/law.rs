@@ -3,7 +3,7 @@
 //! frozen, and PD with gravity compensation from the true model.
 
 use ctrl::{AnyBasis, CentresBasis, Controller, GridBasis, Real, Reference};
-use cycle::{ControlLaw, LawOutput};
+use cycle::{ControlLaw, Duration, LawOutput};
 use manipulator::{Dynamics, TwoLinkArm};
 
 use crate::scenario::{JOINTS, MAX_CENTRES, PdGains, Precision, RbfSpec, Scenario};
@@ -27,7 +27,8 @@ struct Paper<T: Real, const N: usize, B: ctrl::Basis<T, JOINTS, N>> {
 }
 
 impl<T: Real, const N: usize, B: ctrl::Basis<T, JOINTS, N>> ControlLaw<JOINTS> for Paper<T, N, B> {
-    fn step(&mut self, t_s: f64, q: &[f32; JOINTS], q_dot: &[f32; JOINTS]) -> LawOutput<JOINTS> {
+    fn step(&mut self, t: Duration, q: &[f32; JOINTS], q_dot: &[f32; JOINTS]) -> LawOutput<JOINTS> {
+        let t_s = t.as_secs_f64();
         let r = self.reference.sample::<T>(t_s);
         let to_t = |x: f32| T::lit(f64::from(x));
         let out = self
@@ -52,8 +53,8 @@ struct Pd {
 }
 
 impl ControlLaw<JOINTS> for Pd {
-    fn step(&mut self, t_s: f64, q: &[f32; JOINTS], q_dot: &[f32; JOINTS]) -> LawOutput<JOINTS> {
-        let r = self.reference.sample::<f64>(t_s);
+    fn step(&mut self, t: Duration, q: &[f32; JOINTS], q_dot: &[f32; JOINTS]) -> LawOutput<JOINTS> {
+        let r = self.reference.sample::<f64>(t.as_secs_f64());
         let q = q.map(f64::from);
         let g = self.arm.gravity(&q);
         let command_nm = core::array::from_fn(|i| {

@@ -37,12 +37,12 @@ struct SlowOnce {
 }
 
 impl ControlLaw<2> for SlowOnce {
-    fn step(&mut self, t_s: f64, q: &[f32; 2], qd: &[f32; 2]) -> LawOutput<2> {
+    fn step(&mut self, t: Duration, q: &[f32; 2], qd: &[f32; 2]) -> LawOutput<2> {
         self.calls += 1;
         if self.calls == self.slow_at {
             std::thread::sleep(std::time::Duration::from_millis(50));
         }
-        self.inner.step(t_s, q, qd)
+        self.inner.step(t, q, qd)
     }
 }
 

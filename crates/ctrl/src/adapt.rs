@@ -41,32 +41,11 @@ pub fn h_step<T: Real>(h_hat: T, gain: T, z: T, dt_s: T) -> T {
     h_hat + gain * z * dt_s
 }
 
-/// The NN pass of one period for joint i, fused: returns f_hat_i = W_hat_i^T S(Z) ([48], with
-/// the weights as they were) and performs one Euler step of [50],
-/// `W_hat_i += dt Q_i (z_i S - m_i W_hat_i)`, i.e. `W_hat <- b W_hat + a S` with
-/// `b = 1 - dt Q m`, `a = dt Q z`.
-///
-/// The weights are kept as `W_hat = scale * w`: the decay b then only changes `scale`
-/// (`scale' = b scale`, `w' = w + (a / scale') S`), one multiplication per weight fewer. When the
-/// scale has decayed below 1/2 it is folded back into the weights (a rare extra pass), so `w`
-/// never grows large. One pass over the weights serves f_hat and the update: on the MCU the
-/// weights are the largest array and the pass is memory-bound; z does not depend on f_hat. Four
-/// partial sums break the floating-point dependency chain (deterministic, but not bit-identical
-/// to a left-to-right sum).
+/// `f = w . s` with the weights as they are, then `w += a s`: the inner loop of the NN pass,
+/// one sweep over the weights. Four partial sums break the floating-point dependency chain
+/// (deterministic, but not bit-identical to a left-to-right sum).
 #[inline]
-pub fn nn_pass<T: Real, const N: usize>(
-    w: &mut [T; N],
-    scale: &mut T,
-    s: &[T; N],
-    z: T,
-    nn_gain: T,
-    sigma_mod: T,
-    dt_s: T,
-) -> T {
-    let b = T::one() - nn_gain * sigma_mod * dt_s;
-    let old = *scale;
-    let new = old * b;
-    let a = nn_gain * z * dt_s / new;
+pub fn dot_and_add<T: Real>(w: &mut [T], s: &[T], a: T) -> T {
     let mut f = [T::zero(); 4];
     let mut wc = w.chunks_exact_mut(4);
     let mut sc = s.chunks_exact(4);
@@ -80,13 +59,65 @@ pub fn nn_pass<T: Real, const N: usize>(
         f[0] += *wk * *sk;
         *wk += a * *sk;
     }
-    if new < T::lit(0.5) {
-        w.iter_mut().for_each(|x| *x *= new);
-        *scale = T::one();
-    } else {
-        *scale = new;
+    (f[0] + f[1]) + (f[2] + f[3])
+}
+
+/// The weights of one joint as `W_hat = scale * w`, stepped by [50]:
+/// `W_hat <- b W_hat + a S` with `b = 1 - dt Q m`, `a = dt Q z`.
+///
+/// The decay b then only changes the scale (`scale' = b scale`, `w' = w + (a / scale') S`), one
+/// multiplication per weight fewer; when the scale has decayed below 1/2 it is folded back into
+/// the weights (a rare extra pass), so `w` never grows large.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NnStep<T> {
+    /// The scale before the step: f_hat = old_scale * (w . S).
+    pub old_scale: T,
+    /// The scale after it.
+    pub new_scale: T,
+    /// What to add per unit of S to the stored weights: a / new_scale.
+    pub add: T,
+}
+
+impl<T: Real> NnStep<T> {
+    /// The step for a joint whose weights have `scale`, with error `z`.
+    #[inline]
+    pub fn new(scale: T, z: T, nn_gain: T, sigma_mod: T, dt_s: T) -> Self {
+        let new_scale = scale * (T::one() - nn_gain * sigma_mod * dt_s);
+        Self {
+            old_scale: scale,
+            new_scale,
+            add: nn_gain * z * dt_s / new_scale,
+        }
     }
-    old * ((f[0] + f[1]) + (f[2] + f[3]))
+
+    /// Folds a small scale back into the weights; returns the scale to keep.
+    #[inline]
+    pub fn finish(&self, w: &mut [T]) -> T {
+        if self.new_scale < T::lit(0.5) {
+            w.iter_mut().for_each(|x| *x *= self.new_scale);
+            T::one()
+        } else {
+            self.new_scale
+        }
+    }
+}
+
+/// One joint's NN pass with a materialised basis: returns f_hat_i = W_hat_i^T S(Z) ([48], with
+/// the weights as they were) and performs one Euler step of [50] (see [`NnStep`]).
+#[inline]
+pub fn nn_pass<T: Real, const N: usize>(
+    w: &mut [T; N],
+    scale: &mut T,
+    s: &[T; N],
+    z: T,
+    nn_gain: T,
+    sigma_mod: T,
+    dt_s: T,
+) -> T {
+    let step = NnStep::new(*scale, z, nn_gain, sigma_mod, dt_s);
+    let f = dot_and_add(w, s, step.add);
+    *scale = step.finish(w);
+    step.old_scale * f
 }
 
 #[cfg(test)]

@@ -6,7 +6,7 @@
 //! diagnostics out. The adaptive states are integrated with the configured nominal period, never
 //! with a measured interval, so timing jitter never reaches the integrators.
 
-use crate::adapt::{h_step, lambda_step, nn_pass};
+use crate::adapt::{NnStep, h_step, lambda_step};
 use crate::law::{LawGains, command, tau_hat};
 use crate::virtual_control::virtual_control;
 use crate::{Basis, Config, ConfigError, Fault, GridBasis, Real, RefSample};
@@ -216,20 +216,19 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             d[i].z_rad_s = z[i];
         }
 
-        self.basis.eval(&zvec, &mut self.s);
         // One sweep reads the weights for f_hat and applies [50] to them (z does not depend on
         // f_hat). With z and S finite the new weights are finite too.
+        let steps: [NnStep<T>; J] = core::array::from_fn(|i| {
+            let j = &cfg.joints[i];
+            NnStep::new(self.w_scale[i], z[i], j.nn_gain, j.sigma_mod, dt)
+        });
+        let raw = self
+            .basis
+            .weights_pass(&zvec, &mut self.s, &mut self.w, &steps.map(|st| st.add));
         let mut f_hat = [T::zero(); J];
-        for (i, j) in cfg.joints.iter().enumerate() {
-            f_hat[i] = nn_pass(
-                &mut self.w[i],
-                &mut self.w_scale[i],
-                &self.s,
-                z[i],
-                j.nn_gain,
-                j.sigma_mod,
-                dt,
-            );
+        for i in 0..J {
+            f_hat[i] = steps[i].old_scale * raw[i];
+            self.w_scale[i] = steps[i].finish(&mut self.w[i]);
         }
 
         let mut cmd = [T::zero(); J];

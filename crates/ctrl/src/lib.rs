@@ -59,7 +59,7 @@ pub use config::{Config, ConfigError, JointConfig, K3Form};
 pub use controller::{Controller, JointDiag, Output};
 pub use fault::Fault;
 pub use rbf::{AnyBasis, Basis, CentresBasis, GridBasis, MAX_GRID_LEVELS};
-pub use reference::{RefSample, Reference, Sinusoid};
+pub use reference::{RefSample, Reference, Sinusoid, TickReference};
 
 /// The scalar the controller runs on: `f32` on the MCU (single-precision FPU), `f64` on the host.
 ///

@@ -30,6 +30,24 @@ pub trait Basis<T: Real, const J: usize, const N: usize> {
     /// # Errors
     /// [`ConfigError::RbfSize`] or [`ConfigError::OutOfRange`] naming the mismatch.
     fn validate(&self) -> Result<(), ConfigError>;
+
+    /// For every joint i: `f_i = w_i . S(Z)` with the weights as they are, then
+    /// `w_i += add_i S(Z)` (the NN pass, [48] and [50]). `s` is scratch space. The default
+    /// materialises S(Z) in `s`; a layout with structure may do better.
+    fn weights_pass(
+        &self,
+        z: &[[T; J]; 4],
+        s: &mut [T; N],
+        w: &mut [[T; N]; J],
+        add: &[T; J],
+    ) -> [T; J] {
+        self.eval(z, s);
+        let mut f = [T::zero(); J];
+        for i in 0..J {
+            f[i] = crate::adapt::dot_and_add(&mut w[i], s, add[i]);
+        }
+        f
+    }
 }
 
 /// Centres on a tensor grid with one width.
@@ -143,6 +161,22 @@ impl<T: Real> GridBasis<T> {
         }
         count
     }
+
+    /// Builds the prefix grid (over q, q_dot) at the front of `s` and the suffix grid (over
+    /// alpha, alpha_dot) at its end; returns their lengths, or None if this is not a full grid of
+    /// `s.len()` nodes.
+    fn halves<const J: usize>(&self, z: &[[T; J]; 4], s: &mut [T]) -> Option<(usize, usize)> {
+        let n = s.len();
+        let q = (0..2 * J).try_fold(1usize, |acc, _| acc.checked_mul(self.n_levels))?;
+        if q.checked_mul(q)? != n || 2 * q > n {
+            return None;
+        }
+        let (front, back) = z.split_at(2);
+        let (head, suffix) = s.split_at_mut(n - q);
+        self.kron_in_place(suffix, back.iter().flatten().copied());
+        let p = self.kron_in_place(head, front.iter().flatten().copied());
+        Some((p, q))
+    }
 }
 
 impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
@@ -151,20 +185,13 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
     /// S = prefix (x) suffix is one contiguous, vectorisable multiply per prefix entry: N
     /// multiplications in all, and no scratch buffer.
     fn eval(&self, z: &[[T; J]; 4], s: &mut [T; N]) {
-        let (front, back) = z.split_at(2);
-        let dims = 2 * J;
-        let q = (0..dims)
-            .try_fold(1usize, |acc, _| acc.checked_mul(self.n_levels))
-            .unwrap_or(0);
-        if q == 0 || q.saturating_mul(q) != N || 2 * q > N {
+        let Some((p, q)) = self.halves(z, s) else {
             // Not a full grid of this size (validate() rejects it): the one-level product.
             s.fill(T::zero());
             self.kron_in_place(s, z.iter().flatten().copied());
             return;
-        }
+        };
         let (head, suffix) = s.split_at_mut(N - q);
-        self.kron_in_place(suffix, back.iter().flatten().copied());
-        let p = self.kron_in_place(head, front.iter().flatten().copied());
         // Blocks a = p-2 .. 0 land in front of the suffix; block a writes [a q, (a+1) q), all at
         // or after index a, so each prefix entry is read before it is overwritten. The last
         // block is the suffix itself, scaled in place.
@@ -178,6 +205,35 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
             }
         }
         suffix.iter_mut().for_each(|h| *h *= last);
+    }
+
+    /// The NN pass without materialising S: with S[a q + b] = P[a] Q[b],
+    /// `w . S = sum_a P[a] (w_a . Q)` and `w_a += (add P[a]) Q`, so each row of the weights is
+    /// swept against the small suffix grid Q. Saves the N multiplications and stores of S.
+    fn weights_pass(
+        &self,
+        z: &[[T; J]; 4],
+        s: &mut [T; N],
+        w: &mut [[T; N]; J],
+        add: &[T; J],
+    ) -> [T; J] {
+        let mut f = [T::zero(); J];
+        let Some((p, q)) = self.halves(z, s) else {
+            self.eval(z, s);
+            for i in 0..J {
+                f[i] = crate::adapt::dot_and_add(&mut w[i], s, add[i]);
+            }
+            return f;
+        };
+        let (head, suffix) = s.split_at(N - q);
+        for (a, pa) in head.iter().take(p).enumerate() {
+            for i in 0..J {
+                if let Some(row) = w[i].get_mut(a * q..(a + 1) * q) {
+                    f[i] += *pa * crate::adapt::dot_and_add(row, suffix, add[i] * *pa);
+                }
+            }
+        }
+        f
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
@@ -326,6 +382,19 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for AnyBasis<T, J, 
             Self::Centres(c) => c.validate(),
         }
     }
+
+    fn weights_pass(
+        &self,
+        z: &[[T; J]; 4],
+        s: &mut [T; N],
+        w: &mut [[T; N]; J],
+        add: &[T; J],
+    ) -> [T; J] {
+        match self {
+            Self::Grid(g) => g.weights_pass(z, s, w, add),
+            Self::Centres(c) => c.weights_pass(z, s, w, add),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -376,6 +445,30 @@ mod tests {
         c.eval(&z, &mut sc);
         for (a, b) in sg.iter().zip(&sc) {
             assert!((a - b).abs() < 1e-15);
+        }
+    }
+
+    /// The structured NN pass of the grid equals the pass over the materialised S.
+    #[test]
+    fn grid_weights_pass_equals_the_materialised_pass() {
+        let g = GridBasis::new(&[-1.0, 1.0], 2.0).unwrap();
+        let z = z_sample();
+        let mut w1 = [[0.0f64; 256]; 2];
+        for (k, x) in w1.iter_mut().flatten().enumerate() {
+            *x = (k as f64 * 0.37).sin();
+        }
+        let mut w2 = w1;
+        let add = [0.3, -0.7];
+        let mut s = [0.0; 256];
+        let f1 = Basis::<f64, 2, 256>::weights_pass(&g, &z, &mut s, &mut w1, &add);
+        let mut s2 = [0.0; 256];
+        Basis::<f64, 2, 256>::eval(&g, &z, &mut s2);
+        for i in 0..2 {
+            let f2 = crate::adapt::dot_and_add(&mut w2[i], &s2, add[i]);
+            assert!((f1[i] - f2).abs() < 1e-12, "{} vs {f2}", f1[i]);
+            for k in 0..256 {
+                assert!((w1[i][k] - w2[i][k]).abs() < 1e-15);
+            }
         }
     }
 

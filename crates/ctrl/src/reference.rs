@@ -84,6 +84,65 @@ impl<const J: usize> Reference<J> {
     }
 }
 
+/// The reference prepared for a periodic loop on the MCU: sampled from integer microseconds,
+/// with the phase kept in 64-bit fixed point (one turn = 2^64): it wraps exactly, and the only
+/// drift is the rounding of the rate to 2^-64 turn per microsecond, under 1e-5 rad a year. It
+/// needs no floating-point division and no `f64` (emulated on a Cortex-M4F): each sample costs
+/// one 64-bit multiplication, a conversion and the `f32` sine / cosine.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TickReference<T, const J: usize> {
+    turns_per_us: [u64; J],
+    phase0: [u64; J],
+    offset_rad: [T; J],
+    amp_rad: [T; J],
+    amp_w: [T; J],
+    amp_w2: [T; J],
+}
+
+impl<const J: usize> Reference<J> {
+    /// This reference prepared for [`TickReference::sample_us`].
+    pub fn ticked<T: Real>(&self) -> TickReference<T, J> {
+        let turn = 18_446_744_073_709_551_616.0; // 2^64
+        let fixed = |turns: f64| {
+            let f = turns - libm::floor(turns);
+            libm::round(f * turn) as u64
+        };
+        TickReference {
+            turns_per_us: self.joints.map(|s| fixed(s.omega_rad_s / TAU * 1e-6)),
+            phase0: self.joints.map(|s| fixed(s.phase_rad / TAU)),
+            offset_rad: self.joints.map(|s| T::lit(s.offset_rad)),
+            amp_rad: self.joints.map(|s| T::lit(s.amplitude_rad)),
+            amp_w: self.joints.map(|s| T::lit(s.amplitude_rad * s.omega_rad_s)),
+            amp_w2: self
+                .joints
+                .map(|s| T::lit(s.amplitude_rad * s.omega_rad_s * s.omega_rad_s)),
+        }
+    }
+}
+
+impl<T: Real, const J: usize> TickReference<T, J> {
+    /// Samples at `t_us` microseconds.
+    pub fn sample_us(&self, t_us: u64) -> RefSample<T, J> {
+        let mut r = RefSample {
+            q_rad: [T::zero(); J],
+            q_dot_rad_s: [T::zero(); J],
+            q_ddot_rad_s2: [T::zero(); J],
+        };
+        for i in 0..J {
+            let turns = t_us
+                .wrapping_mul(self.turns_per_us[i])
+                .wrapping_add(self.phase0[i]);
+            // The top 24 bits are all an f32 can hold; the phase is in [0, 2 pi).
+            let phase = T::lit(f64::from((turns >> 40) as u32)) * T::lit(TAU / 16_777_216.0);
+            let (sn, cs) = phase.sin_cos_2pi();
+            r.q_rad[i] = self.offset_rad[i] + self.amp_rad[i] * sn;
+            r.q_dot_rad_s[i] = self.amp_w[i] * cs;
+            r.q_ddot_rad_s2[i] = -self.amp_w2[i] * sn;
+        }
+        r
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -113,6 +172,38 @@ mod tests {
             7.0f32.sin_cos_2pi(),
             nalgebra::ComplexField::sin_cos(7.0f32)
         );
+    }
+
+    #[test]
+    fn ticked_reference_matches_and_stays_exact_for_years() {
+        let r = Reference::paper();
+        let t32: TickReference<f32, 2> = r.ticked();
+        let t64: TickReference<f64, 2> = r.ticked();
+        for &t_us in &[
+            0u64,
+            1_000,
+            1_234_000,
+            17_999_000,
+            36_000_000_000,
+            31_536_000_000_000,
+        ] {
+            let t = t_us as f64 * 1e-6;
+            // Rate rounded to 2^-65 turn/us: after a year (3.2e13 us) 8.5e-7 turn x 2 pi x
+            // amplitude 2 = 1.1e-5 rad; within 10 h the f32 phase (3.7e-7 rad x 2) dominates.
+            let tol = if t_us > 100_000_000_000 { 3e-5 } else { 2e-6 };
+            let exact = [(0.3 * t).sin(), 2.0 * (0.3 * t).cos()];
+            let a = t32.sample_us(t_us);
+            let b = t64.sample_us(t_us);
+            for i in 0..2 {
+                // 24-bit phase: 2 pi / 2^24 = 3.7e-7 rad, times the amplitude 2.
+                assert!(
+                    (f64::from(a.q_rad[i]) - exact[i]).abs() < tol,
+                    "f32 t={t} joint {i}"
+                );
+                assert!((b.q_rad[i] - exact[i]).abs() < tol, "f64 t={t} joint {i}");
+            }
+            assert!((f64::from(a.q_ddot_rad_s2[0]) + 0.09 * (0.3 * t).sin()).abs() < 1e-6);
+        }
     }
 
     #[test]

@@ -33,8 +33,9 @@ pub struct LawOutput<const J: usize> {
 
 /// A control law the cycle can drive: measured q, q_dot in, commands out.
 pub trait ControlLaw<const J: usize> {
-    /// One period at `t_s` seconds since the cycle started running.
-    fn step(&mut self, t_s: f64, q_rad: &[f32; J], q_dot_rad_s: &[f32; J]) -> LawOutput<J>;
+    /// One period at `t` since the cycle started running (integer microseconds: exact for any
+    /// run length; the law converts as it needs).
+    fn step(&mut self, t: Duration, q_rad: &[f32; J], q_dot_rad_s: &[f32; J]) -> LawOutput<J>;
 }
 
 /// Faults of the cycle. Codes travel in logs and telemetry; they are explicit and never reused
@@ -359,8 +360,8 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                 }
             }
         }
-        let t_s = now.saturating_since(t0).as_secs_f64();
-        let out = law.step(t_s, &q, &qd);
+        let t = now.saturating_since(t0);
+        let out = law.step(t, &q, &qd);
         report.law = Some(out);
         if let Some(f) = out.fault {
             self.stop(bus, now, CycleFault::Controller(f));
@@ -369,7 +370,8 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         self.send_all(bus, |i| DriveCommand::Torque(out.command_nm[i]));
         report.command_nm = Some(out.command_nm);
         log::trace!(
-            "t = {t_s:.4} s: q = {q:?}, command = {:?} Nm",
+            "t = {} us: q = {q:?}, command = {:?} Nm",
+            t.as_micros(),
             out.command_nm
         );
     }
@@ -403,7 +405,7 @@ mod tests {
     struct Echo;
 
     impl ControlLaw<1> for Echo {
-        fn step(&mut self, _t: f64, q: &[f32; 1], _qd: &[f32; 1]) -> LawOutput<1> {
+        fn step(&mut self, _t: Duration, q: &[f32; 1], _qd: &[f32; 1]) -> LawOutput<1> {
             LawOutput {
                 command_nm: [-q[0]],
                 fault: None,

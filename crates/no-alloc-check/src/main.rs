@@ -13,7 +13,7 @@ use core::hint::black_box;
 use core::panic::PanicInfo;
 
 use canproto::{NodeId, OdriveCanSimple, RawFrame};
-use ctrl::{Config, Controller, GridBasis, Reference};
+use ctrl::{Config, Controller, GridBasis, Reference, TickReference};
 use cycle::{Bus, BusError, ControlLaw, Cycle, CycleConfig, Duration, Instant, LawOutput};
 use drive_emu::{ArmConfig, BusFaults, EmulatedArm, OdriveConfig};
 use heapless::Deque;
@@ -33,11 +33,16 @@ impl Bus for Half<'_> {
     }
 }
 
-struct Law(Controller<f32, 2, 256>, Reference<2>);
+struct Law(Controller<f32, 2, 256>, TickReference<f32, 2>);
 
 impl ControlLaw<2> for Law {
-    fn step(&mut self, t_s: f64, q: &[f32; 2], qd: &[f32; 2]) -> LawOutput<2> {
-        let out = self.0.step(t_s as f32, q, qd, &self.1.sample(t_s));
+    fn step(&mut self, t: Duration, q: &[f32; 2], qd: &[f32; 2]) -> LawOutput<2> {
+        let out = self.0.step(
+            t.as_micros() as f32 * 1e-6,
+            q,
+            qd,
+            &self.1.sample_us(t.as_micros()),
+        );
         LawOutput {
             command_nm: out.command_nm,
             fault: out.fault,
@@ -61,7 +66,7 @@ pub extern "C" fn _start() -> ! {
     else {
         halt()
     };
-    let mut law = Law(c, Reference::paper());
+    let mut law = Law(c, Reference::paper().ticked());
     let d = || Drive::new(50.0f32).unwrap_or_else(|| halt());
     let (a, mut b, e, mut f) = (d(), d(), d(), d());
     let stuck = |t: f32| FaultWindow {

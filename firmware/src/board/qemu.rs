@@ -200,7 +200,7 @@ fn period(st: &mut State) {
     let s = *st.arm.plant().state();
     let t = st.arm.physics_s(now);
     if st.arm.advance(now, 1e-3).is_some() {
-        let r = st.law.reference().sample::<f32>(t);
+        let r = st.law.reference().sample_us(libm::round(t * 1e6) as u64);
         for i in 0..J {
             let e = s.q_rad[i] - r.q_rad[i];
             let b = st.law.config().joints[i].bounds.sample(t as f32);
@@ -272,11 +272,16 @@ fn breakdown() {
     let q = [0.21f32, 1.79];
     let qd = [0.01f32, -0.02];
     let total = instructions(|| {
-        black_box(cycle::ControlLaw::step(&mut law, black_box(1.234), &q, &qd));
+        black_box(cycle::ControlLaw::step(
+            &mut law,
+            black_box(Duration::from_micros(1_234_000)),
+            &q,
+            &qd,
+        ));
     });
-    let r = Reference::paper();
+    let r = Reference::paper().ticked::<f32>();
     let reference = instructions(|| {
-        black_box(r.sample::<f32>(black_box(1.234)));
+        black_box(r.sample_us(black_box(1_234_000)));
     });
     let g = ctrl::GridBasis::<f32>::paper();
     let z = [[0.2f32, 1.8], [0.01, -0.02], [0.3, -0.4], [1.0, -2.0]];
@@ -287,17 +292,14 @@ fn breakdown() {
     let mut s16 = [0.0f32; 16];
     let basis16 = instructions(|| ctrl::Basis::<f32, 1, 16>::eval(&g, black_box(&z1), &mut s16));
     hprintln!("breakdown basis_eval_16_nodes={}", basis16);
-    let mut w = [0.01f32; 256];
-    let mut scale = 1.0f32;
+    let mut w = [[0.01f32; 256]; 2];
     let nn = instructions(|| {
-        black_box(ctrl::adapt::nn_pass(
+        black_box(ctrl::Basis::<f32, 2, 256>::weights_pass(
+            &g,
+            black_box(&z),
+            &mut sv,
             &mut w,
-            &mut scale,
-            black_box(&sv),
-            0.1,
-            0.16,
-            0.01,
-            1e-3,
+            &[1e-4, -1e-4],
         ));
     });
     let x = black_box(1.7f32);
@@ -311,7 +313,7 @@ fn breakdown() {
         black_box(libm::sinf(black_box(x)));
     });
     hprintln!(
-        "breakdown law_step={} reference={} basis_eval={} nn_pass_one_joint={} sqrtf={} expf={} sinf={}",
+        "breakdown law_step={} reference={} basis_eval={} grid_weights_pass_both_joints={} sqrtf={} expf={} sinf={}",
         total,
         reference,
         basis,
