@@ -43,6 +43,16 @@ pub trait Dynamics<T: Real, const J: usize> {
     fn rk4_step(&self, q: &[T; J], v: &[T; J], tau: &[T; J], h: T) -> ([T; J], [T; J]) {
         rk4_step_with(q, v, h, |q, v| self.accel(q, v, tau))
     }
+
+    /// `n` RK4 steps of length `h` with `tau` held (one control period of the plant). Arms may
+    /// carry state across the steps (see [`crate::TwoLinkArm`]).
+    fn rk4_steps(&self, q: &[T; J], v: &[T; J], tau: &[T; J], h: T, n: u32) -> ([T; J], [T; J]) {
+        let (mut q, mut v) = (*q, *v);
+        for _ in 0..n {
+            (q, v) = self.rk4_step(&q, &v, tau, h);
+        }
+        (q, v)
+    }
 }
 
 /// Classical RK4 for `q_ddot = accel(q, q_dot)` over one step `h`.

@@ -81,20 +81,18 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> Plant<T, A, J, 
             }
         }
         let h = dt_s / T::lit(f64::from(self.substeps));
-        for _ in 0..self.substeps {
-            self.rk4(&out.joint_nm, h);
-        }
-        out
-    }
-
-    fn rk4(&mut self, tau: &[T; J], h: T) {
-        let (q, v) = self
-            .arm
-            .rk4_step(&self.state.q_rad, &self.state.q_dot_rad_s, tau, h);
+        let (q, v) = self.arm.rk4_steps(
+            &self.state.q_rad,
+            &self.state.q_dot_rad_s,
+            &out.joint_nm,
+            h,
+            self.substeps,
+        );
         self.state = PlantState {
             q_rad: q,
             q_dot_rad_s: v,
         };
+        out
     }
 }
 

@@ -182,13 +182,26 @@ impl<T: Real> Dynamics<T, 2> for TwoLinkArm<T> {
     /// the base ones by a small angle, evaluated by a Taylor series exact to rounding. This is
     /// most of the simulator's speed; the result agrees with plain RK4 to ~1e-15.
     fn rk4_step(&self, q: &[T; 2], v: &[T; 2], tau: &[T; 2], h: T) -> ([T; 2], [T; 2]) {
-        let base = [q[0].sin_cos(), q[1].sin_cos()];
+        self.rk4_steps(q, v, tau, h, 1)
+    }
+
+    /// The period's substeps with one `sin_cos` per joint per period: the sines and cosines of
+    /// each new state are those of the previous one rotated by the step's small increment, and
+    /// they are recomputed exactly at the start of every period, so rounding cannot accumulate.
+    fn rk4_steps(&self, q: &[T; 2], v: &[T; 2], tau: &[T; 2], h: T, n: u32) -> ([T; 2], [T; 2]) {
         let terms = self.terms();
-        crate::dynamics::rk4_step_with(q, v, h, |qs, vs| {
-            let t1 = rotate(base[0], qs[0] - q[0]);
-            let t2 = rotate(base[1], qs[1] - q[1]);
-            terms.accel(t1, t2, vs, tau)
-        })
+        let mut base = [q[0].sin_cos(), q[1].sin_cos()];
+        let (mut q, mut v) = (*q, *v);
+        for _ in 0..n {
+            let q0 = q;
+            (q, v) = crate::dynamics::rk4_step_with(&q0, &v, h, |qs, vs| {
+                let t1 = rotate(base[0], qs[0] - q0[0]);
+                let t2 = rotate(base[1], qs[1] - q0[1]);
+                terms.accel(t1, t2, vs, tau)
+            });
+            base = [rotate(base[0], q[0] - q0[0]), rotate(base[1], q[1] - q0[1])];
+        }
+        (q, v)
     }
 }
 
@@ -273,6 +286,25 @@ mod tests {
                     assert!((fast.1[i] - plain.1[i]).abs() < 1e-12 * (1.0 + plain.1[i].abs()));
                 }
             }
+        }
+    }
+
+    /// A whole period of substeps with the rotated trigonometry equals plain RK4 steps.
+    #[test]
+    fn rotated_substeps_equal_plain_rk4_over_a_period() {
+        let a = TwoLinkArm::<f64>::paper();
+        let (q, v, tau) = ([0.3, -1.2], [2.5, -4.0], [3.0, -1.0]);
+        let (fq, fv) = a.rk4_steps(&q, &v, &tau, 1e-4, 10);
+        let (mut pq, mut pv) = (q, v);
+        for _ in 0..10 {
+            (pq, pv) =
+                crate::dynamics::rk4_step_with(&pq, &pv, 1e-4, |qs, vs| a.accel(qs, vs, &tau));
+        }
+        for i in 0..2 {
+            assert!(
+                (fq[i] - pq[i]).abs() < 1e-14 && (fv[i] - pv[i]).abs() < 1e-12,
+                "{fq:?} {pq:?}"
+            );
         }
     }
 
