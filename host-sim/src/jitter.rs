@@ -10,13 +10,13 @@
 use std::collections::VecDeque;
 use std::process::{Command, Stdio};
 
-use canproto::{OdriveCanSimple, RawFrame};
-use cycle::{Bus, BusError, Cycle, Duration, Instant};
+use canproto::OdriveCanSimple;
+use cycle::{Cycle, Duration, Instant};
 
 use crate::law::{self, ControllerKind};
 use crate::rt::{self, Timing};
 use crate::scenario::{Precision, Scenario};
-use crate::sim::{cycle_config, emulated_arm};
+use crate::sim::{Duplex, cycle_config, emulated_arm};
 
 /// The cyclictest yardstick's figures, us.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -47,21 +47,6 @@ pub struct JitterReport {
     pub rt: String,
     /// Period, us.
     pub period_us: u64,
-}
-
-struct Duplex<'a> {
-    rx: &'a mut VecDeque<RawFrame>,
-    tx: &'a mut VecDeque<RawFrame>,
-}
-
-impl Bus for Duplex<'_> {
-    fn try_recv(&mut self) -> Option<RawFrame> {
-        self.rx.pop_front()
-    }
-    fn try_send(&mut self, f: &RawFrame) -> Result<(), BusError> {
-        self.tx.push_back(*f);
-        Ok(())
-    }
 }
 
 /// cyclictest's `-h` histogram: (us, count) buckets, overflow count, maximum.
@@ -283,10 +268,12 @@ impl JitterReport {
                 self.p99_bound_us()
             ));
         }
-        if self.missed_fraction() >= 0.01 {
+        if self.missed_fraction() >= self.missed_bound() {
             why.push(format!(
-                "{:.2} % missed deadlines (limit 1 %)",
-                self.missed_fraction() * 100.0
+                "{:.2} % missed deadlines (limit 1 % beyond cyclictest's {:.2} % = {:.2} %)",
+                self.missed_fraction() * 100.0,
+                self.yardstick_missed_fraction() * 100.0,
+                self.missed_bound() * 100.0
             ));
         }
         if why.is_empty() {
@@ -344,6 +331,49 @@ impl JitterReport {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn report(ours_latency: &[u64], ours_missed: u64, yard: Yardstick) -> JitterReport {
+        let mut ours = Timing::default();
+        for us in ours_latency {
+            ours.latency.record(*us);
+        }
+        ours.periods = ours_latency.len() as u64;
+        ours.missed = ours_missed;
+        JitterReport {
+            ours,
+            cyclictest: yard,
+            rt: String::new(),
+            period_us: 1000,
+        }
+    }
+
+    /// The bounds: p99 within 1.5 x the yardstick's + 50 us; missed deadlines under 1 % beyond
+    /// those the yardstick itself missed.
+    #[test]
+    fn check_applies_both_bounds_against_the_yardstick() {
+        let yard = Yardstick {
+            p50: 20,
+            p99: 60,
+            p999: 500,
+            max: 9000,
+            count: 1000,
+            missed_equiv: 5,
+        };
+        let lat: Vec<u64> = (0..1000).map(|k| if k < 985 { 30 } else { 130 }).collect();
+        assert!(
+            report(&lat, 10, yard).check().is_ok(),
+            "p99 130 <= 140, 1 % missed < 1.5 %"
+        );
+        let slow: Vec<u64> = (0..1000).map(|k| if k < 985 { 30 } else { 141 }).collect();
+        assert!(
+            report(&slow, 0, yard)
+                .check()
+                .unwrap_err()
+                .contains("p99 latency 141 us")
+        );
+        let err = report(&lat, 16, yard).check().unwrap_err();
+        assert!(err.contains("missed deadlines"), "{err}");
+    }
 
     #[test]
     fn cyclictest_histogram_is_parsed() {

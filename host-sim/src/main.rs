@@ -9,6 +9,20 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use clap::{Parser, Subcommand};
+
+/// Writes to stdout, ignoring a closed pipe (`host-sim run | head` must not panic).
+macro_rules! out {
+    ($($t:tt)*) => {{
+        let _ = write!(std::io::stdout(), $($t)*);
+    }};
+}
+
+/// `out!` with a newline.
+macro_rules! outln {
+    ($($t:tt)*) => {{
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
 use host_sim::can::SocketBus;
 use host_sim::hil::{self, Mode};
 use host_sim::{ControllerKind, Precision, Scenario, Summary};
@@ -160,6 +174,20 @@ fn load(scenario: &Option<PathBuf>) -> Result<Scenario, ExitCode> {
     })
 }
 
+/// The scenario and its control law; errors are printed and become exit code 2.
+fn load_with_law(
+    scenario: &Option<PathBuf>,
+    kind: ControllerKind,
+    precision: Option<Precision>,
+) -> Result<(Scenario, host_sim::law::BoxedLaw), ExitCode> {
+    let s = load(scenario)?;
+    let law = host_sim::law::build(&s, kind, precision.unwrap_or(s.precision)).map_err(|e| {
+        eprintln!("error: {}: {e}", s.source);
+        ExitCode::from(2)
+    })?;
+    Ok((s, law))
+}
+
 fn open(iface: &str) -> Result<SocketBus, ExitCode> {
     SocketBus::open(iface).map_err(|e| {
         eprintln!("error: {e}");
@@ -173,8 +201,8 @@ fn finish(dir: &std::path::Path, s: &Scenario, run: &host_sim::RunResult, plots:
         eprintln!("error: {e}");
         return ExitCode::FAILURE;
     }
-    print!("{}", summary.table());
-    println!("outputs in {}", dir.display());
+    out!("{}", summary.table());
+    outln!("outputs in {}", dir.display());
     ExitCode::SUCCESS
 }
 
@@ -216,16 +244,9 @@ fn controller_cmd(
     precision: Option<Precision>,
     priority: i32,
 ) -> ExitCode {
-    let s = match load(&scenario) {
-        Ok(s) => s,
+    let (s, law) = match load_with_law(&scenario, kind, precision) {
+        Ok(x) => x,
         Err(c) => return c,
-    };
-    let law = match host_sim::law::build(&s, kind, precision.unwrap_or(s.precision)) {
-        Ok(l) => l,
-        Err(e) => {
-            eprintln!("error: {}: {e}", s.source);
-            return ExitCode::from(2);
-        }
     };
     let bus = match open(iface) {
         Ok(b) => b,
@@ -236,7 +257,7 @@ fn controller_cmd(
     }
     match hil::run_controller(&s, bus, mode, law) {
         Ok(r) => {
-            print!("{}", r.report());
+            out!("{}", r.report());
             if r.fault.is_some() {
                 ExitCode::FAILURE
             } else {
@@ -259,16 +280,9 @@ fn run_can(
     iface: &str,
     mode: Mode,
 ) -> ExitCode {
-    let s = match load(&scenario) {
-        Ok(s) => s,
+    let (s, law) = match load_with_law(&scenario, kind, precision) {
+        Ok(x) => x,
         Err(c) => return c,
-    };
-    let law = match host_sim::law::build(&s, kind, precision.unwrap_or(s.precision)) {
-        Ok(l) => l,
-        Err(e) => {
-            eprintln!("error: {}: {e}", s.source);
-            return ExitCode::from(2);
-        }
     };
     let (dbus, cbus) = match (open(iface), open(iface)) {
         (Ok(a), Ok(b)) => (a, b),
@@ -283,7 +297,7 @@ fn run_can(
         .unwrap_or_else(|_| Err("the drives thread panicked".into()));
     match (ctl, run) {
         (Ok(c), Ok(run)) => {
-            print!("{}", c.report());
+            out!("{}", c.report());
             let code = finish(&dir, &s, &run, !no_plots);
             if c.fault.is_some() {
                 ExitCode::FAILURE
@@ -301,14 +315,14 @@ fn run_can(
 fn jitter(seconds: u64, period_us: u64, priority: i32, check: bool) -> ExitCode {
     match host_sim::jitter::measure(seconds, period_us, priority) {
         Ok(r) => {
-            print!("{}", r.table());
+            out!("{}", r.table());
             match (check, r.check()) {
                 (true, Err(why)) => {
                     eprintln!("jitter check FAILED: {why}");
                     ExitCode::FAILURE
                 }
                 (true, Ok(())) => {
-                    println!("jitter check passed");
+                    outln!("jitter check passed");
                     ExitCode::SUCCESS
                 }
                 (false, _) => ExitCode::SUCCESS,
@@ -374,8 +388,8 @@ fn run(
         eprintln!("error: {e}");
         return ExitCode::FAILURE;
     }
-    print!("{}", summary.table());
-    println!(
+    out!("{}", summary.table());
+    outln!(
         "outputs in {} (total {:.3} s)",
         dir.display(),
         started.elapsed().as_secs_f64()

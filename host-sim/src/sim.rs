@@ -64,9 +64,12 @@ pub struct RunResult {
 }
 
 /// An in-process bus end: frames sent go to `tx`, frames received come from `rx`.
-struct Duplex<'a> {
-    rx: &'a mut VecDeque<RawFrame>,
-    tx: &'a mut VecDeque<RawFrame>,
+#[derive(Debug)]
+pub struct Duplex<'a> {
+    /// Frames to receive.
+    pub rx: &'a mut VecDeque<RawFrame>,
+    /// Frames sent.
+    pub tx: &'a mut VecDeque<RawFrame>,
 }
 
 impl Bus for Duplex<'_> {

@@ -7,27 +7,12 @@
 
 use std::collections::VecDeque;
 
-use canproto::{OdriveCanSimple, RawFrame};
-use cycle::{Bus, BusError, ControlLaw, Cycle, CycleFault, Duration, Instant, LawOutput, Phase};
+use canproto::OdriveCanSimple;
+use cycle::{ControlLaw, Cycle, CycleFault, Duration, Instant, LawOutput, Phase};
 use host_sim::law::{self, BoxedLaw};
 use host_sim::rt;
-use host_sim::sim::{cycle_config, emulated_arm};
+use host_sim::sim::{Duplex, cycle_config, emulated_arm};
 use host_sim::{ControllerKind, Precision, Scenario};
-
-struct Duplex<'a> {
-    rx: &'a mut VecDeque<RawFrame>,
-    tx: &'a mut VecDeque<RawFrame>,
-}
-
-impl Bus for Duplex<'_> {
-    fn try_recv(&mut self) -> Option<RawFrame> {
-        self.rx.pop_front()
-    }
-    fn try_send(&mut self, f: &RawFrame) -> Result<(), BusError> {
-        self.tx.push_back(*f);
-        Ok(())
-    }
-}
 
 /// The paper's law, with one step that takes 50 ms.
 struct SlowOnce {

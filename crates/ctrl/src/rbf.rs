@@ -41,13 +41,20 @@ pub trait Basis<T: Real, const J: usize, const N: usize> {
         w: &mut [[T; N]; J],
         add: &[T; J],
     ) -> [T; J] {
-        self.eval(z, s);
-        let mut f = [T::zero(); J];
-        for i in 0..J {
-            f[i] = crate::adapt::dot_and_add(&mut w[i], s, add[i]);
-        }
-        f
+        materialised_pass(self, z, s, w, add)
     }
+}
+
+/// The NN pass over a materialised S(Z): S into `s`, then one sweep per joint.
+pub fn materialised_pass<T: Real, const J: usize, const N: usize, B: Basis<T, J, N> + ?Sized>(
+    basis: &B,
+    z: &[[T; J]; 4],
+    s: &mut [T; N],
+    w: &mut [[T; N]; J],
+    add: &[T; J],
+) -> [T; J] {
+    basis.eval(z, s);
+    core::array::from_fn(|i| crate::adapt::dot_and_add(&mut w[i], s, add[i]))
 }
 
 /// Centres on a tensor grid with one width.
@@ -220,8 +227,7 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
         if cfg!(target_arch = "arm") {
             self.weights_pass_fused(z, s, w, add)
         } else {
-            Basis::<T, J, N>::eval(self, z, s);
-            core::array::from_fn(|i| crate::adapt::dot_and_add(&mut w[i], s, add[i]))
+            materialised_pass(self, z, s, w, add)
         }
     }
 
@@ -252,11 +258,7 @@ impl<T: Real> GridBasis<T> {
     ) -> [T; J] {
         let mut f = [T::zero(); J];
         let Some((p, q)) = self.halves(z, s) else {
-            Basis::<T, J, N>::eval(self, z, s);
-            for i in 0..J {
-                f[i] = crate::adapt::dot_and_add(&mut w[i], s, add[i]);
-            }
-            return f;
+            return materialised_pass(self, z, s, w, add);
         };
         let (head, suffix) = s.split_at(N - q);
         for (a, pa) in head.iter().take(p).enumerate() {
