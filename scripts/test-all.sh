@@ -28,6 +28,7 @@ cargo fmt --all -- --check
 stage "clippy (host, all targets; MCU build of the no_std crates)"
 cargo clippy --all-targets -- -D warnings
 cargo clippy --release --target "$THUMB" -p ctrl -p manipulator -p canproto -p cycle -p drive-emu -p no-alloc-check -p firmware -- -D warnings
+cargo clippy --release --target "$THUMB" -p firmware --no-default-features --features stm32f405 -- -D warnings
 
 stage "test (host: unit, property, closed-loop scenario and CLI tests)"
 cargo test
@@ -46,6 +47,19 @@ size "$bin"
 
 stage "firmware: the closed loop on a Cortex-M4F under QEMU mps2-an386 (scripts/fw-qemu.sh)"
 bash scripts/fw-qemu.sh
+
+stage "firmware: the STM32F405 board build (bxCAN1 1 Mbit/s, TIM2 1 kHz, RTT): builds, no allocator, fits"
+cargo fw-stm32
+elf=target/thumbv7em-none-eabihf/firmware/firmware
+if nm "$elf" | grep -Ei '__rust_(alloc|dealloc|realloc)|__rdl_alloc|__rg_alloc'; then
+    echo "allocation symbols found in the STM32F405 build" >&2
+    exit 1
+fi
+size "$elf" | tee /dev/stderr | awk 'NR == 2 {
+    flash = $1 + $2; ram = $2 + $3
+    printf "STM32F405 build: flash %d B, static RAM %d B (the stack comes on top; measured under QEMU)\n", flash, ram
+    if (flash > 131072 || ram > 65536) { print "over the 128 KiB / 64 KiB budget" > "/dev/stderr"; exit 1 }
+}'
 
 stage "main job: cargo run --release -p host-sim -- run --out out/paper"
 rm -rf out/paper

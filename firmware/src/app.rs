@@ -2,10 +2,9 @@
 //! control cycle, driven by a 1 kHz interrupt. Boards differ only in where frames come from and
 //! go to, the clock, and the log backend.
 
-use canproto::{NodeId, RawFrame};
+use canproto::NodeId;
 use ctrl::{Config, ConfigError, Controller, GridBasis, Reference, TickReference};
-use cycle::{Bus, BusError, ControlLaw, CycleConfig, Duration, LawOutput};
-use heapless::Deque;
+use cycle::{ControlLaw, CycleConfig, Duration, LawOutput};
 
 /// Control period.
 pub const PERIOD: Duration = Duration::from_millis(1);
@@ -40,11 +39,13 @@ impl Law {
     }
 
     /// The reference.
+    #[cfg(feature = "qemu")]
     pub fn reference(&self) -> &TickReference<f32, J> {
         &self.reference
     }
 
     /// The controller's bounds configuration, for checks.
+    #[cfg(feature = "qemu")]
     pub fn config(&self) -> &Config<f32, J> {
         self.controller.config()
     }
@@ -83,23 +84,5 @@ pub fn cycle_config() -> CycleConfig<J, M> {
         startup_timeout: Duration::from_millis(1000),
         max_lateness: Duration::from_micros(500),
         retry: Duration::from_millis(100),
-    }
-}
-
-/// A pair of fixed frame queues seen as one bus end.
-pub struct QueueBus<'a> {
-    /// Frames to read.
-    pub rx: &'a mut Deque<RawFrame, QUEUE>,
-    /// Frames written.
-    pub tx: &'a mut Deque<RawFrame, QUEUE>,
-}
-
-impl Bus for QueueBus<'_> {
-    fn try_recv(&mut self) -> Option<RawFrame> {
-        self.rx.pop_front()
-    }
-
-    fn try_send(&mut self, f: &RawFrame) -> Result<(), BusError> {
-        self.tx.push_back(*f).map_err(|_| BusError::Full)
     }
 }

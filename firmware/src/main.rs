@@ -4,8 +4,7 @@
 //! | feature | board | bus | log |
 //! |---|---|---|---|
 //! | `qemu` (default) | QEMU `mps2-an386`, Cortex-M4 with FPU | in-memory loopback to the emulated drives and arm on the same chip | semihosting |
-//!
-//! (The STM32F405 board module, bxCAN at 1 Mbit/s and RTT, is the next step; see the README.)
+//! | `stm32f405` | STM32F405 at 168 MHz (ODrive v3's MCU class) | bxCAN1, PB8 RX / PB9 TX, 1 Mbit/s | RTT |
 //! The panic handler commands zero torque and Estop to every drive, then halts.
 #![no_std]
 #![no_main]
@@ -14,10 +13,17 @@ mod app;
 mod logger;
 mod stack;
 
-#[cfg(not(feature = "qemu"))]
-compile_error!("no board selected: build with the default feature `qemu`");
+#[cfg(all(feature = "qemu", feature = "stm32f405"))]
+compile_error!(
+    "choose one board: the default `qemu`, or --no-default-features --features stm32f405"
+);
+#[cfg(not(any(feature = "qemu", feature = "stm32f405")))]
+compile_error!(
+    "no board selected: the default `qemu`, or --no-default-features --features stm32f405"
+);
 
-#[path = "board/qemu.rs"]
+#[cfg_attr(feature = "qemu", path = "board/qemu.rs")]
+#[cfg_attr(feature = "stm32f405", path = "board/stm32f405.rs")]
 mod board;
 
 #[cortex_m_rt::entry]

@@ -20,7 +20,7 @@ use drive_emu::{ArmConfig, BusFaults, EmulatedArm, OdriveConfig};
 use heapless::Deque;
 use manipulator::{Drive, FaultKind, FaultWindow, Plant, PlantState, TwoLinkArm};
 
-use crate::app::{self, J, Law, M, QUEUE, QueueBus};
+use crate::app::{self, J, Law, M, QUEUE};
 use crate::logger::{Console, Logger};
 use crate::stack;
 use ctrl::Reference;
@@ -401,4 +401,22 @@ pub fn emergency_stop() {
         stopped
     );
     debug::exit(debug::EXIT_FAILURE);
+}
+
+/// A pair of fixed frame queues seen as one bus end.
+pub struct QueueBus<'a> {
+    /// Frames to read.
+    pub rx: &'a mut Deque<canproto::RawFrame, QUEUE>,
+    /// Frames written.
+    pub tx: &'a mut Deque<canproto::RawFrame, QUEUE>,
+}
+
+impl cycle::Bus for QueueBus<'_> {
+    fn try_recv(&mut self) -> Option<canproto::RawFrame> {
+        self.rx.pop_front()
+    }
+
+    fn try_send(&mut self, f: &canproto::RawFrame) -> Result<(), cycle::BusError> {
+        self.tx.push_back(*f).map_err(|_| cycle::BusError::Full)
+    }
 }
