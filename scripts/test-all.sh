@@ -55,10 +55,12 @@ if nm "$elf" | grep -Ei '__rust_(alloc|dealloc|realloc)|__rdl_alloc|__rg_alloc';
     echo "allocation symbols found in the STM32F405 build" >&2
     exit 1
 fi
-size "$elf" | tee /dev/stderr | awk 'NR == 2 {
+# (Not `tee /dev/stderr`: reopening stderr truncates a log file it is redirected to.)
+size "$elf"
+size "$elf" | awk 'NR == 2 {
     flash = $1 + $2; ram = $2 + $3
     printf "STM32F405 build: flash %d B, static RAM %d B (the stack comes on top; measured under QEMU)\n", flash, ram
-    if (flash > 131072 || ram > 65536) { print "over the 128 KiB / 64 KiB budget" > "/dev/stderr"; exit 1 }
+    if (flash > 131072 || ram > 65536) { print "over the 128 KiB / 64 KiB budget"; exit 1 }
 }'
 
 stage "main job: cargo run --release -p host-sim -- run --out out/paper"
