@@ -27,7 +27,7 @@ cargo fmt --all -- --check
 
 stage "clippy (host, all targets; MCU build of the no_std crates)"
 cargo clippy --all-targets -- -D warnings
-cargo clippy --release --target "$THUMB" -p ctrl -p manipulator -p canproto -p cycle -p drive-emu -p no-alloc-check -p firmware -- -D warnings
+cargo clippy --release --target "$THUMB" -p ctrl -p manipulator -p canproto -p cycle -p drive-emu -p firmware -- -D warnings
 cargo clippy --release --target "$THUMB" -p firmware --no-default-features --features stm32f405 -- -D warnings
 
 stage "test (host: unit, property, closed-loop scenario and CLI tests)"
@@ -36,14 +36,8 @@ cargo test
 stage "DBC: the codec against crates/canproto/odrive-cansimple-0.6.dbc through cantools"
 cargo test -p canproto --test dbc -- --ignored
 
-stage "thumb: no_std crates linked into a Cortex-M4F binary with no allocator"
+stage "thumb: the no_std crates built for thumbv7em-none-eabihf (the firmware stages link them with no allocator)"
 cargo check-thumb
-bin="target/$THUMB/release/no-alloc-check"
-if nm "$bin" | grep -Ei '__rust_(alloc|dealloc|realloc)|__rdl_alloc|__rg_alloc'; then
-    echo "allocation symbols found in $bin" >&2
-    exit 1
-fi
-size "$bin"
 
 stage "firmware: the closed loop on a Cortex-M4F under QEMU mps2-an386 (scripts/fw-qemu.sh)"
 bash scripts/fw-qemu.sh
