@@ -72,6 +72,9 @@ assert worst_e < 1e-5, f"firmware and host differ by {worst_e} rad in e"
 assert worst_l < 1e-3, f"firmware and host differ by {worst_l} in lambda_hat"
 print(f"firmware vs host f32 run: max |de| {worst_e:.2e} rad, max relative d lambda_hat {worst_l:.2e} over {n} samples")
 print(f"control cycle on the target: p50 <= {instr['p50']}, p99 <= {instr['p99']}, max {instr['max']} instructions "
-      f"(budget 10,000: {'met' if int(instr['max']) <= 10000 else 'NOT met yet'})")
+      f"over {res['periods']} periods (budget 10,000)")
+# The budget that leaves room for a 10 kHz loop on a 168 MHz chip, on the worst cycle of the
+# run (the start-up transition, which also formats a log line), not a percentile.
+assert int(instr["max"]) <= 10000, f"worst control cycle {instr['max']} instructions exceeds the 10,000 budget"
 PY
 echo "firmware under QEMU: passed"

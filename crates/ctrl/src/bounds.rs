@@ -64,12 +64,12 @@ impl<T: Real> BoundParams<T> {
     #[inline]
     pub fn sample(&self, t_s: T) -> BoundSample<T> {
         let t = t_s.max(T::zero());
-        let a_lo = (self.rho0_lo_rad - self.rho_inf_lo_rad) * (-self.kb_lo * t).exp();
+        let a_lo = (self.rho0_lo_rad - self.rho_inf_lo_rad) * (-self.kb_lo * t).exp_nonpos();
         let a_hi = if self.kb_hi == self.kb_lo {
             (self.rho0_hi_rad - self.rho_inf_hi_rad) / (self.rho0_lo_rad - self.rho_inf_lo_rad)
                 * a_lo
         } else {
-            (self.rho0_hi_rad - self.rho_inf_hi_rad) * (-self.kb_hi * t).exp()
+            (self.rho0_hi_rad - self.rho_inf_hi_rad) * (-self.kb_hi * t).exp_nonpos()
         };
         BoundSample {
             lo: -a_lo - self.rho_inf_lo_rad,

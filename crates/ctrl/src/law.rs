@@ -42,7 +42,7 @@ pub fn sig_half_layered<T: Real>(z: T, w: T) -> T {
 #[inline]
 pub fn tau_hat<T: Real>(g: &LawGains<T>, z: T, e: T, zeta: T, h_hat: T, f_hat: T, layer_w: T) -> T {
     let f2 = f_hat * f_hat;
-    let robust = f2 * z / (f2 * z * z + g.epsilon * g.epsilon).sqrt();
+    let robust = f2 * z / (f2 * z * z + g.epsilon * g.epsilon).root();
     -g.k4 * z - h_hat - zeta * e - robust - g.k5 * z * z * z - g.k6 * sig_half_layered(z, layer_w)
 }
 

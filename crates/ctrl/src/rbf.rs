@@ -138,33 +138,60 @@ impl<T: Real> GridBasis<T> {
         let mut f = [T::zero(); MAX_GRID_LEVELS];
         for (f, c) in f.iter_mut().zip(self.levels()) {
             let d = zd - *c;
-            *f = (-(d * d) * self.inv_width_sq).exp();
+            *f = (-(d * d) * self.inv_width_sq).exp_nonpos();
         }
         f
     }
 
     /// Kronecker product of the factor vectors of `dims` into the front of `s`, in place;
-    /// returns its length. Entry idx becomes idx*L .. idx*L + L - 1, all at or after idx, so
-    /// expanding from the back reads every entry before it is overwritten.
-    fn kron_in_place(&self, s: &mut [T], dims: impl Iterator<Item = T>) -> usize {
+    /// returns its length. The dimensions are taken last first, each new one becoming the most
+    /// significant digit: the L - 1 new blocks are copies of the product so far times a factor,
+    /// then the product so far is scaled by the first factor. Every pass is contiguous, with no
+    /// index arithmetic.
+    fn kron_in_place(&self, s: &mut [T], dims: &[T]) -> usize {
         let l_count = self.n_levels;
         let Some(first) = s.first_mut() else { return 0 };
         *first = T::one();
         let mut count = 1usize;
-        for zd in dims {
+        if l_count == 2 {
+            return self.kron_two_levels(s, dims);
+        }
+        for &zd in dims.iter().rev() {
             let f = self.factors(zd);
-            if count.saturating_mul(l_count) > s.len() {
+            let grown = count.saturating_mul(l_count);
+            let Some(s) = s.get_mut(..grown) else {
                 return count;
-            }
-            for idx in (0..count).rev() {
-                let base = s[idx];
-                if let Some(dst) = s.get_mut(idx * l_count..(idx + 1) * l_count) {
-                    for (d, fl) in dst.iter_mut().zip(&f) {
-                        *d = base * *fl;
-                    }
+            };
+            let (base, rest) = s.split_at_mut(count);
+            for (block, fl) in rest.chunks_exact_mut(count).zip(&f[1..]) {
+                for (d, b) in block.iter_mut().zip(base.iter()) {
+                    *d = *b * *fl;
                 }
             }
-            count *= l_count;
+            base.iter_mut().for_each(|b| *b *= f[0]);
+            count = grown;
+        }
+        count
+    }
+
+    /// [`Self::kron_in_place`] for two levels (the paper's layout, A8), with `s[0] = 1` set:
+    /// one new block per dimension, without the general case's factor array and block loop.
+    fn kron_two_levels(&self, s: &mut [T], dims: &[T]) -> usize {
+        let (c0, c1) = (self.levels[0], self.levels[1]);
+        let mut count = 1usize;
+        for &zd in dims.iter().rev() {
+            let Some(s) = s.get_mut(..2 * count) else {
+                return count;
+            };
+            let (d0, d1) = (zd - c0, zd - c1);
+            let f0 = (-(d0 * d0) * self.inv_width_sq).exp_nonpos();
+            let f1 = (-(d1 * d1) * self.inv_width_sq).exp_nonpos();
+            let (base, new) = s.split_at_mut(count);
+            for (n, b) in new.iter_mut().zip(base.iter_mut()) {
+                *n = *b * f1;
+                *b *= f0;
+            }
+            count *= 2;
         }
         count
     }
@@ -180,8 +207,8 @@ impl<T: Real> GridBasis<T> {
         }
         let (front, back) = z.split_at(2);
         let (head, suffix) = s.split_at_mut(n - q);
-        self.kron_in_place(suffix, back.iter().flatten().copied());
-        let p = self.kron_in_place(head, front.iter().flatten().copied());
+        self.kron_in_place(suffix, back.as_flattened());
+        let p = self.kron_in_place(head, front.as_flattened());
         Some((p, q))
     }
 }
@@ -195,7 +222,7 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
         let Some((p, q)) = self.halves(z, s) else {
             // Not a full grid of this size (validate() rejects it): the one-level product.
             s.fill(T::zero());
-            self.kron_in_place(s, z.iter().flatten().copied());
+            self.kron_in_place(s, z.as_flattened());
             return;
         };
         let (head, suffix) = s.split_at_mut(N - q);
@@ -261,6 +288,12 @@ impl<T: Real> GridBasis<T> {
             return materialised_pass(self, z, s, w, add);
         };
         let (head, suffix) = s.split_at(N - q);
+        // The paper's grid (2 levels, J = 2) has 16-entry halves: with the row length known at
+        // compile time the row sweep unrolls completely, with no bounds checks and the suffix
+        // kept in registers; every other size takes the general loop.
+        if let (Some(head), Ok(suffix)) = (head.get(..p), <&[T; 16]>::try_from(suffix)) {
+            return fused_rows(head, suffix, w, add);
+        }
         for (a, pa) in head.iter().take(p).enumerate() {
             for i in 0..J {
                 if let Some(row) = w[i].get_mut(a * q..(a + 1) * q) {
@@ -270,6 +303,42 @@ impl<T: Real> GridBasis<T> {
         }
         f
     }
+}
+
+/// The fused NN pass with rows of a compile-time length Q: `w[i]` is read as rows of Q weights,
+/// row a paired with the prefix entry `head[a]`.
+#[inline(always)]
+fn fused_rows<T: Real, const J: usize, const N: usize, const Q: usize>(
+    head: &[T],
+    suffix: &[T; Q],
+    w: &mut [[T; N]; J],
+    add: &[T; J],
+) -> [T; J] {
+    let mut f = [T::zero(); J];
+    // A local copy lets the suffix live in registers across all rows.
+    let suffix = *suffix;
+    let mut rows = w.each_mut().map(|wi| wi.as_chunks_mut::<Q>().0.iter_mut());
+    for pa in head {
+        for i in 0..J {
+            if let Some(row) = rows[i].next() {
+                f[i] += *pa * dot_and_add_fixed(row, &suffix, add[i] * *pa);
+            }
+        }
+    }
+    f
+}
+
+/// [`crate::adapt::dot_and_add`] on arrays of a compile-time length.
+#[inline(always)]
+fn dot_and_add_fixed<T: Real, const Q: usize>(w: &mut [T; Q], s: &[T; Q], a: T) -> T {
+    // -0 is the identity of IEEE addition (+0 is not: +0 + -0 = +0), so the compiler can drop
+    // the first addition of each partial sum.
+    let mut f = [T::lit(-0.0); 4];
+    for k in 0..Q {
+        f[k % 4] += w[k] * s[k];
+        w[k] += a * s[k];
+    }
+    (f[0] + f[1]) + (f[2] + f[3])
 }
 
 /// Up to N explicit centres, each with its own width.
@@ -362,7 +431,7 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for CentresBasis<T,
                     d2 += d * d;
                 }
             }
-            *sk = (-d2 * *iw).exp();
+            *sk = (-d2 * *iw).exp_nonpos();
         }
         s.iter_mut().skip(self.len).for_each(|sk| *sk = T::zero());
     }

@@ -66,7 +66,7 @@ pub fn virtual_control<T: Real>(
     let r_hi = b.hi_dot / b.hi;
     let r_lo_dot = (b.lo_ddot * b.lo - b.lo_dot * b.lo_dot) / (b.lo * b.lo);
     let r_hi_dot = (b.hi_ddot * b.hi - b.hi_dot * b.hi_dot) / (b.hi * b.hi);
-    let delta = (r_lo * r_lo + r_hi * r_hi + g.ka).sqrt();
+    let delta = (r_lo * r_lo + r_hi * r_hi + g.ka).root();
     let delta_dot = (r_lo * r_lo_dot + r_hi * r_hi_dot) / delta;
 
     let positive = e >= T::zero();
@@ -88,9 +88,9 @@ pub fn virtual_control<T: Real>(
             } else {
                 (-xi, -xi_dot)
             };
-            let sqrt_xi = abs_xi.sqrt();
+            let sqrt_xi = abs_xi.root();
             let sig = sig_half(e);
-            let sqrt_abs_e = e.abs().max(e_floor).sqrt();
+            let sqrt_abs_e = e.abs().max(e_floor).root();
             (
                 -g.k3 * sqrt_xi * sig,
                 -g.k3 * (sqrt_xi * e_dot / (two * sqrt_abs_e) + sig * abs_xi_dot / (two * sqrt_xi)),
@@ -98,7 +98,7 @@ pub fn virtual_control<T: Real>(
         }
         K3Form::Literal => {
             let s = if positive { -T::one() } else { T::one() };
-            let root = ((e2 + xi * xi) * half).sqrt();
+            let root = ((e2 + xi * xi) * half).root();
             (
                 s * g.k3 * root,
                 s * g.k3 * (e * e_dot + xi * xi_dot) / (two * root),

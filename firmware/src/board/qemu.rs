@@ -59,6 +59,8 @@ struct State {
     min_margin: [f32; J],
     hist: [u32; BUCKETS],
     instr_max: u32,
+    /// The period of the longest cycle and how many frames it took in.
+    instr_max_at: (u64, usize),
     late_max_us: u32,
 }
 
@@ -129,6 +131,7 @@ pub fn run() -> ! {
         min_margin: [f32::INFINITY; J],
         hist: [0; BUCKETS],
         instr_max: 0,
+        instr_max_at: (0, 0),
         late_max_us: 0,
     };
     interrupt::free(|cs| STATE.borrow(cs).replace(Some(state)));
@@ -176,6 +179,7 @@ fn period(st: &mut State) {
     );
 
     // The measured control cycle: frames in, controller step, frames out.
+    let frames_in = st.up.len();
     let t0 = SYST::get_current();
     let rep = st.cycle.poll(
         now,
@@ -190,7 +194,10 @@ fn period(st: &mut State) {
 
     if rep.law.is_some() {
         let instr = ticks_between(t0, t1) * INSTR_PER_TICK;
-        st.instr_max = st.instr_max.max(instr);
+        if instr > st.instr_max {
+            st.instr_max = instr;
+            st.instr_max_at = (st.k, frames_in);
+        }
         let b = ((instr / 100) as usize).min(BUCKETS - 1);
         st.hist[b] += 1;
     }
@@ -312,15 +319,28 @@ fn breakdown() {
     let sin = instructions(|| {
         black_box(libm::sinf(black_box(x)));
     });
+    let exp_nonpos = instructions(|| {
+        black_box(ctrl::Real::exp_nonpos(black_box(-x)));
+    });
+    // What measuring a function of one black-boxed argument costs by itself.
+    let overhead = instructions(|| {
+        black_box(black_box(x));
+    });
+    let root = instructions(|| {
+        black_box(ctrl::Real::root(black_box(x)));
+    });
     hprintln!(
-        "breakdown law_step={} reference={} basis_eval={} grid_weights_pass_both_joints={} sqrtf={} expf={} sinf={}",
+        "breakdown law_step={} reference={} basis_eval={} grid_weights_pass_both_joints={} sqrtf={} root={} expf={} exp_nonpos={} sinf={} (each including a measuring overhead of {})",
         total,
         reference,
         basis,
         nn,
         sqrt,
+        root,
         exp,
-        sin
+        exp_nonpos,
+        sin,
+        overhead
     );
 }
 
@@ -340,10 +360,12 @@ fn report() -> ! {
             st.min_margin[1]
         );
         hprintln!(
-            "cycle_instructions p50<={} p99<={} max={} (frames in, controller step, frames out; {} per SysTick tick)",
+            "cycle_instructions p50<={} p99<={} max={} at_period={} frames_in={} (frames in, controller step, frames out; {} per SysTick tick)",
             quantile(&st.hist, 0.5),
             quantile(&st.hist, 0.99),
             st.instr_max,
+            st.instr_max_at.0,
+            st.instr_max_at.1,
             INSTR_PER_TICK
         );
         hprintln!("lateness_max_us={}", st.late_max_us);
