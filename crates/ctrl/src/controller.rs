@@ -24,6 +24,8 @@ pub struct JointDiag<T> {
     pub theta: T,
     /// Virtual control alpha, rad/s.
     pub alpha_rad_s: T,
+    /// Its time derivative alpha_dot (analytic), rad/s^2.
+    pub alpha_dot_rad_s2: T,
     /// z = q_dot - alpha, rad/s.
     pub z_rad_s: T,
     /// tau_hat of [49], Nm.
@@ -92,6 +94,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             xi_hi_rad: T::zero(),
             theta: T::zero(),
             alpha_rad_s: T::zero(),
+            alpha_dot_rad_s2: T::zero(),
             z_rad_s: T::zero(),
             tau_hat_nm: T::zero(),
             f_hat_nm: T::zero(),
@@ -149,8 +152,23 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
     /// |W_hat_i| per joint. Computed on demand, not in `step`: it is a diagnostic, and a pass
     /// over the weights costs about 1,000 instructions on the MCU.
     pub fn w_norm(&self) -> [T; J] {
-        self.w
-            .map(|w| w.iter().fold(T::zero(), |acc, x| acc + *x * *x).sqrt())
+        core::array::from_fn(|i| {
+            // Eight partial sums: independent chains the host's compiler can vectorise (one
+            // left-to-right sum is a 256-long chain of dependent additions).
+            let mut acc = [T::zero(); 8];
+            let mut chunks = self.w[i].chunks_exact(8);
+            for c in &mut chunks {
+                for (a, x) in acc.iter_mut().zip(c) {
+                    *a += *x * *x;
+                }
+            }
+            for x in chunks.remainder() {
+                acc[0] += *x * *x;
+            }
+            let sum =
+                ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
+            self.w_scale[i].abs() * sum.sqrt()
+        })
     }
 
     /// Runs one control period at time `t_s` (seconds since the start of the funnel) with the
@@ -213,6 +231,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             d[i].xi_hi_rad = b.hi;
             d[i].theta = a.theta;
             d[i].alpha_rad_s = a.alpha;
+            d[i].alpha_dot_rad_s2 = a.alpha_dot;
             d[i].z_rad_s = z[i];
         }
 
@@ -397,6 +416,57 @@ mod tests {
             }
         }
         assert!(grid.w_norm()[0] > 0.0);
+    }
+
+    /// [50] integrated directly, W <- (1 - dt Q m) W + dt Q z S(Z), from the step's own z, alpha
+    /// and alpha_dot, against the controller's scaled representation: a sigma-modification that
+    /// halves the scale every few periods exercises the folding as well.
+    #[test]
+    fn weights_follow_equation_50_through_scale_folding() {
+        let mut cfg = Config::<f64, 2>::paper(1e-3);
+        for j in &mut cfg.joints {
+            j.nn_gain = 100.0;
+            j.sigma_mod = 2.0; // dt Q m = 0.2 per period
+        }
+        let basis = GridBasis::<f64>::paper();
+        let mut c: Controller<f64, 2, 256> = Controller::new(cfg, basis, [0.1, 0.1]).unwrap();
+        let reference = Reference::paper();
+        let mut w_ref = [[0.0f64; 256]; 2];
+        let mut s = [0.0f64; 256];
+        for k in 0..40 {
+            let t = k as f64 * 1e-3;
+            let r = reference.sample::<f64>(t);
+            let q = [r.q_rad[0] + 0.05, r.q_rad[1] - 0.04];
+            let qd = [0.1 + 0.01 * k as f64, -0.2];
+            let out = c.step(t, &q, &qd, &r);
+            assert!(out.fault.is_none());
+            let d = out.joints;
+            let z = [
+                [q[0], q[1]],
+                [qd[0], qd[1]],
+                [d[0].alpha_rad_s, d[1].alpha_rad_s],
+                [d[0].alpha_dot_rad_s2, d[1].alpha_dot_rad_s2],
+            ];
+            Basis::<f64, 2, 256>::eval(&basis, &z, &mut s);
+            for i in 0..2 {
+                let f: f64 = w_ref[i].iter().zip(&s).map(|(w, s)| w * s).sum();
+                assert!(
+                    (d[i].f_hat_nm - f).abs() <= 1e-9 * (1.0 + f.abs()),
+                    "period {k} joint {i}: f_hat {} vs {f}",
+                    d[i].f_hat_nm
+                );
+                for (w, sk) in w_ref[i].iter_mut().zip(&s) {
+                    *w = (1.0 - 1e-3 * 100.0 * 2.0) * *w + 1e-3 * 100.0 * d[i].z_rad_s * sk;
+                }
+                let norm = w_ref[i].iter().map(|w| w * w).sum::<f64>().sqrt();
+                assert!(
+                    (c.w_norm()[i] - norm).abs() <= 1e-9 * norm,
+                    "period {k} joint {i}: |W| {} vs {norm}",
+                    c.w_norm()[i]
+                );
+            }
+        }
+        assert!(c.w_norm()[0] > 0.0);
     }
 
     proptest! {
