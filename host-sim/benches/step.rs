@@ -14,16 +14,21 @@ fn grid_controller<T: Real>() -> Controller<T, 2, 256> {
     Controller::new(Config::paper(1e-3), GridBasis::paper(), e0).expect("valid paper configuration")
 }
 
-fn centres_controller() -> Controller<f64, 2, 256, AnyBasis<f64, 2, 256>> {
-    let mut c = CentresBasis::<f64, 2, 256>::new();
+fn centres_controller<T: Real>() -> Controller<T, 2, 256, AnyBasis<T, 2, 256>> {
+    let mut c = CentresBasis::<T, 2, 256>::new();
     for k in 0..256usize {
-        let mut v = [[0.0; 2]; 4];
+        let mut v = [[T::zero(); 2]; 4];
         for (d, x) in v.iter_mut().flatten().enumerate() {
-            *x = if (k >> (7 - d)) & 1 == 0 { -1.0 } else { 1.0 };
+            *x = if (k >> (7 - d)) & 1 == 0 {
+                -T::one()
+            } else {
+                T::one()
+            };
         }
-        c.push(v, 2.0).expect("valid paper configuration");
+        c.push(v, T::lit(2.0)).expect("valid paper configuration");
     }
-    Controller::new(Config::paper(1e-3), AnyBasis::Centres(c), [0.2, -0.2])
+    let e0 = [T::lit(0.2), T::lit(-0.2)];
+    Controller::new(Config::paper(1e-3), AnyBasis::Centres(c), e0)
         .expect("valid paper configuration")
 }
 
@@ -47,7 +52,8 @@ fn bench_step(c: &mut Criterion) {
     }
     step_bench!("f32_grid256", grid_controller::<f32>(), f32);
     step_bench!("f64_grid256", grid_controller::<f64>(), f64);
-    step_bench!("f64_centres256", centres_controller(), f64);
+    step_bench!("f32_centres256", centres_controller::<f32>(), f32);
+    step_bench!("f64_centres256", centres_controller::<f64>(), f64);
     g.finish();
 }
 

@@ -49,6 +49,14 @@ pub struct Output<T, const J: usize> {
     pub joints: [JointDiag<T>; J],
 }
 
+/// An array starting on a 64-byte cache line on the host, whose NN pass streams through the
+/// weights and S(Z) with vector loads: without it an f32 step took 1.2 times as long, depending
+/// on where the controller happened to live (criterion, alternating runs). Not on the MCU: it
+/// has no cache, and the padding cost 190 instructions per cycle in copies and 3.4 KiB of stack.
+#[derive(Clone, Copy, Debug)]
+#[cfg_attr(not(target_arch = "arm"), repr(align(64)))]
+struct CacheLines<A>(A);
+
 /// The controller for `J` joints with an `N`-node RBF network over basis `B`.
 ///
 /// All storage is inline: `size_of::<Controller<f32, 2, 256>>()` is about 3 KiB.
@@ -61,9 +69,9 @@ pub struct Controller<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>
     /// W_hat = w_scale[i] * w[i], joint-major (`w[i]` are joint i's N weights, contiguous for
     /// the fused pass). The sigma-modification decay of [50] multiplies every weight by the same
     /// factor each period; keeping that factor apart saves a multiplication per weight.
-    w: [[T; N]; J],
+    w: CacheLines<[[T; N]; J]>,
     w_scale: [T; J],
-    s: [T; N],
+    s: CacheLines<[T; N]>,
     fault: Option<Fault>,
     last: [JointDiag<T>; J],
 }
@@ -106,9 +114,9 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             basis,
             lambda_hat: [T::zero(); J],
             h_hat: [T::zero(); J],
-            w: [[T::zero(); N]; J],
+            w: CacheLines([[T::zero(); N]; J]),
             w_scale: [T::one(); J],
-            s: [T::zero(); N],
+            s: CacheLines([T::zero(); N]),
             fault: None,
             last: [zero; J],
         };
@@ -124,7 +132,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             self.last[i].lambda_hat = j.lambda_hat0;
             self.last[i].h_hat_nm = j.h_hat0;
         }
-        self.w = [[T::zero(); N]; J];
+        self.w.0 = [[T::zero(); N]; J];
         self.w_scale = [T::one(); J];
         self.fault = None;
     }
@@ -156,7 +164,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             // Eight partial sums: independent chains the host's compiler can vectorise (one
             // left-to-right sum is a 256-long chain of dependent additions).
             let mut acc = [T::zero(); 8];
-            let mut chunks = self.w[i].chunks_exact(8);
+            let mut chunks = self.w.0[i].chunks_exact(8);
             for c in &mut chunks {
                 for (a, x) in acc.iter_mut().zip(c) {
                     *a += *x * *x;
@@ -241,13 +249,13 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             let j = &cfg.joints[i];
             NnStep::new(self.w_scale[i], z[i], j.nn_gain, j.sigma_mod, dt)
         });
-        let raw = self
-            .basis
-            .weights_pass(&zvec, &mut self.s, &mut self.w, &steps.map(|st| st.add));
+        let raw =
+            self.basis
+                .weights_pass(&zvec, &mut self.s.0, &mut self.w.0, &steps.map(|st| st.add));
         let mut f_hat = [T::zero(); J];
         for i in 0..J {
             f_hat[i] = steps[i].old_scale * raw[i];
-            self.w_scale[i] = steps[i].finish(&mut self.w[i]);
+            self.w_scale[i] = steps[i].finish(&mut self.w.0[i]);
         }
 
         let mut cmd = [T::zero(); J];

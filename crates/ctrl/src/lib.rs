@@ -64,9 +64,11 @@ pub use reference::{RefSample, Reference, Sinusoid, TickReference};
 /// The scalar the controller runs on: `f32` on the MCU (single-precision FPU), `f64` on the host.
 ///
 /// On `no_std` builds nalgebra's transcendental functions come from `libm`, on host builds from
-/// `std`. One exception: [`Real::sin_cos_2pi`], which the reference needs every period, has its
-/// own `f32` polynomial, because `libm`'s `sinf`/`cosf` compute in `f64`, which a Cortex-M4F
-/// emulates in software (about 1,300 instructions each).
+/// `std`. Exceptions for `f32` on the MCU, where `libm` is slow: [`Real::sin_cos_2pi`], which
+/// the reference needs every period, has its own polynomial (everywhere), because `libm`'s
+/// `sinf`/`cosf` compute in `f64`, which a Cortex-M4F emulates in software (about 1,300
+/// instructions each); [`Real::exp_nonpos`] and [`Real::root`] use [`exp_nonpos_f32`] and
+/// [`root_f32`] on ARM and the host's own functions elsewhere.
 pub trait Real: nalgebra::RealField + Copy {
     /// Converts an `f64` literal or configuration value into this scalar (rounding for `f32`).
     #[inline(always)]
@@ -146,52 +148,74 @@ impl Real for f32 {
         (s, if flip { -c } else { c })
     }
 
-    /// x = k ln 2 + r with |r| <= ln 2 / 2, e^x = 2^k e^r: ln 2 subtracted in two parts
-    /// (Cody-Waite; the high part has 12 trailing zero bits, so k ln2_hi is exact), e^r by a
-    /// degree-7 Taylor polynomial (truncation below 5.2e-9), 2^k built in the exponent bits.
-    /// About 25 instructions against libm's 70. Results below the smallest normal (x < -87)
-    /// are flushed to zero.
+    /// [`exp_nonpos_f32`] on the MCU, where libm's `expf` is integer code; the host's own
+    /// `expf` elsewhere.
     #[inline]
     fn exp_nonpos(self) -> f32 {
-        const LN2_HI: f32 = 0.693_145_75; // 0x3f31_7200
-        const LN2_LO: f32 = 1.428_606_8e-6; // ln 2 - LN2_HI
-        if self > 0.0 || self.is_nan() {
-            return nalgebra::ComplexField::exp(self);
+        if cfg!(target_arch = "arm") {
+            exp_nonpos_f32(self)
+        } else {
+            nalgebra::ComplexField::exp(self)
         }
-        if self < -87.0 {
-            return 0.0;
-        }
-        // For y <= 0, truncating y - 1/2 toward zero rounds y to the nearest integer.
-        let k = (self * core::f32::consts::LOG2_E - 0.5) as i32;
-        let kf = k as f32;
-        let r = (self - kf * LN2_HI) - kf * LN2_LO;
-        let p = 1.0
-            + r * (1.0
-                + r * (0.5
-                    + r * (1.0 / 6.0
-                        + r * (1.0 / 24.0
-                            + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
-        // k >= -126 here, so the biased exponent is at least 1 (a normal power of two).
-        p * f32::from_bits(((k + 127) as u32) << 23)
     }
 
-    /// Stable Rust has no hardware square root in `no_std` and libm's `sqrtf` is integer code
-    /// (60 instructions on the M4). Here: 1/sqrt(x) from the exponent bits (Lomont's constant,
-    /// 3.4 % off), two Newton steps (1.8e-3, then 4.7e-6), s = x / sqrt(x) and one residual
-    /// correction s += (x - s^2) / (2 sqrt(x)), which squares the error away: 20 instructions.
-    /// Zero, subnormal, negative and non-finite arguments take libm's path.
+    /// [`root_f32`] on the MCU (stable Rust has no hardware square root in `no_std`, and libm's
+    /// `sqrtf` is integer code there); the hardware instruction elsewhere.
     #[inline]
     fn root(self) -> f32 {
-        if !(f32::MIN_POSITIVE..=f32::MAX).contains(&self) {
-            return nalgebra::ComplexField::sqrt(self);
+        if cfg!(target_arch = "arm") {
+            root_f32(self)
+        } else {
+            nalgebra::ComplexField::sqrt(self)
         }
-        let half = 0.5 * self;
-        let y = f32::from_bits(0x5f37_5a86 - (self.to_bits() >> 1));
-        let y = y * (1.5 - half * y * y);
-        let y = y * (1.5 - half * y * y);
-        let s = self * y;
-        s + (0.5 * y) * (self - s * s)
     }
+}
+
+/// e^x for x <= 0, within one f32 rounding unit: x = k ln 2 + r with |r| <= ln 2 / 2 and
+/// e^x = 2^k e^r, ln 2 subtracted in two parts (Cody-Waite; the high part has 12 trailing zero
+/// bits, so k ln2_hi is exact), e^r by a degree-7 Taylor polynomial (truncation below 5.2e-9),
+/// 2^k built in the exponent bits: 45 instructions on the M4 against libm's `expf` 60. Results
+/// below the smallest normal (x < -87) are flushed to zero; positive or NaN x take libm's path.
+#[inline]
+pub fn exp_nonpos_f32(x: f32) -> f32 {
+    const LN2_HI: f32 = 0.693_145_75; // 0x3f31_7200
+    const LN2_LO: f32 = 1.428_606_8e-6; // ln 2 - LN2_HI
+    if x > 0.0 || x.is_nan() {
+        return nalgebra::ComplexField::exp(x);
+    }
+    if x < -87.0 {
+        return 0.0;
+    }
+    // For y <= 0, truncating y - 1/2 toward zero rounds y to the nearest integer.
+    let k = (x * core::f32::consts::LOG2_E - 0.5) as i32;
+    let kf = k as f32;
+    let r = (x - kf * LN2_HI) - kf * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0
+                    + r * (1.0 / 24.0
+                        + r * (1.0 / 120.0 + r * (1.0 / 720.0 + r * (1.0 / 5040.0)))))));
+    // k >= -126 here, so the biased exponent is at least 1 (a normal power of two).
+    p * f32::from_bits(((k + 127) as u32) << 23)
+}
+
+/// The square root within one f32 rounding unit: 1/sqrt(x) from the exponent bits (Lomont's
+/// constant, 3.4 % off), two Newton steps (1.8e-3, then 4.7e-6), s = x / sqrt(x), and one
+/// residual correction s += (x - s^2) / (2 sqrt(x)), which squares the error away: 30
+/// instructions on the M4 against libm's `sqrtf` 50. Zero, subnormal, negative and non-finite
+/// arguments take libm's path.
+#[inline]
+pub fn root_f32(x: f32) -> f32 {
+    if !(f32::MIN_POSITIVE..=f32::MAX).contains(&x) {
+        return nalgebra::ComplexField::sqrt(x);
+    }
+    let half = 0.5 * x;
+    let y = f32::from_bits(0x5f37_5a86 - (x.to_bits() >> 1));
+    let y = y * (1.5 - half * y * y);
+    let y = y * (1.5 - half * y * y);
+    let s = x * y;
+    s + (0.5 * y) * (x - s * s)
 }
 
 /// `sig^p(x) = |x|^p sign(x)` for p = 1/2 (the paper's Remark 1), zero at zero.
@@ -203,7 +227,7 @@ pub fn sig_half<T: Real>(x: T) -> T {
 
 #[cfg(test)]
 mod tests {
-    use super::Real;
+    use super::{exp_nonpos_f32, root_f32};
 
     /// Relative error against the f64 exponential of the same f32 argument: below one f32 ulp
     /// (1.19e-7) over the whole normal range (measured: 9.7e-8).
@@ -212,16 +236,16 @@ mod tests {
         let mut worst = 0.0f64;
         for k in 0..=870_000 {
             let x = -(k as f32) * 1e-4;
-            let got = f64::from(x.exp_nonpos());
+            let got = f64::from(exp_nonpos_f32(x));
             let want = f64::from(x).exp();
             worst = worst.max((got - want).abs() / want);
         }
         assert!(worst < 1.19e-7, "worst relative error {worst:e}");
-        assert_eq!(0.0f32.exp_nonpos(), 1.0);
-        assert_eq!((-87.5f32).exp_nonpos(), 0.0);
-        assert_eq!(f32::NEG_INFINITY.exp_nonpos(), 0.0);
-        assert!(f32::NAN.exp_nonpos().is_nan());
-        assert_eq!(1.0f32.exp_nonpos(), nalgebra::ComplexField::exp(1.0f32));
+        assert_eq!(exp_nonpos_f32(0.0), 1.0);
+        assert_eq!(exp_nonpos_f32(-87.5), 0.0);
+        assert_eq!(exp_nonpos_f32(f32::NEG_INFINITY), 0.0);
+        assert!(exp_nonpos_f32(f32::NAN).is_nan());
+        assert_eq!(exp_nonpos_f32(1.0), nalgebra::ComplexField::exp(1.0f32));
     }
 
     /// Relative error against the f64 root of the same f32 argument, over the normal range on a
@@ -230,7 +254,7 @@ mod tests {
     fn f32_root_is_accurate_over_the_normal_range() {
         let mut worst = 0.0f64;
         let mut check = |x: f32| {
-            let got = f64::from(x.root());
+            let got = f64::from(root_f32(x));
             let want = f64::from(x).sqrt();
             worst = worst.max((got - want).abs() / want);
         };
@@ -241,9 +265,9 @@ mod tests {
         }
         (1.0f32.to_bits()..4.0f32.to_bits()).for_each(|b| check(f32::from_bits(b)));
         assert!(worst < 1.19e-7, "worst relative error {worst:e}");
-        assert_eq!(0.0f32.root(), 0.0);
-        assert_eq!(f32::INFINITY.root(), f32::INFINITY);
-        assert!((-1.0f32).root().is_nan());
-        assert_eq!(1e-40f32.root(), libm::sqrtf(1e-40));
+        assert_eq!(root_f32(0.0), 0.0);
+        assert_eq!(root_f32(f32::INFINITY), f32::INFINITY);
+        assert!(root_f32(-1.0).is_nan());
+        assert_eq!(root_f32(1e-40), libm::sqrtf(1e-40));
     }
 }

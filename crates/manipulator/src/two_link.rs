@@ -212,18 +212,17 @@ fn rotate<T: Real>((s, c): (T, T), d: T) -> (T, T) {
         return (s, c);
     }
     let (sd, cd) = if d.abs() < T::lit(0.02) {
-        // Truncation below 1e-19 relative for |d| < 0.02 (next terms d^9/9!, d^10/10!).
+        // Truncation below 1e-19 relative for |d| < 0.02 (next terms d^9/9!, d^10/10!). In
+        // powers of d^2 and d^4 (Estrin) rather than nested: these rotations sit on the RK4
+        // stages' chain of dependent operations, and half the depth is most of their latency.
         let d2 = d * d;
+        let d4 = d2 * d2;
         let one = T::one();
         let sd = d
-            * (one
-                - d2 * T::lit(1.0 / 6.0)
-                    * (one - d2 * T::lit(1.0 / 20.0) * (one - d2 * T::lit(1.0 / 42.0))));
-        let cd = one
-            - d2 * T::lit(0.5)
-                * (one
-                    - d2 * T::lit(1.0 / 12.0)
-                        * (one - d2 * T::lit(1.0 / 30.0) * (one - d2 * T::lit(1.0 / 56.0))));
+            * ((one - d2 * T::lit(1.0 / 6.0))
+                + d4 * (T::lit(1.0 / 120.0) - d2 * T::lit(1.0 / 5040.0)));
+        let cd = (one - d2 * T::lit(0.5))
+            + d4 * ((T::lit(1.0 / 24.0) - d2 * T::lit(1.0 / 720.0)) + d4 * T::lit(1.0 / 40_320.0));
         (sd, cd)
     } else {
         d.sin_cos()
