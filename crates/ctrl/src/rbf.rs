@@ -133,14 +133,10 @@ impl<T: Real> GridBasis<T> {
 }
 
 impl<T: Real> GridBasis<T> {
+    /// The factor of one input dimension at distance `d` from a level: exp(-d^2 / sigma^2).
     #[inline(always)]
-    fn factors(&self, zd: T) -> [T; MAX_GRID_LEVELS] {
-        let mut f = [T::zero(); MAX_GRID_LEVELS];
-        for (f, c) in f.iter_mut().zip(self.levels()) {
-            let d = zd - *c;
-            *f = (-(d * d) * self.inv_width_sq).exp_nonpos();
-        }
-        f
+    fn gauss(&self, d: T) -> T {
+        (-(d * d) * self.inv_width_sq).exp_nonpos()
     }
 
     /// Kronecker product of the factor vectors of `dims` into the front of `s`, in place;
@@ -149,43 +145,44 @@ impl<T: Real> GridBasis<T> {
     /// then the product so far is scaled by the first factor. Every pass is contiguous, with no
     /// index arithmetic.
     fn kron_in_place(&self, s: &mut [T], dims: &[T]) -> usize {
-        let l_count = self.n_levels;
+        let Some((c0, others)) = self.levels().split_first() else {
+            return 0;
+        };
         let Some(first) = s.first_mut() else { return 0 };
         *first = T::one();
-        let mut count = 1usize;
-        if l_count == 2 {
-            return self.kron_two_levels(s, dims);
+        if let [c1] = others {
+            return self.kron_two_levels(s, dims, *c0, *c1);
         }
+        let mut count = 1usize;
         for &zd in dims.iter().rev() {
-            let f = self.factors(zd);
-            let grown = count.saturating_mul(l_count);
-            let Some(s) = s.get_mut(..grown) else {
+            let Some(s) = s.get_mut(..count.saturating_mul(self.n_levels)) else {
                 return count;
             };
             let (base, rest) = s.split_at_mut(count);
-            for (block, fl) in rest.chunks_exact_mut(count).zip(&f[1..]) {
+            for (block, c) in rest.chunks_exact_mut(count).zip(others) {
+                let f = self.gauss(zd - *c);
                 for (d, b) in block.iter_mut().zip(base.iter()) {
-                    *d = *b * *fl;
+                    *d = *b * f;
                 }
             }
-            base.iter_mut().for_each(|b| *b *= f[0]);
-            count = grown;
+            let f0 = self.gauss(zd - *c0);
+            base.iter_mut().for_each(|b| *b *= f0);
+            count *= self.n_levels;
         }
         count
     }
 
     /// [`Self::kron_in_place`] for two levels (the paper's layout, A8), with `s[0] = 1` set:
-    /// one new block per dimension, without the general case's factor array and block loop.
-    fn kron_two_levels(&self, s: &mut [T], dims: &[T]) -> usize {
-        let (c0, c1) = (self.levels[0], self.levels[1]);
+    /// the one new block and the rescaled old one in a single pass. The general loop costs 500
+    /// instructions more per NN pass on the M4 (its block iterator and second pass), a twentieth
+    /// of the cycle budget.
+    fn kron_two_levels(&self, s: &mut [T], dims: &[T], c0: T, c1: T) -> usize {
         let mut count = 1usize;
         for &zd in dims.iter().rev() {
             let Some(s) = s.get_mut(..2 * count) else {
                 return count;
             };
-            let (d0, d1) = (zd - c0, zd - c1);
-            let f0 = (-(d0 * d0) * self.inv_width_sq).exp_nonpos();
-            let f1 = (-(d1 * d1) * self.inv_width_sq).exp_nonpos();
+            let (f0, f1) = (self.gauss(zd - c0), self.gauss(zd - c1));
             let (base, new) = s.split_at_mut(count);
             for (n, b) in new.iter_mut().zip(base.iter_mut()) {
                 *n = *b * f1;
@@ -242,8 +239,9 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
     }
 
     /// On a target without vector floating point (the Cortex-M4F) the structured pass of
-    /// [`GridBasis::weights_pass_fused`] saves about 400 instructions; on the host, one long
-    /// pass over the materialised S vectorises better and is faster.
+    /// [`GridBasis::weights_pass_fused`] is the cheaper one (4,575 instructions for both joints
+    /// against 6,520 materialised); on the host, one long pass over the materialised S
+    /// vectorises better and is faster.
     fn weights_pass(
         &self,
         z: &[[T; J]; 4],
@@ -283,56 +281,52 @@ impl<T: Real> GridBasis<T> {
         w: &mut [[T; N]; J],
         add: &[T; J],
     ) -> [T; J] {
-        let mut f = [T::zero(); J];
         let Some((p, q)) = self.halves(z, s) else {
             return materialised_pass(self, z, s, w, add);
         };
         let (head, suffix) = s.split_at(N - q);
+        let head = head.get(..p).unwrap_or(&[]);
         // The paper's grid (2 levels, J = 2) has 16-entry halves: with the row length known at
         // compile time the row sweep unrolls completely, with no bounds checks and the suffix
-        // kept in registers; every other size takes the general loop.
-        if let (Some(head), Ok(suffix)) = (head.get(..p), <&[T; 16]>::try_from(suffix)) {
-            return fused_rows(head, suffix, w, add);
+        // kept in registers; every other size takes rows of run-time length.
+        if let Ok(suffix) = <&[T; 16]>::try_from(suffix) {
+            let suffix = *suffix;
+            let rows = w.each_mut().map(|wi| wi.as_chunks_mut::<16>().0.iter_mut());
+            fused_rows(head, rows, add, |row, c| dot_and_add_fixed(row, &suffix, c))
+        } else {
+            let rows = w.each_mut().map(|wi| wi.chunks_exact_mut(q));
+            fused_rows(head, rows, add, |row, c| {
+                crate::adapt::dot_and_add(row, suffix, c)
+            })
         }
-        for (a, pa) in head.iter().take(p).enumerate() {
-            for i in 0..J {
-                if let Some(row) = w[i].get_mut(a * q..(a + 1) * q) {
-                    f[i] += *pa * crate::adapt::dot_and_add(row, suffix, add[i] * *pa);
-                }
-            }
-        }
-        f
     }
 }
 
-/// The fused NN pass with rows of a compile-time length Q: `w[i]` is read as rows of Q weights,
-/// row a paired with the prefix entry `head[a]`.
+/// The fused NN pass over rows of weights: row a of joint i is paired with the prefix entry
+/// `head[a]`; `sweep(row, c)` returns row . Q and adds c Q to the row.
 #[inline(always)]
-fn fused_rows<T: Real, const J: usize, const N: usize, const Q: usize>(
+fn fused_rows<T: Real, R, const J: usize>(
     head: &[T],
-    suffix: &[T; Q],
-    w: &mut [[T; N]; J],
+    mut rows: [impl Iterator<Item = R>; J],
     add: &[T; J],
+    mut sweep: impl FnMut(R, T) -> T,
 ) -> [T; J] {
     let mut f = [T::zero(); J];
-    // A local copy lets the suffix live in registers across all rows.
-    let suffix = *suffix;
-    let mut rows = w.each_mut().map(|wi| wi.as_chunks_mut::<Q>().0.iter_mut());
     for pa in head {
         for i in 0..J {
             if let Some(row) = rows[i].next() {
-                f[i] += *pa * dot_and_add_fixed(row, &suffix, add[i] * *pa);
+                f[i] += *pa * sweep(row, add[i] * *pa);
             }
         }
     }
     f
 }
 
-/// [`crate::adapt::dot_and_add`] on arrays of a compile-time length.
+/// [`crate::adapt::dot_and_add`] on arrays of a compile-time length, which the compiler
+/// unrolls completely (the slice version, inlined with the same constant length, is not:
+/// 800 more instructions per pass on the M4).
 #[inline(always)]
 fn dot_and_add_fixed<T: Real, const Q: usize>(w: &mut [T; Q], s: &[T; Q], a: T) -> T {
-    // -0 is the identity of IEEE addition (+0 is not: +0 + -0 = +0), so the compiler can drop
-    // the first addition of each partial sum.
     let mut f = [T::lit(-0.0); 4];
     for k in 0..Q {
         f[k % 4] += w[k] * s[k];
@@ -539,28 +533,34 @@ mod tests {
         }
     }
 
-    /// The structured NN pass of the grid equals the pass over the materialised S.
-    #[test]
-    fn grid_weights_pass_equals_the_materialised_pass() {
-        let g = GridBasis::new(&[-1.0, 1.0], 2.0).unwrap();
-        let z = z_sample();
-        let mut w1 = [[0.0f64; 256]; 2];
+    /// The structured NN pass of `g` equals the pass over the materialised S.
+    fn check_fused_pass<const J: usize, const N: usize>(g: &GridBasis<f64>, z: &[[f64; J]; 4]) {
+        let mut w1 = [[0.0f64; N]; J];
         for (k, x) in w1.iter_mut().flatten().enumerate() {
             *x = (k as f64 * 0.37).sin();
         }
         let mut w2 = w1;
-        let add = [0.3, -0.7];
-        let mut s = [0.0; 256];
-        let f1 = g.weights_pass_fused(&z, &mut s, &mut w1, &add);
-        let mut s2 = [0.0; 256];
-        Basis::<f64, 2, 256>::eval(&g, &z, &mut s2);
-        for i in 0..2 {
+        let add: [f64; J] = core::array::from_fn(|i| 0.3 - i as f64);
+        let mut s = [0.0; N];
+        let f1 = g.weights_pass_fused(z, &mut s, &mut w1, &add);
+        let mut s2 = [0.0; N];
+        Basis::<f64, J, N>::eval(g, z, &mut s2);
+        for i in 0..J {
             let f2 = crate::adapt::dot_and_add(&mut w2[i], &s2, add[i]);
             assert!((f1[i] - f2).abs() < 1e-12, "{} vs {f2}", f1[i]);
-            for k in 0..256 {
+            for k in 0..N {
                 assert!((w1[i][k] - w2[i][k]).abs() < 1e-15);
             }
         }
+    }
+
+    /// The paper's grid (rows of 16, unrolled) and a 3-level one (rows of 9, the general loop).
+    #[test]
+    fn grid_weights_pass_equals_the_materialised_pass() {
+        let g = GridBasis::new(&[-1.0, 1.0], 2.0).unwrap();
+        check_fused_pass::<2, 256>(&g, &z_sample());
+        let g3 = GridBasis::new(&[-1.0, 0.0, 1.0], 1.5).unwrap();
+        check_fused_pass::<1, 81>(&g3, &[[0.2], [-0.7], [1.1], [0.0]]);
     }
 
     #[test]
