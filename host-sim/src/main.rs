@@ -127,18 +127,12 @@ fn main() -> ExitCode {
             controller,
             precision,
             no_plots,
-            can: None,
-            ..
-        } => run(scenario, out, controller, precision, no_plots),
-        Cmd::Run {
-            scenario,
-            out,
-            controller,
-            precision,
-            no_plots,
-            can: Some(iface),
+            can,
             mode,
-        } => run_can(scenario, out, controller, precision, no_plots, &iface, mode),
+        } => match can {
+            None => run(scenario, out, controller, precision, no_plots),
+            Some(iface) => run_can(scenario, out, controller, precision, no_plots, &iface, mode),
+        },
         Cmd::Drives {
             scenario,
             can,

@@ -103,6 +103,17 @@ pub struct FaultSpec {
     pub end_s: Option<f64>,
 }
 
+/// The faults scheduled on drive `drive` of joint `joint` (0-based).
+pub fn faults_on(
+    faults: &[FaultSpec],
+    joint: usize,
+    drive: usize,
+) -> impl Iterator<Item = &FaultSpec> {
+    faults
+        .iter()
+        .filter(move |f| f.joint == joint && f.drive == drive)
+}
+
 impl FaultSpec {
     /// The physical fault window, if this is a physical fault.
     pub fn drive_window(&self) -> Option<FaultWindow<f64>> {
@@ -848,10 +859,7 @@ fn build(f: File) -> Result<Scenario, String> {
     }
     for d in 0..m {
         for i in 0..JOINTS {
-            let count = faults
-                .iter()
-                .filter(|f| f.joint == i && f.drive == d)
-                .count();
+            let count = faults_on(&faults, i, d).count();
             if count > manipulator::MAX_FAULTS_PER_DRIVE {
                 return Err(format!(
                     "fault: {count} faults on joint {} drive {}, at most {} per drive",

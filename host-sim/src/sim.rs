@@ -18,7 +18,7 @@ use drive_emu::{ArmConfig, BusFaults, EmulatedArm, OdriveConfig, XorShift};
 use manipulator::{Drive, Plant, PlantState};
 
 use crate::law::{BoxedLaw, ControllerKind};
-use crate::scenario::{JOINTS, MAX_DRIVES, Precision, Scenario};
+use crate::scenario::{JOINTS, MAX_DRIVES, Precision, Scenario, faults_on};
 use crate::trace::Trace;
 
 /// Bus figures of a run.
@@ -138,12 +138,7 @@ pub fn emulated_arm<const M: usize>(
                 .unwrap_or(1.0);
             let mut d =
                 Drive::new(limit).unwrap_or_else(|| unreachable!("limits are validated > 0"));
-            for w in s
-                .faults
-                .iter()
-                .filter(|f| f.joint == i && f.drive == j)
-                .filter_map(|f| f.drive_window())
-            {
+            for w in faults_on(&s.faults, i, j).filter_map(|f| f.drive_window()) {
                 // The scenario checks the count per drive.
                 let _ = d.add_fault(w);
             }
@@ -170,12 +165,7 @@ pub fn emulated_arm<const M: usize>(
         can_faults: core::array::from_fn(|i| {
             core::array::from_fn(|j| {
                 let mut v = heapless::Vec::new();
-                for w in s
-                    .faults
-                    .iter()
-                    .filter(|f| f.joint == i && f.drive == j)
-                    .filter_map(|f| f.can_window())
-                {
+                for w in faults_on(&s.faults, i, j).filter_map(|f| f.can_window()) {
                     let _ = v.push(w);
                 }
                 v

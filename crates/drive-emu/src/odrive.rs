@@ -201,8 +201,17 @@ mod tests {
         Instant::from_micros(t * 1000)
     }
 
-    #[test]
-    fn state_machine_watchdog_and_estop() {
+    fn request_closed_loop(d: &mut OdriveEmu, at: Instant) {
+        d.handle(
+            at,
+            &Message::SetAxisState {
+                state: AxisState::ClosedLoopControl,
+            },
+        );
+    }
+
+    /// A drive put in torque control and asked for closed loop at t = 0, as the cycle does.
+    fn armed() -> OdriveEmu {
         let mut d = drive();
         d.handle(
             ms(0),
@@ -211,12 +220,13 @@ mod tests {
                 input_mode: 1,
             },
         );
-        d.handle(
-            ms(0),
-            &Message::SetAxisState {
-                state: AxisState::ClosedLoopControl,
-            },
-        );
+        request_closed_loop(&mut d, ms(0));
+        d
+    }
+
+    #[test]
+    fn state_machine_watchdog_and_estop() {
+        let mut d = armed();
         assert!(d.handle(ms(1), &Message::SetInputTorque { torque_nm: 2.0 }));
         assert_eq!(d.commanded_nm(), 2.0);
         d.poll(ms(40), 0.0, 0.0, 0, false, |_| {});
@@ -225,20 +235,10 @@ mod tests {
         assert_eq!(d.state(), AxisState::Idle, "watchdog expired");
         assert_eq!(d.error_bits(), axis_error::WATCHDOG_TIMER_EXPIRED);
         assert_eq!(d.commanded_nm(), 0.0);
-        d.handle(
-            ms(53),
-            &Message::SetAxisState {
-                state: AxisState::ClosedLoopControl,
-            },
-        );
+        request_closed_loop(&mut d, ms(53));
         assert_eq!(d.state(), AxisState::Idle, "errors must be cleared first");
         d.handle(ms(54), &Message::ClearErrors { identify: false });
-        d.handle(
-            ms(54),
-            &Message::SetAxisState {
-                state: AxisState::ClosedLoopControl,
-            },
-        );
+        request_closed_loop(&mut d, ms(54));
         assert_eq!(d.state(), AxisState::ClosedLoopControl);
         d.handle(ms(55), &Message::Estop);
         assert_eq!(
@@ -276,20 +276,7 @@ mod tests {
 
     #[test]
     fn a_reported_fault_disarms_and_shows_in_the_heartbeat() {
-        let mut d = drive();
-        d.handle(
-            ms(0),
-            &Message::SetControllerMode {
-                control_mode: 1,
-                input_mode: 1,
-            },
-        );
-        d.handle(
-            ms(0),
-            &Message::SetAxisState {
-                state: AxisState::ClosedLoopControl,
-            },
-        );
+        let mut d = armed();
         let mut hb = None;
         d.poll(ms(0), 0.0, 0.0, axis_error::DRV_FAULT, false, |f| {
             if let Ok((_, m @ Message::Heartbeat { .. })) = Message::parse(&f) {
