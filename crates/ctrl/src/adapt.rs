@@ -102,27 +102,27 @@ impl<T: Real> NnStep<T> {
     }
 }
 
-/// One joint's NN pass with a materialised basis: returns f_hat_i = W_hat_i^T S(Z) ([48], with
-/// the weights as they were) and performs one Euler step of [50] (see [`NnStep`]).
-#[inline]
-pub fn nn_pass<T: Real, const N: usize>(
-    w: &mut [T; N],
-    scale: &mut T,
-    s: &[T; N],
-    z: T,
-    nn_gain: T,
-    sigma_mod: T,
-    dt_s: T,
-) -> T {
-    let step = NnStep::new(*scale, z, nn_gain, sigma_mod, dt_s);
-    let f = dot_and_add(w, s, step.add);
-    *scale = step.finish(w);
-    step.old_scale * f
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// One joint's NN pass with a materialised basis, composed as the controller composes it:
+    /// returns f_hat_i = W_hat_i^T S(Z) ([48], with the weights as they were) and performs one
+    /// Euler step of [50].
+    fn nn_pass<T: Real, const N: usize>(
+        w: &mut [T; N],
+        scale: &mut T,
+        s: &[T; N],
+        z: T,
+        nn_gain: T,
+        sigma_mod: T,
+        dt_s: T,
+    ) -> T {
+        let step = NnStep::new(*scale, z, nn_gain, sigma_mod, dt_s);
+        let f = dot_and_add(w, s, step.add);
+        *scale = step.finish(w);
+        step.old_scale * f
+    }
 
     #[test]
     fn lambda_law_sign_and_clamp() {
