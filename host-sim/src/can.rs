@@ -1,4 +1,4 @@
-//! The Linux side of the bus: a SocketCAN interface as a [`cycle::Bus`], with errors that say how
+//! The Linux side of the bus: a SocketCAN interface as a [`seam::Bus`], with errors that say how
 //! to fix them, and the two simulator-only frames of lockstep mode.
 //!
 //! Lockstep (deterministic on a slow or emulated machine): after putting period k's feedback on
@@ -12,7 +12,7 @@ use std::path::Path;
 use std::time::Duration as StdDuration;
 
 use canproto::RawFrame;
-use cycle::{Bus, BusError, CanBus};
+use seam::{Bus, BusError, CanBus};
 use socketcan::{CanSocket, Socket};
 
 /// Id of the lockstep sync frame (drives -> controller).

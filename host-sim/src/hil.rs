@@ -11,15 +11,17 @@
 use std::collections::VecDeque;
 use std::time::Duration as StdDuration;
 
-use canproto::{OdriveCanSimple, RawFrame};
-use cycle::{Bus, BusError, BusMeter, Cycle, CycleFault, DriveHealth, Duration, Instant, Phase};
+use canproto::{BusMeter, OdriveCanSimple, RawFrame};
+use cycle::{Cycle, CycleFault, DriveHealth, Phase};
+use seam::{Bus, BusError, Duration, Instant};
 
 use crate::can::{SIM_DONE, SocketBus, lockstep, lockstep_frame};
-use crate::law::{BoxedLaw, ControllerKind};
+use crate::law::{AnyLaw, Boxed, ControllerKind};
 use crate::rt::{self, Timing};
-use crate::scenario::{JOINTS, MAX_DRIVES, Precision, Scenario};
-use crate::sim::{BusStats, RunResult, cycle_config, emulated_arm, record};
+use crate::scenario::{JOINTS, Precision, Scenario};
+use crate::sim::{BusStats, RunResult, cycle_config, drive_side, note_health, period_of, push_row};
 use crate::trace::Trace;
+use crate::with_drives;
 
 /// How the two sides keep time.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -33,22 +35,13 @@ pub enum Mode {
 /// How long a lockstep side waits for the other before giving up.
 const LOCKSTEP_TIMEOUT: StdDuration = StdDuration::from_secs(10);
 
-fn period_of(s: &Scenario) -> Duration {
-    Duration::from_micros((s.dt_s() * 1e6).round() as u64)
-}
-
 /// Runs the emulated drives and arm of `s` on `bus`; returns the run (trace from the plant's
 /// truth, bus figures as seen by the drives).
 ///
 /// # Errors
 /// The controller never released the brakes, or (lockstep) stopped answering.
 pub fn run_drives(s: &Scenario, bus: SocketBus, mode: Mode) -> Result<RunResult, String> {
-    match s.drives_per_joint() {
-        1 => drives_m::<1>(s, bus, mode),
-        2 => drives_m::<2>(s, bus, mode),
-        3 => drives_m::<3>(s, bus, mode),
-        _ => drives_m::<MAX_DRIVES>(s, bus, mode),
-    }
+    with_drives!(s.drives_per_joint(), drives_m(s, bus, mode))
 }
 
 fn drives_m<const M: usize>(
@@ -58,9 +51,8 @@ fn drives_m<const M: usize>(
 ) -> Result<RunResult, String> {
     let wall = std::time::Instant::now();
     let period = period_of(s);
-    let dt = s.dt_s();
     let steps = s.steps();
-    let mut arm = emulated_arm::<M>(s);
+    let mut side = drive_side::<M>(s);
     let mut trace = Trace::new(JOINTS, M, steps);
     let mut host_tx = BusMeter::default();
     let mut rows = 0usize;
@@ -69,22 +61,23 @@ fn drives_m<const M: usize>(
     let mut k: u32 = 0;
     let mut err = None;
     let mut step = |now: Instant,
-                    arm: &mut drive_emu::EmulatedArm<f64, _, JOINTS, M>,
+                    side: &mut closed_loop::DriveSide<f64, _, JOINTS, M>,
                     frames: &mut dyn Iterator<Item = RawFrame>| {
         for f in frames {
             if lockstep(&f).is_none() {
                 host_tx.count(&f);
-                arm.receive(now, &f);
+                side.receive(now, &f);
             }
         }
-        let st = *arm.plant().state();
-        let t = arm.physics_s(now);
-        let sent: Option<[f64; JOINTS]> = arm
+        // What the drives took: drive 1 of each joint's setpoint (the cycle sends them all the
+        // same command).
+        let arm = side.arm();
+        let sent: Option<[f32; JOINTS]> = arm
             .released_at()
-            .map(|_| core::array::from_fn(|i| f64::from(arm.drives()[i][0].commanded_nm())));
-        match arm.advance(now, dt) {
-            Some(tq) => {
-                record(&mut trace, s, t, &st, sent, None, &tq);
+            .map(|_| core::array::from_fn(|i| arm.drives()[i][0].commanded_nm()));
+        match side.advance(now) {
+            Some(row) => {
+                push_row::<f64, M>(&mut trace, &row, sent, None);
                 rows += 1;
                 Ok(rows < steps)
             }
@@ -97,7 +90,7 @@ fn drives_m<const M: usize>(
     let timing = match mode {
         Mode::Lockstep => {
             loop {
-                arm.emit(now, &mut bus);
+                side.emit(now, &mut bus);
                 bus.try_send(&lockstep_frame(true, k))
                     .map_err(|e| format!("sending Sim_Sync: {e}"))?;
                 let mut got = Vec::new();
@@ -120,7 +113,7 @@ fn drives_m<const M: usize>(
                     }
                     got.push(f);
                 }
-                match step(now, &mut arm, &mut got.into_iter()) {
+                match step(now, &mut side, &mut got.into_iter()) {
                     Ok(true) => {}
                     Ok(false) => break,
                     Err(e) => return Err(e),
@@ -139,14 +132,14 @@ fn drives_m<const M: usize>(
                 while let Some(f) = bus.try_recv() {
                     got.push(f);
                 }
-                let go = match step(now, &mut arm, &mut got.into_iter()) {
+                let go = match step(now, &mut side, &mut got.into_iter()) {
                     Ok(go) => go,
                     Err(e) => {
                         err = Some(e);
                         false
                     }
                 };
-                arm.emit(now, &mut bus);
+                side.emit(now, &mut bus);
                 go
             });
             Some(t)
@@ -165,10 +158,12 @@ fn drives_m<const M: usize>(
             t.latency.max()
         );
     }
+    let dt = s.dt_s();
     let elapsed_s = now
         .saturating_since(Instant::ZERO)
         .as_secs_f64()
         .max(rows as f64 * dt);
+    let arm = side.arm();
     Ok(RunResult {
         trace,
         controller: ControllerKind::Paper,
@@ -236,21 +231,20 @@ pub fn run_controller(
     s: &Scenario,
     bus: SocketBus,
     mode: Mode,
-    law: BoxedLaw,
+    law: AnyLaw,
 ) -> Result<ControllerRun, String> {
-    match s.drives_per_joint() {
-        1 => controller_m::<1>(s, bus, mode, law),
-        2 => controller_m::<2>(s, bus, mode, law),
-        3 => controller_m::<3>(s, bus, mode, law),
-        _ => controller_m::<MAX_DRIVES>(s, bus, mode, law),
+    let m = s.drives_per_joint();
+    match law {
+        AnyLaw::F64(l) => with_drives!(m, controller_m::<f64>(s, bus, mode, l)),
+        AnyLaw::F32(l) => with_drives!(m, controller_m::<f32>(s, bus, mode, l)),
     }
 }
 
-fn controller_m<const M: usize>(
+fn controller_m<S: ctrl::Real, const M: usize>(
     s: &Scenario,
     mut bus: SocketBus,
     mode: Mode,
-    mut law: BoxedLaw,
+    mut law: Boxed<S>,
 ) -> Result<ControllerRun, String> {
     let period = period_of(s);
     let mut cycle = Cycle::new(
@@ -262,16 +256,14 @@ fn controller_m<const M: usize>(
     let mut events = Vec::new();
     let mut periods = 0u64;
     let run_for = Duration::from_micros((s.duration_s * 1e6).round() as u64);
-    let mut note = |now: Instant, rep: &cycle::CycleReport<JOINTS, M>, periods: &mut u64| {
+    let mut note = |now: Instant, rep: &cycle::CycleReport<S, JOINTS, M>, periods: &mut u64| {
         *periods += 1;
-        for i in 0..JOINTS {
-            for j in 0..M {
-                if rep.health[i][j] != health[i][j] {
-                    health[i][j] = rep.health[i][j];
-                    events.push((now.as_micros() as f64 * 1e-6, i, j, health[i][j]));
-                }
-            }
-        }
+        note_health(
+            &mut health,
+            &rep.health,
+            now.as_micros() as f64 * 1e-6,
+            &mut events,
+        );
     };
     let done = |now: Instant, phase: Phase| match phase {
         Phase::Running { t0 } => now.saturating_since(t0) >= run_for,
@@ -310,7 +302,7 @@ fn controller_m<const M: usize>(
                                 rx: &mut pending,
                                 sock: &mut bus,
                             },
-                            law.as_mut(),
+                            &mut law,
                         );
                         note(now, &rep, &mut periods);
                         bus.try_send(&lockstep_frame(false, k))
@@ -326,7 +318,7 @@ fn controller_m<const M: usize>(
             let start = rt::now();
             let t = rt::periodic(period, |wall_now, late| {
                 let now = Instant::ZERO + wall_now.saturating_since(start);
-                let rep = cycle.poll(now, late, &mut bus, law.as_mut());
+                let rep = cycle.poll(now, late, &mut bus, &mut law);
                 note(now, &rep, &mut periods);
                 !done(now, rep.phase)
             });

@@ -7,16 +7,14 @@
 //! in-process bus, the control cycle with the paper's controller, the plant. Wake-up latency is
 //! the start of the period minus its deadline; execution time is the period's work.
 
-use std::collections::VecDeque;
 use std::process::{Command, Stdio};
 
-use canproto::OdriveCanSimple;
-use cycle::{Cycle, Duration, Instant};
+use seam::{Duration, Instant};
 
-use crate::law::{self, ControllerKind};
+use crate::law::{self, AnyLaw, ControllerKind};
 use crate::rt::{self, Timing};
 use crate::scenario::{Precision, Scenario};
-use crate::sim::{Duplex, cycle_config, emulated_arm};
+use crate::sim::{closed_loop, cycle_config};
 
 /// The cyclictest yardstick's figures, us.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -155,17 +153,18 @@ const SLICE_S: u64 = 2;
 pub fn measure(seconds: u64, period_us: u64, priority: i32) -> Result<JitterReport, String> {
     let slice = (SLICE_S * 1_000_000 / period_us).max(1);
     let granted = rt::make_realtime(priority);
-    let s = Scenario::paper();
+    let mut s = Scenario::paper();
+    s.control_hz = 1e6 / period_us as f64;
+    s.controller.dt_s = period_us as f64 * 1e-6;
     let period = Duration::from_micros(period_us);
-    let mut arm = emulated_arm::<2>(&s);
     // The timing fault would stop the controller at the first late period of this non-real-time
     // kernel and the rest would time an idle cycle; here lateness is measured, not enforced.
     let mut ccfg = cycle_config::<2>(&s);
     ccfg.max_lateness = Duration::from_millis(1000);
-    let mut cycle = Cycle::new(ccfg, OdriveCanSimple::default(), Instant::ZERO);
-    let mut law = law::build(&s, ControllerKind::Paper, Precision::F32)?;
-    let (mut up, mut down) = (VecDeque::new(), VecDeque::new());
-    let dt = period_us as f64 * 1e-6;
+    let AnyLaw::F32(law) = law::build(&s, ControllerKind::Paper, Precision::F32)? else {
+        return Err("the jitter loop runs the MCU's f32 controller".into());
+    };
+    let mut cl = closed_loop(&s, ccfg, law);
     let mut ours = Timing::default();
     let mut yard = CyclictestHistogram::default();
     // Virtual time of the loop: it stands still while cyclictest has the machine.
@@ -200,26 +199,7 @@ pub fn measure(seconds: u64, period_us: u64, priority: i32) -> Result<JitterRepo
         let t = rt::periodic(period, |wall_now, late| {
             let now = base + wall_now.saturating_since(start);
             virtual_now = now;
-            arm.emit(
-                now,
-                &mut Duplex {
-                    rx: &mut down,
-                    tx: &mut up,
-                },
-            );
-            cycle.poll(
-                now,
-                late,
-                &mut Duplex {
-                    rx: &mut up,
-                    tx: &mut down,
-                },
-                law.as_mut(),
-            );
-            while let Some(f) = down.pop_front() {
-                arm.receive(now, &f);
-            }
-            arm.advance(now, dt);
+            cl.step(now, late, &mut ());
             n += 1;
             n < slice
         });

@@ -1,12 +1,14 @@
-//! The control laws the host can close the loop with, behind one object-safe trait: the paper's
-//! controller in f64 or f32 (the `ctrl` crate, unchanged), the same with lambda_hat and h_hat
-//! frozen, and PD with gravity compensation from the true model.
+//! Choosing the control law at run time: the scenario's controller (the paper's, in `f64` or
+//! `f32`, on any of the compiled RBF layouts), the frozen-compensation baseline, or PD with
+//! gravity compensation from the true model. The laws themselves are `cycle::law`'s, the same
+//! adapter the firmware runs; this module only picks the sizes and boxes the result.
 
-use ctrl::{AnyBasis, CentresBasis, Controller, GridBasis, Real, Reference};
-use cycle::{ControlLaw, Duration, LawOutput};
+use ctrl::{AnyBasis, CentresBasis, Controller, GridBasis, Real};
+use cycle::{ControlLaw, Funnel, GravityModel, LawOutput, PaperLaw, PdLaw};
 use manipulator::{Dynamics, TwoLinkArm};
+use seam::Duration;
 
-use crate::scenario::{JOINTS, MAX_CENTRES, PdGains, Precision, RbfSpec, Scenario};
+use crate::scenario::{JOINTS, MAX_CENTRES, Precision, RbfSpec, Scenario};
 
 /// Which controller closes the loop.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
@@ -21,82 +23,80 @@ pub enum ControllerKind {
     Pd,
 }
 
-struct Paper<T: Real, const N: usize, B: ctrl::Basis<T, JOINTS, N>> {
-    controller: Controller<T, JOINTS, N, B>,
-    reference: Reference<JOINTS>,
-}
+/// A law chosen at run time, in scalar `S`.
+pub struct Boxed<S>(pub Box<dyn ControlLaw<JOINTS, Scalar = S> + Send>);
 
-impl<T: Real, const N: usize, B: ctrl::Basis<T, JOINTS, N>> ControlLaw<JOINTS> for Paper<T, N, B> {
-    fn step(&mut self, t: Duration, q: &[f32; JOINTS], q_dot: &[f32; JOINTS]) -> LawOutput<JOINTS> {
-        let t_s = t.as_secs_f64();
-        let r = self.reference.sample::<T>(t_s);
-        let to_t = |x: f32| T::lit(f64::from(x));
-        let out = self
-            .controller
-            .step(T::lit(t_s), &q.map(to_t), &q_dot.map(to_t), &r);
-        let f = |x: T| x.to_f64() as f32;
-        LawOutput {
-            command_nm: out.command_nm.map(f),
-            fault: out.fault,
-            h_hat: out.joints.map(|d| f(d.h_hat_nm)),
-            lambda_hat: out.joints.map(|d| f(d.lambda_hat)),
-            w_norm: self.controller.w_norm().map(f),
-        }
+impl<S> std::fmt::Debug for Boxed<S> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Boxed(dyn ControlLaw)")
     }
 }
 
-struct Pd {
-    arm: TwoLinkArm<f64>,
-    gains: PdGains,
-    drives: f64,
-    reference: Reference<JOINTS>,
-}
+impl<S: Real> ControlLaw<JOINTS> for Boxed<S> {
+    type Scalar = S;
 
-impl ControlLaw<JOINTS> for Pd {
-    fn step(&mut self, t: Duration, q: &[f32; JOINTS], q_dot: &[f32; JOINTS]) -> LawOutput<JOINTS> {
-        let r = self.reference.sample::<f64>(t.as_secs_f64());
-        let q = q.map(f64::from);
-        let g = self.arm.gravity(&q);
-        let command_nm = core::array::from_fn(|i| {
-            let e = q[i] - r.q_rad[i];
-            let e_dot = f64::from(q_dot[i]) - r.q_dot_rad_s[i];
-            ((g[i] - self.gains.kp_nm_rad[i] * e - self.gains.kd_nm_s_rad[i] * e_dot) / self.drives)
-                as f32
-        });
-        LawOutput {
-            command_nm,
-            fault: None,
-            h_hat: [0.0; JOINTS],
-            lambda_hat: [(1.0 / self.drives) as f32; JOINTS],
-            w_norm: [0.0; JOINTS],
-        }
+    #[inline]
+    fn step(&mut self, t: Duration, q: &[f32; JOINTS], qd: &[f32; JOINTS]) -> LawOutput<S, JOINTS> {
+        self.0.step(t, q, qd)
+    }
+
+    fn diagnostics(&self) -> [ctrl::JointDiag<S>; JOINTS] {
+        self.0.diagnostics()
+    }
+
+    fn w_norm(&self) -> [S; JOINTS] {
+        self.0.w_norm()
     }
 }
 
-/// A law the cycle can call, boxed so the controller can be chosen at run time.
-pub type BoxedLaw = Box<dyn ControlLaw<JOINTS>>;
+/// The law of a run, in the precision it computes in.
+#[derive(Debug)]
+pub enum AnyLaw {
+    /// Double precision (the paper's controller on the host, or the PD baseline).
+    F64(Boxed<f64>),
+    /// Single precision: what the Cortex-M4F runs.
+    F32(Boxed<f32>),
+}
 
-fn paper_law<T: Real>(s: &Scenario, cfg: ctrl::Config<f64, JOINTS>) -> Result<BoxedLaw, String> {
+/// The true arm's gravity, for the PD baseline (only a simulation can have it).
+#[derive(Clone, Copy, Debug)]
+struct TrueGravity(TwoLinkArm<f64>);
+
+impl GravityModel<JOINTS> for TrueGravity {
+    fn gravity_nm(&self, q_rad: &[f64; JOINTS]) -> [f64; JOINTS] {
+        self.0.gravity(q_rad)
+    }
+}
+
+fn boxed<S: Real, L: ControlLaw<JOINTS, Scalar = S> + Send + 'static>(law: L) -> Boxed<S> {
+    Boxed(Box::new(law))
+}
+
+fn paper_law<T: Real + Send + 'static>(
+    s: &Scenario,
+    cfg: ctrl::Config<f64, JOINTS>,
+) -> Result<Boxed<T>, String> {
     let cfg = cfg.cast::<T>();
     let e0 = s.e0_rad().map(T::lit);
     let msg = |e: ctrl::ConfigError| crate::scenario::config_error_message(&e);
+    let r = &s.reference;
     Ok(match &s.rbf {
         RbfSpec::Grid { levels, width } => {
             let l: Vec<T> = levels.iter().map(|x| T::lit(*x)).collect();
             let g = GridBasis::new(&l, T::lit(*width)).map_err(msg)?;
             match levels.len() {
-                1 => Box::new(Paper::<T, 1, _> {
-                    controller: Controller::new(cfg, g, e0).map_err(msg)?,
-                    reference: s.reference,
-                }),
-                2 => Box::new(Paper::<T, 256, _> {
-                    controller: Controller::new(cfg, g, e0).map_err(msg)?,
-                    reference: s.reference,
-                }),
-                3 => Box::new(Paper::<T, 6561, _> {
-                    controller: Controller::new(cfg, g, e0).map_err(msg)?,
-                    reference: s.reference,
-                }),
+                1 => boxed(PaperLaw::new(
+                    Controller::<T, JOINTS, 1>::new(cfg, g, e0).map_err(msg)?,
+                    r,
+                )),
+                2 => boxed(PaperLaw::new(
+                    Controller::<T, JOINTS, 256>::new(cfg, g, e0).map_err(msg)?,
+                    r,
+                )),
+                3 => boxed(PaperLaw::new(
+                    Controller::<T, JOINTS, 6561>::new(cfg, g, e0).map_err(msg)?,
+                    r,
+                )),
                 n => {
                     return Err(format!(
                         "controller.rbf.levels: {n} levels are not supported (1 to 3)"
@@ -112,32 +112,39 @@ fn paper_law<T: Real>(s: &Scenario, cfg: ctrl::Config<f64, JOINTS>) -> Result<Bo
                 c.push(z, T::lit(*w)).map_err(msg)?;
             }
             let basis = AnyBasis::Centres(*c);
-            Box::new(Paper::<T, MAX_CENTRES, _> {
-                controller: Controller::new(cfg, basis, e0).map_err(msg)?,
-                reference: s.reference,
-            })
+            boxed(PaperLaw::new(
+                Controller::<T, JOINTS, MAX_CENTRES, _>::new(cfg, basis, e0).map_err(msg)?,
+                r,
+            ))
         }
     })
 }
 
-/// Builds the law `kind` for scenario `s` in `precision`.
+/// The funnel of scenario `s` in `T`: its reference and its prescribed bounds.
+pub fn funnel<T: Real>(s: &Scenario) -> Funnel<T, JOINTS> {
+    let cfg = s.controller.cast::<T>();
+    Funnel::new(&s.reference, cfg.joints.map(|j| j.bounds))
+}
+
+/// Builds the law `kind` for scenario `s` in `precision` (the PD baseline always runs in `f64`).
 ///
 /// # Errors
 /// A message naming the scenario field when the controller rejects its configuration, or when
 /// `pd` is asked for and the scenario has no `[baseline_pd]`.
-pub fn build(s: &Scenario, kind: ControllerKind, precision: Precision) -> Result<BoxedLaw, String> {
+pub fn build(s: &Scenario, kind: ControllerKind, precision: Precision) -> Result<AnyLaw, String> {
     let mut cfg = s.controller;
     match kind {
         ControllerKind::Pd => {
             let gains = s.baseline_pd.ok_or_else(|| {
                 "--controller pd needs a [baseline_pd] table in the scenario".to_string()
             })?;
-            return Ok(Box::new(Pd {
-                arm: s.arm,
-                gains,
-                drives: s.drives_per_joint() as f64,
-                reference: s.reference,
-            }));
+            return Ok(AnyLaw::F64(boxed(PdLaw::new(
+                TrueGravity(s.arm),
+                gains.kp_nm_rad,
+                gains.kd_nm_s_rad,
+                s.drives_per_joint(),
+                funnel(s),
+            ))));
         }
         ControllerKind::Frozen => {
             for j in &mut cfg.joints {
@@ -147,8 +154,8 @@ pub fn build(s: &Scenario, kind: ControllerKind, precision: Precision) -> Result
         }
         ControllerKind::Paper => {}
     }
-    match precision {
-        Precision::F64 => paper_law::<f64>(s, cfg),
-        Precision::F32 => paper_law::<f32>(s, cfg),
-    }
+    Ok(match precision {
+        Precision::F64 => AnyLaw::F64(paper_law::<f64>(s, cfg)?),
+        Precision::F32 => AnyLaw::F32(paper_law::<f32>(s, cfg)?),
+    })
 }

@@ -173,7 +173,7 @@ fn load_with_law(
     scenario: &Option<PathBuf>,
     kind: ControllerKind,
     precision: Option<Precision>,
-) -> Result<(Scenario, host_sim::law::BoxedLaw), ExitCode> {
+) -> Result<(Scenario, host_sim::law::AnyLaw), ExitCode> {
     let s = load(scenario)?;
     let law = host_sim::law::build(&s, kind, precision.unwrap_or(s.precision)).map_err(|e| {
         eprintln!("error: {}: {e}", s.source);

@@ -3,7 +3,7 @@
 //! periods skipped and counted, and fixed-size histograms of wake-up latency and execution time.
 #![allow(unsafe_code)] // three libc calls, each with its SAFETY note
 
-use cycle::{Duration, Instant};
+use seam::{Duration, Instant, Ticker};
 
 /// Microseconds on CLOCK_MONOTONIC.
 pub fn now() -> Instant {
@@ -180,9 +180,10 @@ impl Timing {
 /// overrun reaches the cycle's timing check.
 pub fn periodic(period: Duration, mut body: impl FnMut(Instant, Duration) -> bool) -> Timing {
     let mut t = Timing::default();
-    let mut next = now() + period;
+    let mut ticker = Ticker::new(now() + period, period);
     let mut owed: Option<Instant> = None;
     loop {
+        let next = ticker.tick();
         sleep_until(next);
         let start = now();
         t.latency.record(start.saturating_since(next).as_micros());
@@ -193,12 +194,11 @@ pub fn periodic(period: Duration, mut body: impl FnMut(Instant, Duration) -> boo
         if !go {
             return t;
         }
-        next += period;
-        let behind = now().saturating_since(next).as_micros() / period.as_micros().max(1);
+        let due = ticker.deadline();
+        let behind = ticker.skip_missed(now());
         if behind > 0 {
-            owed = Some(next);
+            owed = Some(due);
             t.missed += behind;
-            next += Duration::from_micros(behind * period.as_micros());
         }
     }
 }

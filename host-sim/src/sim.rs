@@ -1,25 +1,42 @@
-//! The closed loop on the host, on virtual time and through the drive protocol: each period the
-//! emulated drives put their heartbeats and encoder reports on an in-process bus, the control
-//! cycle (the same `cycle` code the MCU runs) decodes them, runs the law and sends
-//! Set_Input_Torque to every drive of each joint ([15]), the drives take their frames, and the
-//! plant integrates the period with what the drives really deliver. One trace row per period of
-//! physics time, which starts when the brakes release at the first torque command.
+//! The closed loop on the host, on virtual time: the scenario turned into the crates' closed loop
+//! (`closed_loop::ClosedLoop`: emulated drives -> wire -> control cycle -> wire -> drives ->
+//! plant), stepped one period at a time, with one trace row per period of physics time, which
+//! starts when the brakes release at the first torque command.
 //!
 //! Nothing here reads a clock except to report `wall_s`; a run is bit-for-bit repeatable.
 
-use std::collections::VecDeque;
 use std::time::Instant as WallInstant;
 
-use canproto::{NodeId, OdriveCanSimple, RawFrame};
-use cycle::{
-    Bus, BusError, BusMeter, Cycle, CycleConfig, CycleFault, DriveHealth, Duration, Instant, Phase,
-};
+use canproto::{BusMeter, NodeId, OdriveCanSimple};
+use closed_loop::{ClosedLoop, DriveSide, Period, Row};
+use ctrl::JointDiag;
+use cycle::{ControlLaw, Cycle, CycleConfig, CycleFault, DriveHealth, Phase};
 use drive_emu::{ArmConfig, BusFaults, EmulatedArm, OdriveConfig, XorShift};
-use manipulator::{Drive, Plant, PlantState};
+use manipulator::{Drive, Plant, PlantState, TwoLinkArm};
+use seam::{Duration, Instant};
 
-use crate::law::{BoxedLaw, ControllerKind};
-use crate::scenario::{JOINTS, MAX_DRIVES, Precision, Scenario, faults_on};
+use crate::law::{AnyLaw, Boxed, ControllerKind};
+use crate::scenario::{JOINTS, Precision, Scenario, faults_on};
 use crate::trace::Trace;
+
+/// Frames each way on the in-memory wire: a period's frames are at most 2 per drive from the
+/// drives plus what the delay fault releases (`drive_emu::arm::MAX_DELAYED`), and 3 per drive
+/// from the cycle at start-up.
+pub const WIRE_FRAMES: usize = 128;
+
+/// Calls `$f::<$S.., M>($args)` with `M` the scenario's drives per joint: the one place where
+/// that run-time count becomes a compile-time size.
+#[macro_export]
+macro_rules! with_drives {
+    ($m:expr, $f:ident $(::<$($g:ty),*>)? ($($arg:expr),* $(,)?)) => {
+        match $m {
+            1 => $f::<$($($g,)*)? 1>($($arg),*),
+            2 => $f::<$($($g,)*)? 2>($($arg),*),
+            3 => $f::<$($($g,)*)? 3>($($arg),*),
+            _ => $f::<$($($g,)*)? { $crate::scenario::MAX_DRIVES }>($($arg),*),
+        }
+    };
+}
 
 /// Bus figures of a run.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -63,45 +80,9 @@ pub struct RunResult {
     pub health_events: Vec<(f64, usize, usize, DriveHealth)>,
 }
 
-/// An in-process bus end: frames sent go to `tx`, frames received come from `rx`.
-#[derive(Debug)]
-pub struct Duplex<'a> {
-    /// Frames to receive.
-    pub rx: &'a mut VecDeque<RawFrame>,
-    /// Frames sent.
-    pub tx: &'a mut VecDeque<RawFrame>,
-}
-
-impl Bus for Duplex<'_> {
-    fn try_recv(&mut self) -> Option<RawFrame> {
-        self.rx.pop_front()
-    }
-
-    fn try_send(&mut self, frame: &RawFrame) -> Result<(), BusError> {
-        self.tx.push_back(*frame);
-        Ok(())
-    }
-}
-
-/// Runs scenario `s` with `law`; `progress` is called with the fraction done every 1000 periods.
-pub fn run(
-    s: &Scenario,
-    law: BoxedLaw,
-    controller: ControllerKind,
-    precision: Precision,
-    progress: &mut dyn FnMut(f64),
-) -> Result<RunResult, String> {
-    let start = WallInstant::now();
-    let mut r = match s.drives_per_joint() {
-        1 => run_m::<1>(s, law, progress),
-        2 => run_m::<2>(s, law, progress),
-        3 => run_m::<3>(s, law, progress),
-        _ => run_m::<MAX_DRIVES>(s, law, progress),
-    }?;
-    r.controller = controller;
-    r.precision = precision;
-    r.wall_s = start.elapsed().as_secs_f64();
-    Ok(r)
+/// The control period of scenario `s`.
+pub fn period_of(s: &Scenario) -> Duration {
+    Duration::from_micros((s.dt_s() * 1e6).round() as u64)
 }
 
 fn node(id: u8) -> NodeId {
@@ -122,11 +103,9 @@ pub fn cycle_config<const M: usize>(s: &Scenario) -> CycleConfig<JOINTS, M> {
 }
 
 /// The emulated arm (plant, drives, faults) of scenario `s` with `M` drives per joint.
-pub fn emulated_arm<const M: usize>(
-    s: &Scenario,
-) -> EmulatedArm<f64, manipulator::TwoLinkArm<f64>, JOINTS, M> {
+pub fn emulated_arm<const M: usize>(s: &Scenario) -> EmulatedArm<f64, TwoLinkArm<f64>, JOINTS, M> {
     let b = &s.bus;
-    let period_us = (s.dt_s() * 1e6).round() as u64;
+    let period_us = period_of(s).as_micros();
     let encoder_us = (1e6 / b.encoder_hz).round() as u64;
     let drives: [[Drive<f64>; M]; JOINTS] = core::array::from_fn(|i| {
         core::array::from_fn(|j| {
@@ -181,58 +160,131 @@ pub fn emulated_arm<const M: usize>(
     EmulatedArm::new(plant, cfg)
 }
 
-/// Appends one trace row: the plant's state `st` at physics time `t` (before the period), the
-/// command sent, the law's diagnostics if known, and the torques delivered over the period.
-pub fn record<const M: usize>(
-    trace: &mut Trace,
+/// The drive side of scenario `s`: its emulated arm, judged against its funnel.
+pub fn drive_side<const M: usize>(s: &Scenario) -> DriveSide<f64, TwoLinkArm<f64>, JOINTS, M> {
+    DriveSide::new(
+        emulated_arm::<M>(s),
+        crate::law::funnel::<f64>(s),
+        period_of(s),
+    )
+}
+
+/// The closed loop of scenario `s` with `law`.
+pub type Loop<L, const M: usize> =
+    ClosedLoop<OdriveCanSimple, L, f64, TwoLinkArm<f64>, JOINTS, M, WIRE_FRAMES>;
+
+/// The closed loop of scenario `s` with the cycle configured by `cfg` (normally
+/// [`cycle_config`]) and `law`, at virtual time zero.
+pub fn closed_loop<L: ControlLaw<JOINTS>, const M: usize>(
     s: &Scenario,
-    t: f64,
-    st: &PlantState<f64, JOINTS>,
-    command_nm: Option<[f64; JOINTS]>,
-    law: Option<&cycle::LawOutput<JOINTS>>,
-    tq: &manipulator::StepTorques<f64, JOINTS, M>,
-) {
-    let r = s.reference.sample::<f64>(t);
-    let row = trace.push_row();
-    row.push(t);
-    for i in 0..JOINTS {
-        let b = s.controller.joints[i].bounds.sample(t);
-        let d = |f: fn(&cycle::LawOutput<JOINTS>) -> [f32; JOINTS]| {
-            law.map_or(f64::NAN, |o| f64::from(f(o)[i]))
-        };
-        row.extend_from_slice(&[
-            st.q_rad[i],
-            r.q_rad[i],
-            st.q_rad[i] - r.q_rad[i],
-            b.lo,
-            b.hi,
-            command_nm.map_or(0.0, |c| c[i]),
-            tq.joint_nm[i],
-            d(|o| o.h_hat),
-            d(|o| o.lambda_hat),
-            d(|o| o.w_norm),
-        ]);
-    }
-    for i in 0..JOINTS {
-        row.extend_from_slice(&tq.drive_nm[i]);
+    cfg: CycleConfig<JOINTS, M>,
+    law: L,
+) -> Loop<L, M> {
+    ClosedLoop::new(
+        drive_side::<M>(s),
+        Cycle::new(cfg, OdriveCanSimple::default(), Instant::ZERO),
+        law,
+    )
+}
+
+/// The law's diagnostics of one period, for the trace.
+#[derive(Clone, Copy, Debug)]
+pub struct LawDiag<S> {
+    /// Per joint, as the law computed them.
+    pub joints: [JointDiag<S>; JOINTS],
+    /// |W_hat_i|.
+    pub w_norm: [S; JOINTS],
+}
+
+impl<S: ctrl::Real> LawDiag<S> {
+    /// What `law` reports after a period it ran.
+    pub fn of(law: &impl ControlLaw<JOINTS, Scalar = S>) -> Self {
+        Self {
+            joints: law.diagnostics(),
+            w_norm: law.w_norm(),
+        }
     }
 }
 
-fn run_m<const M: usize>(
+/// Appends one trace row: the plant's period `row`, the command the cycle sent (or the drives
+/// took), and the law's diagnostics if it ran.
+pub fn push_row<S: ctrl::Real, const M: usize>(
+    trace: &mut Trace,
+    row: &Row<f64, JOINTS, M>,
+    command_nm: Option<[f32; JOINTS]>,
+    law: Option<&LawDiag<S>>,
+) {
+    let e = row.e_rad();
+    let cells = trace.push_row();
+    cells.push(row.t.as_secs_f64());
+    for i in 0..JOINTS {
+        let d = |f: fn(&JointDiag<S>) -> S| law.map_or(f64::NAN, |l| f(&l.joints[i]).to_f64());
+        cells.extend_from_slice(&[
+            row.state.q_rad[i],
+            row.q_d_rad[i],
+            e[i],
+            row.bounds[i].lo,
+            row.bounds[i].hi,
+            command_nm.map_or(0.0, |c| f64::from(c[i])),
+            row.torques.joint_nm[i],
+            d(|j| j.h_hat_nm),
+            d(|j| j.lambda_hat),
+            law.map_or(f64::NAN, |l| l.w_norm[i].to_f64()),
+        ]);
+    }
+    for i in 0..JOINTS {
+        cells.extend_from_slice(&row.torques.drive_nm[i]);
+    }
+}
+
+/// Runs scenario `s` with `law`; `progress` is called with the fraction done every 1000 periods.
+///
+/// # Errors
+/// The start-up over the bus failed (a drive never reached closed loop).
+pub fn run(
     s: &Scenario,
-    mut law: BoxedLaw,
+    law: AnyLaw,
+    controller: ControllerKind,
+    precision: Precision,
     progress: &mut dyn FnMut(f64),
 ) -> Result<RunResult, String> {
-    let period = Duration::from_micros((s.dt_s() * 1e6).round() as u64);
-    let dt = s.dt_s();
+    let start = WallInstant::now();
+    let m = s.drives_per_joint();
+    let mut r = match law {
+        AnyLaw::F64(l) => with_drives!(m, run_m::<f64>(s, l, progress)),
+        AnyLaw::F32(l) => with_drives!(m, run_m::<f32>(s, l, progress)),
+    }?;
+    r.controller = controller;
+    r.precision = precision;
+    r.wall_s = start.elapsed().as_secs_f64();
+    Ok(r)
+}
+
+/// Health changes between two periods' reports, appended to `events` at time `t_s`.
+pub fn note_health<const M: usize>(
+    seen: &mut [[DriveHealth; M]; JOINTS],
+    now: &[[DriveHealth; M]; JOINTS],
+    t_s: f64,
+    events: &mut Vec<(f64, usize, usize, DriveHealth)>,
+) {
+    for i in 0..JOINTS {
+        for j in 0..M {
+            if now[i][j] != seen[i][j] {
+                seen[i][j] = now[i][j];
+                events.push((t_s, i, j, now[i][j]));
+            }
+        }
+    }
+}
+
+fn run_m<S: ctrl::Real, const M: usize>(
+    s: &Scenario,
+    law: Boxed<S>,
+    progress: &mut dyn FnMut(f64),
+) -> Result<RunResult, String> {
+    let period = period_of(s);
     let steps = s.steps();
-    let mut arm = emulated_arm::<M>(s);
-    let mut cycle = Cycle::new(
-        cycle_config::<M>(s),
-        OdriveCanSimple::default(),
-        Instant::ZERO,
-    );
-    let (mut to_host, mut to_drives) = (VecDeque::new(), VecDeque::new());
+    let mut cl = closed_loop(s, cycle_config::<M>(s), law);
     let mut trace = Trace::new(JOINTS, M, steps);
     let mut fault = None;
     let mut now = Instant::ZERO;
@@ -242,55 +294,24 @@ fn run_m<const M: usize>(
     let mut rows = 0usize;
     let mut health = [[DriveHealth::Unknown; M]; JOINTS];
     let mut health_events = Vec::new();
+    let mut controlled = false;
     while rows < steps {
-        arm.emit(
-            now,
-            &mut Duplex {
-                rx: &mut to_drives,
-                tx: &mut to_host,
-            },
-        );
-        let rep = cycle.poll(
-            now,
-            Duration::ZERO,
-            &mut Duplex {
-                rx: &mut to_host,
-                tx: &mut to_drives,
-            },
-            law.as_mut(),
-        );
+        let Period { report, row } = cl.step(now, Duration::ZERO, &mut ());
+        let t_s = cl.drives.arm().physics_s(now);
+        controlled |= report.law.is_some();
         if fault.is_none()
-            && let Phase::Stopped(f) = rep.phase
+            && let Phase::Stopped(f) = report.phase
         {
-            if arm.released_at().is_none() {
+            if !controlled {
                 return Err(format!("start-up over the bus failed: {f}"));
             }
-            fault = Some((arm.physics_s(now), f));
+            fault = Some((t_s, f));
         }
-        while let Some(f) = to_drives.pop_front() {
-            arm.receive(now, &f);
-        }
-        for i in 0..JOINTS {
-            for j in 0..M {
-                if rep.health[i][j] != health[i][j] {
-                    health[i][j] = rep.health[i][j];
-                    health_events.push((arm.physics_s(now), i, j, health[i][j]));
-                }
-            }
-        }
-        let st = *arm.plant().state();
-        let t = arm.physics_s(now);
-        match arm.advance(now, dt) {
-            Some(tq) => {
-                record(
-                    &mut trace,
-                    s,
-                    t,
-                    &st,
-                    rep.command_nm.map(|c| c.map(f64::from)),
-                    rep.law.as_ref(),
-                    &tq,
-                );
+        note_health(&mut health, &report.health, t_s, &mut health_events);
+        match row {
+            Some(row) => {
+                let law = report.law.map(|_| LawDiag::of(&cl.law));
+                push_row(&mut trace, &row, report.command_nm, law.as_ref());
                 rows += 1;
                 if rows.is_multiple_of(1000) {
                     progress(rows as f64 / steps as f64);
@@ -307,20 +328,22 @@ fn run_m<const M: usize>(
         }
         now += period;
     }
-    let released = arm.released_at();
+    let arm = cl.drives.arm();
     Ok(RunResult {
         trace,
         controller: ControllerKind::Paper,
         precision: Precision::F64,
-        sim_s: rows as f64 * dt,
+        sim_s: rows as f64 * s.dt_s(),
         wall_s: 0.0,
-        startup_s: released.map(|r| r.saturating_since(Instant::ZERO).as_secs_f64()),
+        startup_s: arm
+            .released_at()
+            .map(|r| r.saturating_since(Instant::ZERO).as_secs_f64()),
         fault,
         bus: BusStats {
             drives_tx: arm.tx,
-            cycle_tx: cycle.tx,
-            rejected: cycle.rejected,
-            unknown_node: cycle.unknown_node,
+            cycle_tx: cl.cycle.tx,
+            rejected: cl.cycle.rejected,
+            unknown_node: cl.cycle.unknown_node,
             dropped: arm.dropped,
             delayed: arm.delayed_count,
             elapsed_s: now.saturating_since(Instant::ZERO).as_secs_f64(),

@@ -3,14 +3,16 @@
 //!
 //! | module | what |
 //! |---|---|
-//! | [`frame`] | [`RawFrame`]: a classic CAN frame by value, and its conversion to and from any `embedded_can::Frame` |
 //! | [`id`] | [`NodeId`], [`CmdId`], composing and splitting the 11-bit identifier |
 //! | [`odrive`] | [`Message`]: every frame in use, `parse` / `emit`; axis states and error bits |
 //! | [`protocol`] | [`DriveProtocol`]: the protocol-neutral seam (commands out, events in), so CiA 402 can follow |
+//! | [`meter`] | [`BusMeter`]: frames by command id and the worst-case bits they occupy |
+//!
+//! Frames are `seam`'s [`RawFrame`] (re-exported here): the codec works on values, never on a bus.
 //!
 //! Bad bytes are values, never panics: [`Message::parse`] returns a [`DecodeError`] for an unknown
-//! command, a wrong length, an extended or remote frame. `emit` cannot fail: every message fits
-//! in 8 bytes by construction.
+//! command or a wrong length (extended and remote frames never become a [`RawFrame`]). `emit`
+//! cannot fail: every message fits in 8 bytes by construction.
 //!
 //! ```
 //! use canproto::{Message, NodeId, RawFrame};
@@ -22,14 +24,16 @@
 //! ```
 #![cfg_attr(not(test), no_std)]
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 #![doc(test(attr(deny(unused_must_use))))]
 
-pub mod frame;
 pub mod id;
+pub mod meter;
 pub mod odrive;
 pub mod protocol;
 
-pub use frame::RawFrame;
 pub use id::{CmdId, NodeId};
+pub use meter::BusMeter;
 pub use odrive::{AxisState, DecodeError, Message, axis_error};
 pub use protocol::{DriveCommand, DriveEvent, DriveProtocol, OdriveCanSimple};
+pub use seam::RawFrame;

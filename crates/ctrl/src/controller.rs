@@ -38,6 +38,26 @@ pub struct JointDiag<T> {
     pub lambda_hat: T,
 }
 
+impl<T: Real> JointDiag<T> {
+    /// All zero: the diagnostics before the first period.
+    pub fn zero() -> Self {
+        let z = T::zero();
+        Self {
+            e_rad: z,
+            xi_lo_rad: z,
+            xi_hi_rad: z,
+            theta: z,
+            alpha_rad_s: z,
+            alpha_dot_rad_s2: z,
+            z_rad_s: z,
+            tau_hat_nm: z,
+            f_hat_nm: z,
+            h_hat_nm: z,
+            lambda_hat: z,
+        }
+    }
+}
+
 /// The result of one period.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Output<T, const J: usize> {
@@ -96,19 +116,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
                 });
             }
         }
-        let zero = JointDiag {
-            e_rad: T::zero(),
-            xi_lo_rad: T::zero(),
-            xi_hi_rad: T::zero(),
-            theta: T::zero(),
-            alpha_rad_s: T::zero(),
-            alpha_dot_rad_s2: T::zero(),
-            z_rad_s: T::zero(),
-            tau_hat_nm: T::zero(),
-            f_hat_nm: T::zero(),
-            h_hat_nm: T::zero(),
-            lambda_hat: T::zero(),
-        };
+        let zero = JointDiag::zero();
         let mut c = Self {
             cfg,
             basis,
@@ -155,6 +163,11 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
     /// h_hat per joint, Nm.
     pub fn h_hat(&self) -> [T; J] {
         self.h_hat
+    }
+
+    /// The diagnostics of the last good period (what [`Output::joints`] returned).
+    pub fn diagnostics(&self) -> &[JointDiag<T>; J] {
+        &self.last
     }
 
     /// |W_hat_i| per joint. Computed on demand, not in `step`: it is a diagnostic, and a pass

@@ -97,6 +97,21 @@ pub trait Real: nalgebra::RealField + Copy {
     fn root(self) -> Self {
         self.sqrt()
     }
+
+    /// A measurement from the wire (CAN Simple carries `f32`), exactly.
+    fn exact_from_f32(x: f32) -> Self;
+
+    /// This value rounded to `f32` (the wire's type): free for `f32`, where going through `f64`
+    /// would cost two emulated conversions on the MCU.
+    fn round_to_f32(self) -> f32;
+
+    /// Seconds from integer microseconds: the controller's clock is a tick count (docs/EQUATIONS.md,
+    /// D); a float time would stop advancing after hours in `f32`.
+    fn secs_from_micros(us: u64) -> Self;
+
+    /// An angle in [0, 2 pi) from a 64-bit fixed-point phase (one turn = 2^64), keeping as many
+    /// of its top bits as the scalar holds.
+    fn turns_to_rad(turns: u64) -> Self;
 }
 
 impl Real for f64 {
@@ -104,9 +119,51 @@ impl Real for f64 {
     fn sin_cos_2pi(self) -> (f64, f64) {
         nalgebra::ComplexField::sin_cos(self)
     }
+
+    #[inline(always)]
+    fn exact_from_f32(x: f32) -> f64 {
+        f64::from(x)
+    }
+
+    #[inline(always)]
+    fn round_to_f32(self) -> f32 {
+        self as f32
+    }
+
+    #[inline(always)]
+    fn secs_from_micros(us: u64) -> f64 {
+        us as f64 * 1e-6
+    }
+
+    #[inline(always)]
+    fn turns_to_rad(turns: u64) -> f64 {
+        // The top 53 bits, exactly representable.
+        (turns >> 11) as f64 * (core::f64::consts::TAU / 9_007_199_254_740_992.0)
+    }
 }
 
 impl Real for f32 {
+    #[inline(always)]
+    fn exact_from_f32(x: f32) -> f32 {
+        x
+    }
+
+    #[inline(always)]
+    fn round_to_f32(self) -> f32 {
+        self
+    }
+
+    #[inline(always)]
+    fn secs_from_micros(us: u64) -> f32 {
+        us as f32 * 1e-6
+    }
+
+    #[inline(always)]
+    fn turns_to_rad(turns: u64) -> f32 {
+        // The top 24 bits, all an f32 holds: one conversion from u32, no f64 on the MCU.
+        ((turns >> 40) as u32 as f32) * (core::f32::consts::TAU / 16_777_216.0)
+    }
+
     /// Folds x into [-pi/2, pi/2] and evaluates Taylor polynomials to x^11 (sin) and x^12 (cos):
     /// truncation below 6e-8, the f32 rounding unit, in about 30 instructions. The folding
     /// subtracts pi and 2 pi in two parts (Cody-Waite): the high part is exact by Sterbenz's lemma

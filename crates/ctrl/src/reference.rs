@@ -132,9 +132,7 @@ impl<T: Real, const J: usize> TickReference<T, J> {
             let turns = t_us
                 .wrapping_mul(self.turns_per_us[i])
                 .wrapping_add(self.phase0[i]);
-            // The top 24 bits are all an f32 can hold; the phase is in [0, 2 pi).
-            let phase = T::lit(f64::from((turns >> 40) as u32)) * T::lit(TAU / 16_777_216.0);
-            let (sn, cs) = phase.sin_cos_2pi();
+            let (sn, cs) = T::turns_to_rad(turns).sin_cos_2pi();
             r.q_rad[i] = self.offset_rad[i] + self.amp_rad[i] * sn;
             r.q_dot_rad_s[i] = self.amp_w[i] * cs;
             r.q_ddot_rad_s2[i] = -self.amp_w2[i] * sn;
@@ -189,8 +187,11 @@ mod tests {
         ] {
             let t = t_us as f64 * 1e-6;
             // Rate rounded to 2^-65 turn/us: after a year (3.2e13 us) 8.5e-7 turn x 2 pi x
-            // amplitude 2 = 1.1e-5 rad; within 10 h the f32 phase (3.7e-7 rad x 2) dominates.
-            let tol = if t_us > 100_000_000_000 { 3e-5 } else { 2e-6 };
+            // amplitude 2 = 1.1e-5 rad; within 10 h the f32 phase (3.7e-7 rad x 2) dominates,
+            // and f64 (53 phase bits) is limited by the rate: 9.8e-10 turn x 2 pi x 2 = 1.2e-8.
+            let year = t_us > 100_000_000_000;
+            let tol = if year { 3e-5 } else { 2e-6 };
+            let tol64 = if year { 3e-5 } else { 2e-8 };
             let exact = [(0.3 * t).sin(), 2.0 * (0.3 * t).cos()];
             let a = t32.sample_us(t_us);
             let b = t64.sample_us(t_us);
@@ -200,7 +201,7 @@ mod tests {
                     (f64::from(a.q_rad[i]) - exact[i]).abs() < tol,
                     "f32 t={t} joint {i}"
                 );
-                assert!((b.q_rad[i] - exact[i]).abs() < tol, "f64 t={t} joint {i}");
+                assert!((b.q_rad[i] - exact[i]).abs() < tol64, "f64 t={t} joint {i}");
             }
             assert!((f64::from(a.q_ddot_rad_s2[0]) + 0.09 * (0.3 * t).sin()).abs() < 1e-6);
         }

@@ -10,33 +10,12 @@
 //! - **Stopped**: zero torque and Estop to every drive, once, then Estop again every `retry`.
 //!   Faults latch; only a new [`Cycle`] restarts.
 
-use canproto::{DriveCommand, DriveProtocol, NodeId, RawFrame};
-use ctrl::Fault;
+use canproto::{BusMeter, DriveCommand, DriveProtocol, NodeId, RawFrame};
+use ctrl::{Fault, Real};
+use seam::{Bus, Duration, Instant};
 
 use crate::drives::{DriveHealth, DriveState};
-use crate::{Bus, BusMeter, Duration, Instant};
-
-/// What the law returns each period.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LawOutput<const J: usize> {
-    /// Command to every drive of joint i, Nm.
-    pub command_nm: [f32; J],
-    /// A fault latched by the law.
-    pub fault: Option<Fault>,
-    /// Diagnostics: h_hat per joint.
-    pub h_hat: [f32; J],
-    /// Diagnostics: lambda_hat per joint.
-    pub lambda_hat: [f32; J],
-    /// Diagnostics: |W_hat_i|.
-    pub w_norm: [f32; J],
-}
-
-/// A control law the cycle can drive: measured q, q_dot in, commands out.
-pub trait ControlLaw<const J: usize> {
-    /// One period at `t` since the cycle started running (integer microseconds: exact for any
-    /// run length; the law converts as it needs).
-    fn step(&mut self, t: Duration, q_rad: &[f32; J], q_dot_rad_s: &[f32; J]) -> LawOutput<J>;
-}
+use crate::law::{ControlLaw, LawOutput};
 
 /// Faults of the cycle. Codes travel in logs and telemetry; they are explicit and never reused
 /// (the controller's own faults are 32-33).
@@ -131,9 +110,9 @@ pub struct CycleConfig<const J: usize, const M: usize> {
     pub retry: Duration,
 }
 
-/// What one period did.
+/// What one period did; `T` is the law's scalar.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct CycleReport<const J: usize, const M: usize> {
+pub struct CycleReport<T, const J: usize, const M: usize> {
     /// Phase after the period.
     pub phase: Phase,
     /// Torque sent to the drives of each joint this period (None: nothing sent).
@@ -141,7 +120,7 @@ pub struct CycleReport<const J: usize, const M: usize> {
     /// Feedback used: (drive index, q, q_dot) per joint, when running.
     pub feedback: [Option<(usize, f32, f32)>; J],
     /// The law's output, when it ran.
-    pub law: Option<LawOutput<J>>,
+    pub law: Option<LawOutput<T, J>>,
     /// Health of every drive at the end of the period.
     pub health: [[DriveHealth; M]; J],
 }
@@ -251,7 +230,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         lateness: Duration,
         bus: &mut impl Bus,
         law: &mut L,
-    ) -> CycleReport<J, M> {
+    ) -> CycleReport<L::Scalar, J, M> {
         while let Some(f) = bus.try_recv() {
             self.receive(now, &f);
         }
@@ -285,10 +264,9 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                     .flatten()
                     .all(|d| d.closed_loop && d.error_bits == 0);
                 if ready {
-                    log::info!(
-                        "all {} drives in closed-loop control; control starts",
-                        J * M
-                    );
+                    // No arguments: this runs inside the control period, and formatting one
+                    // costs a few hundred instructions on the MCU.
+                    log::info!("every drive in closed-loop control; control starts");
                     self.phase = Phase::Running { t0: now };
                     self.run_period(now, bus, law, &mut report);
                 } else if now.saturating_since(since) > self.cfg.startup_timeout {
@@ -332,7 +310,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         now: Instant,
         bus: &mut impl Bus,
         law: &mut L,
-        report: &mut CycleReport<J, M>,
+        report: &mut CycleReport<L::Scalar, J, M>,
     ) {
         let Phase::Running { t0 } = self.phase else {
             return;
@@ -367,12 +345,12 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             self.stop(bus, now, CycleFault::Controller(f));
             return;
         }
-        self.send_all(bus, |i| DriveCommand::Torque(out.command_nm[i]));
-        report.command_nm = Some(out.command_nm);
+        let command_nm = out.command_nm.map(Real::round_to_f32);
+        self.send_all(bus, |i| DriveCommand::Torque(command_nm[i]));
+        report.command_nm = Some(command_nm);
         log::trace!(
-            "t = {} us: q = {q:?}, command = {:?} Nm",
-            t.as_micros(),
-            out.command_nm
+            "t = {} us: q = {q:?}, command = {command_nm:?} Nm",
+            t.as_micros()
         );
     }
 }
@@ -382,9 +360,10 @@ mod tests {
     use std::collections::VecDeque;
 
     use canproto::{AxisState, Message, OdriveCanSimple};
+    use ctrl::JointDiag;
+    use seam::BusError;
 
     use super::*;
-    use crate::BusError;
 
     #[derive(Default)]
     struct Loopback {
@@ -405,14 +384,17 @@ mod tests {
     struct Echo;
 
     impl ControlLaw<1> for Echo {
-        fn step(&mut self, _t: Duration, q: &[f32; 1], _qd: &[f32; 1]) -> LawOutput<1> {
+        type Scalar = f32;
+
+        fn step(&mut self, _t: Duration, q: &[f32; 1], _qd: &[f32; 1]) -> LawOutput<f32, 1> {
             LawOutput {
                 command_nm: [-q[0]],
                 fault: None,
-                h_hat: [0.0],
-                lambda_hat: [0.5],
-                w_norm: [0.0],
             }
+        }
+
+        fn diagnostics(&self) -> [JointDiag<f32>; 1] {
+            [JointDiag::zero()]
         }
     }
 

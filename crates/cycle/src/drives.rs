@@ -1,11 +1,11 @@
 //! What the cycle knows of each drive: its last encoder report and when it came, its axis state
-//! and error bits from heartbeats, and how many of its frames were rejected. Health is derived
+//! and error bits from heartbeats, and how many of its frames arrived. Health is derived
 //! from ages against the caller's `now`, like ODrive's own output ports whose age resets every
 //! cycle so stale values are detected.
 
 use canproto::{DriveEvent, NodeId};
 
-use crate::{Duration, Instant};
+use seam::{Duration, Instant};
 
 /// A drive's health as the cycle judges it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -8,28 +8,29 @@
 //!
 //! It joins the controller ([`ctrl`]) and the drive protocol ([`canproto`]), which know nothing of
 //! each other, and knows nothing of the clock or the bus hardware: the shell passes `now` and how
-//! late the period started, and a [`Bus`] (bxCAN on the MCU, SocketCAN on Linux, an in-process
-//! queue in tests).
+//! late the period started, and a [`Bus`] (bxCAN on the MCU, SocketCAN on Linux, an in-memory
+//! [`seam::Wire`] in the closed loop and the tests).
 //!
 //! | module | what |
 //! |---|---|
-//! | [`time`] | [`Instant`] and [`Duration`], microseconds, never read from a clock here |
-//! | [`bus`] | the [`Bus`] seam, the `embedded-can` adapter, the bus-load meter |
+//! | [`law`] | the one adapter from the controllers to the cycle: [`ControlLaw`], [`PaperLaw`], [`PdLaw`], [`Funnel`] |
 //! | [`drives`] | per-drive feedback state and health |
 //! | [`control`] | the [`Cycle`] state machine: start-up, running, safe stop |
+//!
+//! Time ([`Instant`], [`Duration`]) and the bus ([`Bus`]) are `seam`'s.
 //!
 //! Safety behaviour: a drive that reports errors or goes silent is flagged and its feedback is
 //! not used; when a joint has no fresh feedback left, the controller latches a fault, or a period
 //! starts too late, the cycle commands zero torque, sends Estop to every drive and stays stopped.
 #![cfg_attr(not(test), no_std)]
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
-pub mod bus;
 pub mod control;
 pub mod drives;
-pub mod time;
+pub mod law;
 
-pub use bus::{Bus, BusError, BusMeter, CanBus};
-pub use control::{ControlLaw, Cycle, CycleConfig, CycleFault, CycleReport, LawOutput, Phase};
+pub use control::{Cycle, CycleConfig, CycleFault, CycleReport, Phase};
 pub use drives::{DriveHealth, DriveState};
-pub use time::{Duration, Instant};
+pub use law::{ControlLaw, Funnel, GravityModel, LawOutput, PaperLaw, PdLaw};
+pub use seam::{Bus, Duration, Instant};

@@ -7,10 +7,10 @@
 //! releasing, at the first torque setpoint; physics time, which the fault schedules use, counts
 //! from there.
 
-use canproto::{Message, RawFrame};
-use cycle::{Bus, BusMeter, Duration, Instant};
+use canproto::{BusMeter, Message, RawFrame};
 use heapless::Vec;
 use manipulator::{Dynamics, Plant, Real, StepTorques};
+use seam::{Bus, Duration, Instant};
 
 use crate::{BusFaults, CanFault, CanFaultWindow, OdriveConfig, OdriveEmu};
 
@@ -82,6 +82,12 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
     /// When the brakes released (physics time zero), if they have.
     pub fn released_at(&self) -> Option<Instant> {
         self.released_at
+    }
+
+    /// Physics time at `now` (None before release): the same integer-microsecond clock the
+    /// control cycle gives its law, since both start in the period of the first torque command.
+    pub fn physics_time(&self, now: Instant) -> Option<Duration> {
+        self.released_at.map(|r| now.saturating_since(r))
     }
 
     /// Physics time at `now`, s (0 before release).

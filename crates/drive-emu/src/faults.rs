@@ -1,6 +1,6 @@
 //! Faults visible on the bus, and a seeded bus-fault injector.
 
-use cycle::Duration;
+use seam::Duration;
 
 /// A fault a drive reveals on the bus.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -13,6 +13,7 @@
 //! Time is the caller's `now`; the physics starts (brakes release) at the first torque command.
 #![cfg_attr(not(test), no_std)]
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod arm;
 pub mod faults;

@@ -12,7 +12,7 @@
 //!   report per joint per period, not one per drive).
 
 use canproto::{AxisState, Message, NodeId, RawFrame, axis_error};
-use cycle::{Duration, Instant};
+use seam::{Duration, Instant};
 
 /// Timing and identity of one drive.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -10,20 +10,21 @@
 use core::cell::RefCell;
 use core::sync::atomic::{AtomicBool, Ordering};
 
+use closed_loop::{ClosedLoop, CycleTimer, DriveSide};
 use cortex_m::interrupt::{self, Mutex};
 use cortex_m::peripheral::SYST;
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::exception;
 use cortex_m_semihosting::{debug, hprintln};
-use cycle::{Cycle, Duration, Instant, Phase};
+use ctrl::{BoundParams, Reference};
+use cycle::{Cycle, Funnel, Phase};
 use drive_emu::{ArmConfig, BusFaults, EmulatedArm, OdriveConfig};
-use heapless::Deque;
 use manipulator::{Drive, FaultKind, FaultWindow, Plant, PlantState, TwoLinkArm};
+use seam::{Duration, Instant};
 
 use crate::app::{self, J, Law, M, QUEUE};
 use crate::logger::{Console, Logger};
 use crate::stack;
-use ctrl::Reference;
 
 /// SysTick ticks per period: 25 MHz x 1 ms.
 const RELOAD: u32 = 25_000;
@@ -46,21 +47,45 @@ impl Console for Semihosting {
 static LOGGER: Logger<Semihosting> = Logger::new(Semihosting);
 
 type Arm = EmulatedArm<f32, TwoLinkArm<f32>, J, M>;
+type Loop = ClosedLoop<canproto::OdriveCanSimple, Law, f32, TwoLinkArm<f32>, J, M, QUEUE>;
+
+/// Instructions of the measured part of each period (frames in, controller step, frames out),
+/// counted with SysTick.
+struct Instructions {
+    t0: u32,
+    k: u64,
+    hist: [u32; BUCKETS],
+    max: u32,
+    /// The period of the longest cycle and how many frames it took in.
+    max_at: (u64, usize),
+}
+
+impl CycleTimer for Instructions {
+    fn start(&mut self) {
+        self.t0 = SYST::get_current();
+    }
+
+    fn stop(&mut self, frames_in: usize, law_ran: bool) {
+        let t1 = SYST::get_current();
+        if law_ran {
+            let instr = ticks_between(self.t0, t1) * INSTR_PER_TICK;
+            if instr > self.max {
+                self.max = instr;
+                self.max_at = (self.k, frames_in);
+            }
+            let b = ((instr / 100) as usize).min(BUCKETS - 1);
+            self.hist[b] += 1;
+        }
+    }
+}
 
 struct State {
-    cycle: Cycle<canproto::OdriveCanSimple, J, M>,
-    law: Law,
-    arm: Arm,
-    up: Deque<canproto::RawFrame, QUEUE>,
-    down: Deque<canproto::RawFrame, QUEUE>,
+    cl: Loop,
+    instr: Instructions,
     k: u64,
     rows: u32,
     inside: bool,
     min_margin: [f32; J],
-    hist: [u32; BUCKETS],
-    instr_max: u32,
-    /// The period of the longest cycle and how many frames it took in.
-    instr_max_at: (u64, usize),
     late_max_us: u32,
 }
 
@@ -111,27 +136,32 @@ pub fn run() -> ! {
     let Some(mut cp) = cortex_m::Peripherals::take() else {
         fail("core peripherals taken")
     };
-    let law = match Law::paper([0.2, -0.2]) {
+    let law = match app::law([0.2, -0.2]) {
         Ok(l) => l,
         Err(_) => fail("invalid controller configuration"),
     };
+    let funnel = Funnel::new(&Reference::paper(), [BoundParams::paper(); J]);
     let state = State {
-        cycle: Cycle::new(
-            app::cycle_config(),
-            canproto::OdriveCanSimple::default(),
-            Instant::ZERO,
+        cl: ClosedLoop::new(
+            DriveSide::new(arm(), funnel, app::PERIOD),
+            Cycle::new(
+                app::cycle_config(),
+                canproto::OdriveCanSimple::default(),
+                Instant::ZERO,
+            ),
+            law,
         ),
-        law,
-        arm: arm(),
-        up: Deque::new(),
-        down: Deque::new(),
+        instr: Instructions {
+            t0: 0,
+            k: 0,
+            hist: [0; BUCKETS],
+            max: 0,
+            max_at: (0, 0),
+        },
         k: 0,
         rows: 0,
         inside: true,
         min_margin: [f32::INFINITY; J],
-        hist: [0; BUCKETS],
-        instr_max: 0,
-        instr_max_at: (0, 0),
         late_max_us: 0,
     };
     interrupt::free(|cs| STATE.borrow(cs).replace(Some(state)));
@@ -170,58 +200,26 @@ fn period(st: &mut State) {
     let late_us = (RELOAD - 1 - entry.min(RELOAD - 1)) / 25;
     st.late_max_us = st.late_max_us.max(late_us);
     let now = Instant::from_micros(st.k * 1000);
-    st.arm.emit(
-        now,
-        &mut QueueBus {
-            rx: &mut st.down,
-            tx: &mut st.up,
-        },
-    );
-
-    // The measured control cycle: frames in, controller step, frames out.
-    let frames_in = st.up.len();
-    let t0 = SYST::get_current();
-    let rep = st.cycle.poll(
+    st.instr.k = st.k;
+    let p = st.cl.step(
         now,
         Duration::from_micros(u64::from(late_us)),
-        &mut QueueBus {
-            rx: &mut st.up,
-            tx: &mut st.down,
-        },
-        &mut st.law,
+        &mut st.instr,
     );
-    let t1 = SYST::get_current();
-
-    if rep.law.is_some() {
-        let instr = ticks_between(t0, t1) * INSTR_PER_TICK;
-        if instr > st.instr_max {
-            st.instr_max = instr;
-            st.instr_max_at = (st.k, frames_in);
-        }
-        let b = ((instr / 100) as usize).min(BUCKETS - 1);
-        st.hist[b] += 1;
-    }
-    while let Some(f) = st.down.pop_front() {
-        st.arm.receive(now, &f);
-    }
-    let s = *st.arm.plant().state();
-    let t = st.arm.physics_s(now);
-    if st.arm.advance(now, 1e-3).is_some() {
-        let r = st.law.reference().sample_us(libm::round(t * 1e6) as u64);
+    if let Some(row) = p.row {
+        let margin = row.margin_rad();
         for i in 0..J {
-            let e = s.q_rad[i] - r.q_rad[i];
-            let b = st.law.config().joints[i].bounds.sample(t as f32);
-            let margin = (b.hi - e).min(e - b.lo);
-            st.inside &= margin > 0.0;
-            st.min_margin[i] = st.min_margin[i].min(margin);
+            st.inside &= margin[i] > 0.0;
+            st.min_margin[i] = st.min_margin[i].min(margin[i]);
         }
         if st.rows.is_multiple_of(1000) {
-            let l = rep.law.map_or([f32::NAN; J], |o| o.lambda_hat);
+            let e = row.e_rad();
+            let l = cycle::ControlLaw::diagnostics(&st.cl.law).map(|d| d.lambda_hat);
             hprintln!(
                 "sample t={:.3} e1={:e} e2={:e} lambda1={} lambda2={}",
-                t,
-                s.q_rad[0] - r.q_rad[0],
-                s.q_rad[1] - r.q_rad[1],
+                row.t.as_secs_f64(),
+                e[0],
+                e[1],
                 l[0],
                 l[1]
             );
@@ -230,7 +228,7 @@ fn period(st: &mut State) {
     }
     st.k += 1;
     if st.rows >= PERIODS
-        || matches!(rep.phase, Phase::Stopped(_))
+        || matches!(p.report.phase, Phase::Stopped(_))
         || st.k > u64::from(PERIODS) + 2000
     {
         DONE.store(true, Ordering::Release);
@@ -273,7 +271,7 @@ fn instructions(mut f: impl FnMut()) -> u32 {
 /// Where the instructions of one cycle go, for the README and for optimisation.
 fn breakdown() {
     use core::hint::black_box;
-    let Ok(mut law) = Law::paper([0.2, -0.2]) else {
+    let Ok(mut law) = app::law([0.2, -0.2]) else {
         return;
     };
     let q = [0.21f32, 1.79];
@@ -348,7 +346,7 @@ fn report() -> ! {
     let ok = interrupt::free(|cs| {
         let st = STATE.borrow(cs).borrow();
         let Some(st) = st.as_ref() else { return false };
-        let fault = match st.cycle.phase() {
+        let fault = match st.cl.cycle.phase() {
             Phase::Stopped(f) => Some(f),
             _ => None,
         };
@@ -361,11 +359,11 @@ fn report() -> ! {
         );
         hprintln!(
             "cycle_instructions p50<={} p99<={} max={} at_period={} frames_in={} (frames in, controller step, frames out; {} per SysTick tick)",
-            quantile(&st.hist, 0.5),
-            quantile(&st.hist, 0.99),
-            st.instr_max,
-            st.instr_max_at.0,
-            st.instr_max_at.1,
+            quantile(&st.instr.hist, 0.5),
+            quantile(&st.instr.hist, 0.99),
+            st.instr.max,
+            st.instr.max_at.0,
+            st.instr.max_at.1,
             INSTR_PER_TICK
         );
         hprintln!("lateness_max_us={}", st.late_max_us);
@@ -410,11 +408,11 @@ pub fn emergency_stop() {
             .flatten()
             .filter_map(|n| canproto::NodeId::new(*n))
         {
-            st.arm.receive(
+            st.cl.drives.receive(
                 now,
                 &canproto::Message::SetInputTorque { torque_nm: 0.0 }.emit(n),
             );
-            st.arm.receive(now, &canproto::Message::Estop.emit(n));
+            st.cl.drives.receive(now, &canproto::Message::Estop.emit(n));
         }
         true
     });
@@ -423,22 +421,4 @@ pub fn emergency_stop() {
         stopped
     );
     debug::exit(debug::EXIT_FAILURE);
-}
-
-/// A pair of fixed frame queues seen as one bus end.
-pub struct QueueBus<'a> {
-    /// Frames to read.
-    pub rx: &'a mut Deque<canproto::RawFrame, QUEUE>,
-    /// Frames written.
-    pub tx: &'a mut Deque<canproto::RawFrame, QUEUE>,
-}
-
-impl cycle::Bus for QueueBus<'_> {
-    fn try_recv(&mut self) -> Option<canproto::RawFrame> {
-        self.rx.pop_front()
-    }
-
-    fn try_send(&mut self, f: &canproto::RawFrame) -> Result<(), cycle::BusError> {
-        self.tx.push_back(*f).map_err(|_| cycle::BusError::Full)
-    }
 }

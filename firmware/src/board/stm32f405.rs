@@ -13,9 +13,10 @@ use bxcan::filter::Mask32;
 use bxcan::{Fifo, Frame, Id, Interrupts, StandardId};
 use canproto::RawFrame;
 use cortex_m::interrupt::{self as cs_interrupt, Mutex};
-use cycle::{Bus, BusError, Cycle, Duration, Instant};
+use cycle::Cycle;
 use heapless::Deque;
 use rtt_target::{rprintln, rtt_init_print};
+use seam::{Bus, BusError, Duration, Instant};
 use stm32f4xx_hal::can::Can;
 use stm32f4xx_hal::pac::{self, CAN1, Interrupt, TIM2, interrupt};
 use stm32f4xx_hal::prelude::*;
@@ -105,9 +106,7 @@ pub fn run() -> ! {
     can1.enable_interrupts(Interrupts::FIFO0_MESSAGE_PENDING | Interrupts::TRANSMIT_MAILBOX_EMPTY);
     // On hardware the initial error is not known before the first feedback; the funnel at t = 0
     // is checked against zero, and the cycle's start-up brings the drives up first.
-    let Ok(law) = Law::paper([0.0; J]) else {
-        halt()
-    };
+    let Ok(law) = app::law([0.0; J]) else { halt() };
     let mut timer = dp.TIM2.counter_us(&mut rcc);
     if timer.start(1.millis()).is_err() {
         halt()

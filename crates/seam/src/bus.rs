@@ -1,7 +1,11 @@
 //! The bus seam: non-blocking receive and send of classic CAN frames, an adapter for any
-//! `embedded_can::nb::Can` (SocketCAN, bxCAN), and a meter of the load the frames put on the bus.
+//! `embedded_can::nb::Can` (SocketCAN, bxCAN), and [`Wire`]: two fixed queues that join two ends
+//! in memory (the emulated drives and the control cycle on one machine: the host's closed loop,
+//! the QEMU firmware, the tests).
 
-use canproto::RawFrame;
+use heapless::Deque;
+
+use crate::RawFrame;
 
 /// Why a frame could not be sent.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -84,35 +88,77 @@ impl<C: embedded_can::nb::Can> Bus for CanBus<C> {
     }
 }
 
-/// Counts frames by command id and the worst-case bits they occupy (bit stuffing included), so
-/// the load can be computed from the frames really sent.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct BusMeter {
-    /// Frames per CAN Simple command id (0-31).
-    pub frames_by_cmd: [u64; 32],
-    /// Worst-case bits of all counted frames.
-    pub bits: u64,
+/// Two fixed frame queues joining end A and end B in memory: what A sends, B receives, and the
+/// reverse. A full queue refuses the frame ([`BusError::Full`]), as a full CAN transmit queue does.
+#[derive(Clone, Debug, Default)]
+pub struct Wire<const N: usize> {
+    a_to_b: Deque<RawFrame, N>,
+    b_to_a: Deque<RawFrame, N>,
 }
 
-impl BusMeter {
-    /// Counts one frame.
-    pub fn count(&mut self, f: &RawFrame) {
-        if let Some(c) = self.frames_by_cmd.get_mut(usize::from(f.id() & 0x1F)) {
-            *c = c.saturating_add(1);
+/// One end of a [`Wire`], as a [`Bus`].
+#[derive(Debug)]
+pub struct QueueEnd<'a, const N: usize> {
+    rx: &'a mut Deque<RawFrame, N>,
+    tx: &'a mut Deque<RawFrame, N>,
+}
+
+impl<const N: usize> Wire<N> {
+    /// Both queues empty.
+    pub const fn new() -> Self {
+        Self {
+            a_to_b: Deque::new(),
+            b_to_a: Deque::new(),
         }
-        self.bits = self.bits.saturating_add(u64::from(f.worst_case_bits()));
     }
 
-    /// Total frames counted.
-    pub fn frames(&self) -> u64 {
-        self.frames_by_cmd.iter().sum()
+    /// End A.
+    pub fn a(&mut self) -> QueueEnd<'_, N> {
+        QueueEnd {
+            rx: &mut self.b_to_a,
+            tx: &mut self.a_to_b,
+        }
     }
 
-    /// Worst-case load in percent of `bitrate` over `elapsed_s`.
-    pub fn load_percent(&self, bitrate: u32, elapsed_s: f64) -> f64 {
-        if elapsed_s <= 0.0 || bitrate == 0 {
-            return 0.0;
+    /// End B.
+    pub fn b(&mut self) -> QueueEnd<'_, N> {
+        QueueEnd {
+            rx: &mut self.a_to_b,
+            tx: &mut self.b_to_a,
         }
-        self.bits as f64 / (f64::from(bitrate) * elapsed_s) * 100.0
+    }
+
+    /// Frames waiting for end B.
+    pub fn pending_for_b(&self) -> usize {
+        self.a_to_b.len()
+    }
+}
+
+impl<const N: usize> Bus for QueueEnd<'_, N> {
+    fn try_recv(&mut self) -> Option<RawFrame> {
+        self.rx.pop_front()
+    }
+
+    fn try_send(&mut self, frame: &RawFrame) -> Result<(), BusError> {
+        self.tx.push_back(*frame).map_err(|_| BusError::Full)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_wire_carries_frames_both_ways_and_refuses_when_full() {
+        let mut w = Wire::<2>::new();
+        let f = |id| RawFrame::new(id, &[id as u8]).unwrap();
+        w.a().try_send(&f(1)).unwrap();
+        w.a().try_send(&f(2)).unwrap();
+        assert_eq!(w.a().try_send(&f(3)), Err(BusError::Full));
+        assert_eq!(w.pending_for_b(), 2);
+        w.b().try_send(&f(9)).unwrap();
+        assert_eq!(w.b().try_recv(), Some(f(1)));
+        assert_eq!(w.a().try_recv(), Some(f(9)));
+        assert_eq!(w.a().try_recv(), None);
     }
 }

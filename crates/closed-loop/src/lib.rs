@@ -1,0 +1,199 @@
+//! One period of the whole closed loop, the same code wherever the drives are emulated beside the
+//! controller: `host-sim run`, `host-sim jitter`, the timing tests and the QEMU firmware.
+//!
+//! ```text
+//! drives emit (heartbeats, encoder reports of the plant's state, delayed frames)  --wire-->
+//!   cycle.poll(now, lateness): frames in, controller step, frames out            --wire-->
+//!   drives take their frames; each delivers what its state, limit and faults allow
+//!   -> the plant integrates the period with those torques held; the judge samples the funnel
+//! ```
+//!
+//! [`DriveSide`] is the far end alone (the emulated drives, the plant and the judge): `host-sim
+//! drives` runs it against a real CAN interface. [`ClosedLoop`] joins it to a [`Cycle`] and a
+//! [`ControlLaw`] over an in-memory [`Wire`]. The caller owns the clock: it passes `now` and how
+//! late the period started, on virtual time (a scenario in milliseconds, bit for bit repeatable)
+//! or on a real one.
+//!
+//! The judge measures the plant's truth, which no controller sees: the reference and the bounds
+//! come from a [`Funnel`] on the cycle's clock (integer microseconds since control started, which
+//! is also physics time: both begin in the period of the first torque command).
+//!
+//! `no_std`, no `alloc`, no `unsafe`.
+#![cfg_attr(not(test), no_std)]
+#![deny(missing_docs)]
+#![forbid(unsafe_code)]
+
+use canproto::DriveProtocol;
+use ctrl::BoundSample;
+use cycle::{ControlLaw, Cycle, CycleReport, Funnel};
+use drive_emu::EmulatedArm;
+use manipulator::{Dynamics, PlantState, Real, StepTorques};
+use seam::{Bus, Duration, Instant, RawFrame, Wire};
+
+/// What the plant did over one period, with the funnel it is judged against.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Row<T, const J: usize, const M: usize> {
+    /// Physics time at the start of the period.
+    pub t: Duration,
+    /// The plant's state at the start of the period (what the drives reported).
+    pub state: PlantState<T, J>,
+    /// The reference q_d at `t`, rad.
+    pub q_d_rad: [T; J],
+    /// The prescribed bounds at `t`.
+    pub bounds: [BoundSample<T>; J],
+    /// The torques the drives delivered over the period.
+    pub torques: StepTorques<T, J, M>,
+}
+
+impl<T: ctrl::Real, const J: usize, const M: usize> Row<T, J, M> {
+    /// Tracking error e = q - q_d of each joint, rad.
+    pub fn e_rad(&self) -> [T; J] {
+        core::array::from_fn(|i| self.state.q_rad[i] - self.q_d_rad[i])
+    }
+
+    /// Signed distance of each joint's error to its nearer bound, rad (negative outside).
+    pub fn margin_rad(&self) -> [T; J] {
+        let e = self.e_rad();
+        core::array::from_fn(|i| self.bounds[i].margin(e[i]))
+    }
+}
+
+/// The emulated drives and arm, and the judge.
+#[derive(Debug)]
+pub struct DriveSide<T, A, const J: usize, const M: usize> {
+    arm: EmulatedArm<T, A, J, M>,
+    funnel: Funnel<T, J>,
+    period: Duration,
+    dt_s: T,
+}
+
+impl<T, A, const J: usize, const M: usize> DriveSide<T, A, J, M>
+where
+    T: Real + ctrl::Real,
+    A: Dynamics<T, J>,
+{
+    /// `arm`, judged against `funnel`, integrated over `period` each step.
+    pub fn new(arm: EmulatedArm<T, A, J, M>, funnel: Funnel<T, J>, period: Duration) -> Self {
+        Self {
+            arm,
+            funnel,
+            period,
+            dt_s: <T as ctrl::Real>::secs_from_micros(period.as_micros()),
+        }
+    }
+
+    /// The emulated arm.
+    pub fn arm(&self) -> &EmulatedArm<T, A, J, M> {
+        &self.arm
+    }
+
+    /// The funnel the plant is judged against.
+    pub fn funnel(&self) -> &Funnel<T, J> {
+        &self.funnel
+    }
+
+    /// The period each step integrates.
+    pub fn period(&self) -> Duration {
+        self.period
+    }
+
+    /// Puts what the drives have due at `now` on `bus`.
+    pub fn emit(&mut self, now: Instant, bus: &mut impl Bus) {
+        self.arm.emit(now, bus);
+    }
+
+    /// Hands a frame from the controller's side to the drives.
+    pub fn receive(&mut self, now: Instant, frame: &RawFrame) {
+        self.arm.receive(now, frame);
+    }
+
+    /// Integrates the period from `now`, once the brakes have released.
+    pub fn advance(&mut self, now: Instant) -> Option<Row<T, J, M>> {
+        let t = self.arm.physics_time(now)?;
+        let state = *self.arm.plant().state();
+        let torques = self.arm.advance(now, self.dt_s)?;
+        Some(Row {
+            t,
+            state,
+            q_d_rad: self.funnel.reference(t).q_rad,
+            bounds: self.funnel.bounds(t),
+            torques,
+        })
+    }
+}
+
+/// Hooks around the measured part of a period (frames in, controller step, frames out): the
+/// QEMU firmware counts its instructions there. `()` measures nothing.
+pub trait CycleTimer {
+    /// Before the cycle runs.
+    fn start(&mut self) {}
+    /// After it ran; `frames_in` were waiting for it, and the law ran if `law_ran`.
+    fn stop(&mut self, frames_in: usize, law_ran: bool) {
+        let _ = (frames_in, law_ran);
+    }
+}
+
+impl CycleTimer for () {}
+
+/// What one period produced.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Period<S, T, const J: usize, const M: usize> {
+    /// The cycle's report (phase, commands sent, feedback used, the law's output).
+    pub report: CycleReport<S, J, M>,
+    /// The plant's period, once the brakes have released.
+    pub row: Option<Row<T, J, M>>,
+}
+
+/// The closed loop: the drive side and the control cycle with its law, over a wire of `Q` frames
+/// each way.
+#[derive(Debug)]
+pub struct ClosedLoop<P, L, T, A, const J: usize, const M: usize, const Q: usize> {
+    /// The emulated drives, the arm and the judge.
+    pub drives: DriveSide<T, A, J, M>,
+    /// The control cycle.
+    pub cycle: Cycle<P, J, M>,
+    /// The control law.
+    pub law: L,
+    wire: Wire<Q>,
+}
+
+impl<P, L, T, A, const J: usize, const M: usize, const Q: usize> ClosedLoop<P, L, T, A, J, M, Q>
+where
+    P: DriveProtocol,
+    L: ControlLaw<J>,
+    T: Real + ctrl::Real,
+    A: Dynamics<T, J>,
+{
+    /// The loop of `drives`, `cycle` and `law`, with an empty wire.
+    pub fn new(drives: DriveSide<T, A, J, M>, cycle: Cycle<P, J, M>, law: L) -> Self {
+        Self {
+            drives,
+            cycle,
+            law,
+            wire: Wire::new(),
+        }
+    }
+
+    /// One period at `now`, which started `lateness` after its deadline.
+    pub fn step(
+        &mut self,
+        now: Instant,
+        lateness: Duration,
+        timer: &mut impl CycleTimer,
+    ) -> Period<L::Scalar, T, J, M> {
+        self.drives.emit(now, &mut self.wire.a());
+        let frames_in = self.wire.pending_for_b();
+        timer.start();
+        let report = self
+            .cycle
+            .poll(now, lateness, &mut self.wire.b(), &mut self.law);
+        timer.stop(frames_in, report.law.is_some());
+        while let Some(f) = self.wire.a().try_recv() {
+            self.drives.receive(now, &f);
+        }
+        Period {
+            report,
+            row: self.drives.advance(now),
+        }
+    }
+}
