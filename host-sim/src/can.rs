@@ -12,6 +12,7 @@ use std::path::Path;
 use std::time::Duration as StdDuration;
 
 use canproto::RawFrame;
+use rustix::io::Errno;
 use seam::{Bus, BusError, CanBus};
 use socketcan::{CanSocket, Socket};
 
@@ -97,8 +98,11 @@ impl SocketBus {
             return Err(CanOpenError::Down(iface.to_string()));
         }
         let sock = CanSocket::open(iface).map_err(|e| match e.raw_os_error() {
-            Some(libc::EAFNOSUPPORT) | Some(libc::EPROTONOSUPPORT) => CanOpenError::NoCanSupport(e),
-            Some(libc::ENODEV) => CanOpenError::NoSuchInterface(iface.to_string()),
+            Some(c) if c == Errno::AFNOSUPPORT.raw_os_error() => CanOpenError::NoCanSupport(e),
+            Some(c) if c == Errno::PROTONOSUPPORT.raw_os_error() => CanOpenError::NoCanSupport(e),
+            Some(c) if c == Errno::NODEV.raw_os_error() => {
+                CanOpenError::NoSuchInterface(iface.to_string())
+            }
             _ => CanOpenError::Io(iface.to_string(), e),
         })?;
         sock.set_nonblocking(true)
@@ -108,7 +112,8 @@ impl SocketBus {
         })
     }
 
-    /// Waits up to `timeout` for a frame (lockstep).
+    /// Waits up to `timeout` for a frame (lockstep), with socketcan's timeout read; extended,
+    /// remote and error frames are skipped (and counted) like the non-blocking path skips them.
     pub fn recv_timeout(&mut self, timeout: StdDuration) -> Option<RawFrame> {
         let deadline = std::time::Instant::now() + timeout;
         loop {
@@ -119,16 +124,19 @@ impl SocketBus {
             if left.is_zero() {
                 return None;
             }
-            let fd = std::os::fd::AsRawFd::as_raw_fd(&self.inner.can);
-            let mut p = libc::pollfd {
-                fd,
-                events: libc::POLLIN,
-                revents: 0,
-            };
-            let ms = left.as_millis().clamp(1, 1000) as libc::c_int;
-            // SAFETY: `p` is a valid pollfd for the duration of the call; nfds = 1.
-            #[allow(unsafe_code)]
-            let _ = unsafe { libc::poll(&mut p, 1, ms) };
+            match self.inner.can.read_frame_timeout(left) {
+                Ok(f) => match RawFrame::from_frame(&f) {
+                    Some(r) => return Some(r),
+                    None => self.inner.skipped = self.inner.skipped.wrapping_add(1),
+                },
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => return None,
+                // A frame another reader took between the poll and the read: wait again.
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+                Err(_) => {
+                    self.inner.rx_errors = self.inner.rx_errors.wrapping_add(1);
+                    std::thread::sleep(StdDuration::from_millis(1));
+                }
+            }
         }
     }
 

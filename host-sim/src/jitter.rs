@@ -12,7 +12,7 @@ use std::process::{Command, Stdio};
 use seam::{Duration, Instant};
 
 use crate::law::{self, AnyLaw, ControllerKind};
-use crate::rt::{self, Timing};
+use crate::rt::{self, Histogram, Timing};
 use crate::scenario::{Precision, Scenario};
 use crate::sim::{closed_loop, cycle_config};
 
@@ -47,12 +47,10 @@ pub struct JitterReport {
     pub period_us: u64,
 }
 
-/// cyclictest's `-h` histogram: (us, count) buckets, overflow count, maximum.
-#[derive(Clone, Debug, Default, PartialEq)]
+/// cyclictest's `-h` histogram, with its overflow samples counted at its maximum.
+#[derive(Clone, Debug, Default)]
 pub struct CyclictestHistogram {
-    buckets: std::collections::BTreeMap<u64, u64>,
-    overflow: u64,
-    max: u64,
+    h: Histogram,
 }
 
 impl CyclictestHistogram {
@@ -61,8 +59,8 @@ impl CyclictestHistogram {
     /// # Errors
     /// No `# Max Latencies` line (not cyclictest `-h` output).
     pub fn parse(text: &str) -> Result<Self, String> {
-        let mut h = Self::default();
-        let mut max = None;
+        let mut h = Histogram::default();
+        let (mut max, mut overflow) = (None, 0);
         for line in text.lines() {
             let l = line.trim();
             if let Some(rest) = l.strip_prefix("# Max Latencies:") {
@@ -71,7 +69,7 @@ impl CyclictestHistogram {
                     .filter_map(|x| x.parse::<u64>().ok())
                     .max();
             } else if let Some(rest) = l.strip_prefix("# Histogram Overflows:") {
-                h.overflow = rest
+                overflow = rest
                     .split_whitespace()
                     .filter_map(|x| x.parse::<u64>().ok())
                     .sum();
@@ -81,52 +79,38 @@ impl CyclictestHistogram {
                     && let (Ok(us), Ok(n)) = (us.parse::<u64>(), n.parse::<u64>())
                     && n > 0
                 {
-                    *h.buckets.entry(us).or_insert(0) += n;
+                    h.record_n(us, n);
                 }
             }
         }
-        h.max = max.ok_or("cyclictest output has no '# Max Latencies' line")?;
-        Ok(h)
+        let max = max.ok_or("cyclictest output has no '# Max Latencies' line")?;
+        // Samples past the histogram's range count as the run's maximum.
+        h.record_n(max, overflow);
+        Ok(Self { h })
     }
 
     /// Adds another run's histogram.
     pub fn merge(&mut self, other: &Self) {
-        for (us, n) in &other.buckets {
-            *self.buckets.entry(*us).or_insert(0) += n;
-        }
-        self.overflow += other.overflow;
-        self.max = self.max.max(other.max);
+        self.h.merge(&other.h);
     }
 
     /// Quantiles and missed-deadline equivalent; `period_us` converts late samples into missed
-    /// deadlines (samples past the histogram count as its maximum).
+    /// deadlines.
     ///
     /// # Errors
     /// No samples.
     pub fn yardstick(&self, period_us: u64) -> Result<Yardstick, String> {
-        let count: u64 = self.buckets.values().sum::<u64>() + self.overflow;
+        let count = self.h.count();
         if count == 0 {
             return Err("cyclictest recorded no samples".into());
         }
-        let q = |p: f64| {
-            let target = ((count as f64) * p).ceil() as u64;
-            let mut acc = 0;
-            for (us, n) in &self.buckets {
-                acc += n;
-                if acc >= target {
-                    return *us;
-                }
-            }
-            self.max
-        };
         let p = period_us.max(1);
-        let missed_equiv = self.buckets.iter().map(|(us, n)| n * (us / p)).sum::<u64>()
-            + self.overflow * (self.max / p);
+        let missed_equiv = self.h.iter().map(|(us, n)| n * (us / p)).sum::<u64>();
         Ok(Yardstick {
-            p50: q(0.5),
-            p99: q(0.99),
-            p999: q(0.999),
-            max: self.max,
+            p50: self.h.quantile(0.5),
+            p99: self.h.quantile(0.99),
+            p999: self.h.quantile(0.999),
+            max: self.h.max(),
             count,
             missed_equiv,
         })
@@ -364,8 +348,9 @@ mod tests {
             Yardstick {
                 p50: 2,
                 p99: 3,
-                p999: 2500,
-                max: 2500,
+                // Above 2 ms the histogram resolves 2 us: 2500 reads as its bucket's top, 2501.
+                p999: 2501,
+                max: 2501,
                 count: 100,
                 missed_equiv: 2
             }

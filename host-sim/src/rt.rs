@@ -1,42 +1,32 @@
 //! The host's real-time loop: absolute deadlines on CLOCK_MONOTONIC (`clock_nanosleep` with
-//! TIMER_ABSTIME, so the schedule never drifts), SCHED_FIFO and `mlockall` when permitted, missed
-//! periods skipped and counted, and fixed-size histograms of wake-up latency and execution time.
-#![allow(unsafe_code)] // three libc calls, each with its SAFETY note
+//! TIMER_ABSTIME through rustix, on a drift-free [`Ticker`]), SCHED_FIFO (thread-priority) and
+//! `mlockall` (rustix) when permitted, missed periods skipped and counted, and the one histogram
+//! type of the host (HdrHistogram) for wake-up latency, execution time and cyclictest's figures.
 
+use hdrhistogram::Histogram as Hdr;
+use rustix::mm::{MlockAllFlags, mlockall};
+use rustix::thread::clock_nanosleep_absolute;
+use rustix::time::{ClockId, Timespec, clock_gettime};
 use seam::{Duration, Instant, Ticker};
+use thread_priority::{
+    RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+    set_thread_priority_and_policy, thread_native_id,
+};
 
 /// Microseconds on CLOCK_MONOTONIC.
 pub fn now() -> Instant {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    let ts = clock_gettime(ClockId::Monotonic);
     Instant::from_micros(ts.tv_sec as u64 * 1_000_000 + ts.tv_nsec as u64 / 1000)
 }
 
 /// Sleeps until `deadline` (absolute, CLOCK_MONOTONIC), resuming after signals.
 pub fn sleep_until(deadline: Instant) {
     let us = deadline.as_micros();
-    let ts = libc::timespec {
-        tv_sec: (us / 1_000_000) as libc::time_t,
-        tv_nsec: ((us % 1_000_000) * 1000) as libc::c_long,
+    let ts = Timespec {
+        tv_sec: (us / 1_000_000) as _,
+        tv_nsec: ((us % 1_000_000) * 1000) as _,
     };
-    loop {
-        // SAFETY: `ts` is a valid timespec; the remainder pointer may be null with TIMER_ABSTIME.
-        let r = unsafe {
-            libc::clock_nanosleep(
-                libc::CLOCK_MONOTONIC,
-                libc::TIMER_ABSTIME,
-                &ts,
-                std::ptr::null_mut(),
-            )
-        };
-        if r != libc::EINTR {
-            return;
-        }
-    }
+    while clock_nanosleep_absolute(ClockId::Monotonic, &ts) == Err(rustix::io::Errno::INTR) {}
 }
 
 /// Held open for the life of the process: a PM QoS request for zero CPU wake-up latency (the
@@ -60,21 +50,26 @@ fn hold_cpu_dma_latency_zero() -> bool {
     DMA_LATENCY.set(f).is_ok()
 }
 
-/// Asks for SCHED_FIFO at `priority`, locks memory and requests zero CPU wake-up latency
-/// (`/dev/cpu_dma_latency`); returns what was granted, in words.
+/// Asks for SCHED_FIFO at `priority` (1 to 99), locks memory and requests zero CPU wake-up
+/// latency (`/dev/cpu_dma_latency`); returns what was granted, in words.
 pub fn make_realtime(priority: i32) -> String {
     let qos = if hold_cpu_dma_latency_zero() {
         ", cpu_dma_latency 0"
     } else {
         ", cpu_dma_latency not settable"
     };
-    // SAFETY: plain syscalls with valid arguments; failure is reported through the return value.
-    let locked = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0;
-    let param = libc::sched_param {
-        sched_priority: priority,
-    };
-    // SAFETY: `param` is valid for the call; pid 0 is the calling thread.
-    let fifo = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) } == 0;
+    let locked = mlockall(MlockAllFlags::CURRENT | MlockAllFlags::FUTURE).is_ok();
+    let fifo = u8::try_from(priority)
+        .ok()
+        .and_then(|p| ThreadPriorityValue::try_from(p).ok())
+        .is_some_and(|p| {
+            set_thread_priority_and_policy(
+                thread_native_id(),
+                ThreadPriority::Crossplatform(p),
+                ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+            )
+            .is_ok()
+        });
     let what = match (fifo, locked) {
         (true, true) => format!("SCHED_FIFO priority {priority}, memory locked"),
         (true, false) => format!("SCHED_FIFO priority {priority}; mlockall not permitted (pages may fault)"),
@@ -84,69 +79,62 @@ pub fn make_realtime(priority: i32) -> String {
     what + qos
 }
 
-/// A histogram of microsecond values in 1 us buckets up to `N - 1` us, plus an overflow bucket
-/// that keeps the largest value seen.
+/// Largest value a histogram holds, us (one minute); larger values count as this.
+const HIST_MAX_US: u64 = 60_000_000;
+
+/// A histogram of microsecond values (HdrHistogram, three significant digits: exact to 1 us up
+/// to 2 ms), the one histogram type of the host.
 #[derive(Clone, Debug)]
-pub struct Histogram<const N: usize> {
-    buckets: Box<[u64; N]>,
-    overflow: u64,
-    max_us: u64,
-    count: u64,
+pub struct Histogram {
+    h: Hdr<u64>,
 }
 
-impl<const N: usize> Default for Histogram<N> {
+impl Default for Histogram {
     fn default() -> Self {
         Self {
-            buckets: Box::new([0; N]),
-            overflow: 0,
-            max_us: 0,
-            count: 0,
+            h: Hdr::new_with_max(HIST_MAX_US, 3)
+                .unwrap_or_else(|_| unreachable!("valid constant bounds")),
         }
     }
 }
 
-impl<const N: usize> Histogram<N> {
+impl Histogram {
     /// Records one value.
     pub fn record(&mut self, us: u64) {
-        self.count += 1;
-        self.max_us = self.max_us.max(us);
-        match self.buckets.get_mut(us as usize) {
-            Some(b) => *b += 1,
-            None => self.overflow += 1,
-        }
+        self.record_n(us, 1);
+    }
+
+    /// Records `n` values of `us`.
+    pub fn record_n(&mut self, us: u64, n: u64) {
+        self.h.saturating_record_n(us.min(HIST_MAX_US), n);
     }
 
     /// Number of values.
     pub fn count(&self) -> u64 {
-        self.count
+        self.h.len()
     }
 
     /// Largest value, us.
     pub fn max(&self) -> u64 {
-        self.max_us
+        self.h.max()
     }
 
     /// Adds another histogram's values.
     pub fn merge(&mut self, other: &Self) {
-        for (a, b) in self.buckets.iter_mut().zip(other.buckets.iter()) {
-            *a += b;
-        }
-        self.overflow += other.overflow;
-        self.max_us = self.max_us.max(other.max_us);
-        self.count += other.count;
+        // Same bounds on both sides: the addition cannot fail.
+        let _ = self.h.add(&other.h);
     }
 
-    /// The `p`-quantile (0..1), us; values in the overflow bucket count as the maximum.
+    /// The `p`-quantile (0..1), us.
     pub fn quantile(&self, p: f64) -> u64 {
-        let target = ((self.count as f64) * p).ceil().max(1.0) as u64;
-        let mut acc = 0;
-        for (us, n) in self.buckets.iter().enumerate() {
-            acc += n;
-            if acc >= target {
-                return us as u64;
-            }
-        }
-        self.max_us
+        self.h.value_at_quantile(p)
+    }
+
+    /// (value, count) of every recorded value, ascending (values above 2 ms to within 0.1 %).
+    pub fn iter(&self) -> impl Iterator<Item = (u64, u64)> + '_ {
+        self.h
+            .iter_recorded()
+            .map(|v| (v.value_iterated_to(), v.count_at_value()))
     }
 }
 
@@ -154,9 +142,9 @@ impl<const N: usize> Histogram<N> {
 #[derive(Clone, Debug, Default)]
 pub struct Timing {
     /// Wake-up latency: start of the period minus its deadline, us.
-    pub latency: Histogram<20_000>,
+    pub latency: Histogram,
     /// Execution time of the body, us.
-    pub exec: Histogram<20_000>,
+    pub exec: Histogram,
     /// Periods whose deadline had passed before the previous one finished: skipped.
     pub missed: u64,
     /// Periods run.
@@ -209,7 +197,7 @@ mod tests {
 
     #[test]
     fn histogram_quantiles() {
-        let mut h = Histogram::<200>::default();
+        let mut h = Histogram::default();
         for us in 1..=100 {
             h.record(us);
         }
@@ -217,8 +205,18 @@ mod tests {
         assert_eq!(h.count(), 101);
         assert_eq!(h.quantile(0.5), 51);
         assert_eq!(h.quantile(0.99), 100);
-        assert_eq!(h.quantile(1.0), 5000);
-        assert_eq!(h.max(), 5000);
+        // Above 2 ms, three significant digits: 5000 us within 0.1 %.
+        assert!(
+            (5000..=5005).contains(&h.quantile(1.0)),
+            "{}",
+            h.quantile(1.0)
+        );
+        assert!((5000..=5005).contains(&h.max()));
+        let mut g = Histogram::default();
+        g.record_n(7, 3);
+        g.merge(&h);
+        assert_eq!((g.count(), g.quantile(0.0)), (104, 1));
+        assert_eq!(g.iter().next(), Some((1, 1)));
     }
 
     /// A body that overruns by more than two periods skips those periods instead of bursting,

@@ -21,7 +21,7 @@ fn paper_scenario_stays_inside_the_bounds_in_f64() {
             j.joint,
             j.min_margin_rad
         );
-        // The paper: "converges ... within 2 s"; the notes expect well under 0.5 s.
+        // The paper: "converges ... within 2 s"; docs/EQUATIONS.md (D) expects well under 0.5 s.
         let settle = j.settle_time_s.expect("settles");
         assert!(settle < 0.5, "joint {} settles at {settle} s", j.joint);
         // The stuck drives (5 s to 10 s) disturb the error but it stays below rho_inf.
@@ -70,7 +70,7 @@ fn f32_and_f64_controllers_agree() {
     }
 }
 
-/// The notes' expectations of the sampled controller with F1-F3: no sample-to-sample torque
+/// The expectations of docs/EQUATIONS.md (D) of the sampled controller with F1-F3: no sample-to-sample torque
 /// oscillation above 0.05 Nm after the start, lambda_hat rising several-fold but bounded.
 #[test]
 fn sampled_torque_does_not_chatter_and_lambda_hat_grows_boundedly() {

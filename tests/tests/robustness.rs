@@ -43,7 +43,7 @@ fn initial_errors_near_the_bound_stay_inside() {
     }
 }
 
-/// The literal k3 term of [33] (erratum E5) still keeps the errors inside, as the notes found,
+/// The literal k3 term of \[33\] (erratum E5) still keeps the errors inside, as docs/EQUATIONS.md (C1) found,
 /// with a chattering torque the corrected form does not have.
 #[test]
 fn literal_k3_form_stays_inside_but_chatters() {

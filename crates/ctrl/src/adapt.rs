@@ -1,18 +1,18 @@
-//! Adaptive laws [45], [46], [50], integrated once per control period (forward Euler with the
-//! nominal period; section D of the notes found higher-order schemes change nothing measurable).
+//! Adaptive laws \[45\], \[46\], \[50\], integrated once per control period (forward Euler with the
+//! nominal period; docs/EQUATIONS.md, D found higher-order schemes change nothing measurable).
 //!
 //! ```text
 //! lambda_hat_dot = -c z tau_hat                [45]   (fault-compensating gain, 1/d_i ideally)
 //! h_hat_dot      = gamma_h z                   [46]   (stuck-torque estimate; paper: gamma_h = 1)
 //! W_hat_dot      = Q (z S(Z) - m W_hat)        [50]   (sigma-modification)
 //! ```
-//! The paper gives lambda_hat neither a bound nor a projection (E12) and with [45] it only grows.
+//! The paper gives lambda_hat neither a bound nor a projection (E12) and with \[45\] it only grows.
 //! F3 clamps one period's change to a fraction of lambda_hat (a violent start otherwise raises it
 //! by ~4 in one tick); an optional projection keeps it in [min, max].
 
 use crate::Real;
 
-/// One Euler step of [45], with the optional F3 clamp and projection.
+/// One Euler step of \[45\], with the optional F3 clamp and projection.
 #[inline]
 pub fn lambda_step<T: Real>(
     lambda_hat: T,
@@ -35,7 +35,7 @@ pub fn lambda_step<T: Real>(
     }
 }
 
-/// One Euler step of [46].
+/// One Euler step of \[46\].
 #[inline]
 pub fn h_step<T: Real>(h_hat: T, gain: T, z: T, dt_s: T) -> T {
     h_hat + gain * z * dt_s
@@ -62,7 +62,7 @@ pub fn dot_and_add<T: Real>(w: &mut [T], s: &[T], a: T) -> T {
     (f[0] + f[1]) + (f[2] + f[3])
 }
 
-/// The weights of one joint as `W_hat = scale * w`, stepped by [50]:
+/// The weights of one joint as `W_hat = scale * w`, stepped by \[50\]:
 /// `W_hat <- b W_hat + a S` with `b = 1 - dt Q m`, `a = dt Q z`.
 ///
 /// The decay b then only changes the scale (`scale' = b scale`, `w' = w + (a / scale') S`), one
@@ -107,8 +107,8 @@ mod tests {
     use super::*;
 
     /// One joint's NN pass with a materialised basis, composed as the controller composes it:
-    /// returns f_hat_i = W_hat_i^T S(Z) ([48], with the weights as they were) and performs one
-    /// Euler step of [50].
+    /// returns f_hat_i = W_hat_i^T S(Z) (\[48\], with the weights as they were) and performs one
+    /// Euler step of \[50\].
     fn nn_pass<T: Real, const N: usize>(
         w: &mut [T; N],
         scale: &mut T,

@@ -1,16 +1,16 @@
-//! Prescribed performance bounds and the error transformation, equations [25]-[28].
+//! Prescribed performance bounds and the error transformation, equations \[25\]-\[28\].
 //!
 //! ```text
 //! xi_1(t) = -(rho_0,1 - rho_inf,1) exp(-kb_1 t) - rho_inf,1        (lower bound, always < 0)
 //! xi_2(t) =  (rho_0,2 - rho_inf,2) exp(-kb_2 t) + rho_inf,2        (upper bound, always > 0)
 //! theta   = e / xi_2  if e >= 0,   e / xi_1  if e < 0              ([26]-[28]; in [0, 1) inside)
 //! ```
-//! The paper writes the decay rate as `k_ji`, which clashes with the gains of [33]; here it is `kb`
-//! (EQUATIONS.md, A3 for the sign of xi_1).
+//! The paper writes the decay rate as `k_ji`, which clashes with the gains of \[33\]; here it is `kb`
+//! (docs/EQUATIONS.md, A3 for the sign of xi_1).
 
 use crate::Real;
 
-/// The six constants of one joint's funnel [25]. All are positive and `rho_inf < rho_0`
+/// The six constants of one joint's funnel \[25\]. All are positive and `rho_inf < rho_0`
 /// (checked by [`crate::Config::validate`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BoundParams<T> {
@@ -83,7 +83,7 @@ impl<T: Real> BoundParams<T> {
 }
 
 impl<T: Real> BoundSample<T> {
-    /// The active bound xi* and its derivative for error `e` ([27]-[28]: H = 1 when e >= 0).
+    /// The active bound xi* and its derivative for error `e` (\[27\]-\[28\]: H = 1 when e >= 0).
     #[inline]
     pub fn active(&self, e: T) -> (T, T) {
         if e >= T::zero() {
@@ -93,7 +93,7 @@ impl<T: Real> BoundSample<T> {
         }
     }
 
-    /// theta of [27]: `e / xi*`, non-negative, below one exactly when `lo < e < hi`.
+    /// theta of \[27\]: `e / xi*`, non-negative, below one exactly when `lo < e < hi`.
     #[inline]
     pub fn theta(&self, e: T) -> T {
         e / self.active(e).0

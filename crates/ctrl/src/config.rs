@@ -2,17 +2,17 @@
 //!
 //! Gains are per joint, named as in the paper (section 4.2 values in [`Config::paper`]).
 //! Everything is checked once, in [`Config::validate`]; the control period never re-checks.
-//! Where the paper is silent, the defaults follow EQUATIONS.md (A10, A12, A14, section D).
+//! Where the paper is silent, the defaults follow docs/EQUATIONS.md (A10, A12, A14, section D).
 
 use core::fmt;
 
 use crate::virtual_control::AlphaGains;
 use crate::{BoundParams, Real};
 
-/// Which k3 term of [33] to use.
+/// Which k3 term of \[33\] to use.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum K3Form {
-    /// `-k3 sqrt(|xi*|) sig^(1/2)(e)`: the tight AM-GM bound of [36]-[37] (correction C1). The
+    /// `-k3 sqrt(|xi*|) sig^(1/2)(e)`: the tight AM-GM bound of \[36\]-\[37\] (correction C1). The
     /// paper's proof is unchanged and alpha is continuous at e = 0.
     Corrected,
     /// `-+k3 sqrt(e^2/2 + xi*^2/2)` as printed: discontinuous at e = 0 (erratum E5); kept for
@@ -23,35 +23,35 @@ pub enum K3Form {
 /// Gains and initial estimates of one joint.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct JointConfig<T> {
-    /// k1 > 0 of [33], 1/s.
+    /// k1 > 0 of \[33\], 1/s.
     pub k1: T,
-    /// k2 > 0 of [33].
+    /// k2 > 0 of \[33\].
     pub k2: T,
-    /// k3 > 0 of [33].
+    /// k3 > 0 of \[33\].
     pub k3: T,
-    /// k_a > 0 of [34].
+    /// k_a > 0 of \[34\].
     pub ka: T,
-    /// k4 > 1/2 of [49].
+    /// k4 > 1/2 of \[49\].
     pub k4: T,
-    /// k5 > 1/2 of [49].
+    /// k5 > 1/2 of \[49\].
     pub k5: T,
-    /// k6 > 0 of [49].
+    /// k6 > 0 of \[49\].
     pub k6: T,
-    /// Smoothing constant epsilon > 0 of [49].
+    /// Smoothing constant epsilon > 0 of \[49\].
     pub epsilon: T,
-    /// Adaptation gain c >= 0 of [45] (0 freezes lambda_hat).
+    /// Adaptation gain c >= 0 of \[45\] (0 freezes lambda_hat).
     pub c: T,
-    /// Gain of [46] on h_hat, >= 0 (the paper's unit gain; 0 freezes h_hat).
+    /// Gain of \[46\] on h_hat, >= 0 (the paper's unit gain; 0 freezes h_hat).
     pub h_gain: T,
-    /// NN learning rate Q_i >= 0 of [50] (Q_i = q I).
+    /// NN learning rate Q_i >= 0 of \[50\] (Q_i = q I).
     pub nn_gain: T,
-    /// sigma-modification constant m_i >= 0 of [50].
+    /// sigma-modification constant m_i >= 0 of \[50\].
     pub sigma_mod: T,
     /// lambda_hat(0) > 0 (1 / number of drives is the healthy value).
     pub lambda_hat0: T,
     /// h_hat(0), Nm.
     pub h_hat0: T,
-    /// The prescribed bounds of [25].
+    /// The prescribed bounds of \[25\].
     pub bounds: BoundParams<T>,
 }
 
@@ -60,7 +60,7 @@ pub struct JointConfig<T> {
 pub struct Config<T, const J: usize> {
     /// Nominal control period, s: the adaptive laws are integrated with it (forward Euler).
     pub dt_s: T,
-    /// k3 term of [33].
+    /// k3 term of \[33\].
     pub k3_form: K3Form,
     /// Per-joint gains.
     pub joints: [JointConfig<T>; J],
@@ -78,7 +78,7 @@ pub struct Config<T, const J: usize> {
 
 impl<T: Real> JointConfig<T> {
     /// Section 4.2 of the paper for joint `i` (0-based; Q_1 = 0.16, Q_2 = 0.3), with the choices
-    /// of EQUATIONS.md section 6 for what it leaves out.
+    /// of docs/EQUATIONS.md section 6 for what it leaves out.
     pub fn paper(i: usize) -> Self {
         let two = T::lit(2.0);
         Self {
@@ -271,7 +271,7 @@ fn check<T: Real>(
 }
 
 impl<T: Real, const J: usize> Config<T, J> {
-    /// Checks every value against the conditions of the paper (k4, k5 > 1/2 for [55], all bound
+    /// Checks every value against the conditions of the paper (k4, k5 > 1/2 for \[55\], all bound
     /// constants positive with rho_inf < rho_0, ...).
     ///
     /// # Errors

@@ -1,6 +1,6 @@
-//! One sampled control period of the paper's controller, joining bounds [25]-[28], virtual
-//! control [33]-[34], the RBF network [5]-[7], the control law [49] and the adaptive laws [45],
-//! [46], [50]; the output is the actuator command v_i = lambda_hat_i tau_hat_i of [20].
+//! One sampled control period of the paper's controller, joining bounds \[25\]-\[28\], virtual
+//! control \[33\]-\[34\], the RBF network \[5\]-\[7\], the control law \[49\] and the adaptive laws \[45\],
+//! \[46\], \[50\]; the output is the actuator command v_i = lambda_hat_i tau_hat_i of \[20\].
 //!
 //! The period is pure: measured q, q_dot, the reference sample and the time in, the command and
 //! diagnostics out. The adaptive states are integrated with the configured nominal period, never
@@ -20,7 +20,7 @@ pub struct JointDiag<T> {
     pub xi_lo_rad: T,
     /// Upper bound xi_2(t), rad.
     pub xi_hi_rad: T,
-    /// theta of [27] (below 1 inside the bounds).
+    /// theta of \[27\] (below 1 inside the bounds).
     pub theta: T,
     /// Virtual control alpha, rad/s.
     pub alpha_rad_s: T,
@@ -28,7 +28,7 @@ pub struct JointDiag<T> {
     pub alpha_dot_rad_s2: T,
     /// z = q_dot - alpha, rad/s.
     pub z_rad_s: T,
-    /// tau_hat of [49], Nm.
+    /// tau_hat of \[49\], Nm.
     pub tau_hat_nm: T,
     /// NN output f_hat, Nm.
     pub f_hat_nm: T,
@@ -87,7 +87,7 @@ pub struct Controller<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>
     lambda_hat: [T; J],
     h_hat: [T; J],
     /// W_hat = w_scale[i] * w[i], joint-major (`w[i]` are joint i's N weights, contiguous for
-    /// the fused pass). The sigma-modification decay of [50] multiplies every weight by the same
+    /// the fused pass). The sigma-modification decay of \[50\] multiplies every weight by the same
     /// factor each period; keeping that factor apart saves a multiplication per weight.
     w: CacheLines<[[T; N]; J]>,
     w_scale: [T; J],
@@ -439,7 +439,7 @@ mod tests {
         assert!(grid.w_norm()[0] > 0.0);
     }
 
-    /// [50] integrated directly, W <- (1 - dt Q m) W + dt Q z S(Z), from the step's own z, alpha
+    /// \[50\] integrated directly, W <- (1 - dt Q m) W + dt Q z S(Z), from the step's own z, alpha
     /// and alpha_dot, against the controller's scaled representation: a sigma-modification that
     /// halves the scale every few periods exercises the folding as well.
     #[test]

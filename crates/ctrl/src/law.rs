@@ -1,20 +1,20 @@
-//! The actual control law [49] and the actuator command of [15], [20].
+//! The actual control law \[49\] and the actuator command of \[15\], \[20\].
 //!
 //! ```text
 //! tau_hat = -k4 z - h_hat - zeta e - f_hat^2 z / sqrt(f_hat^2 z^2 + epsilon^2) - k5 z^3 - k6 sig^(1/2)(z)
 //! v       = lambda_hat * tau_hat      (sent identically to every drive of the joint, [15])
 //! ```
 //! Only f_hat^2 enters: the network acts as an adaptive robust gain on a smoothed sign(z), not
-//! as a feedforward that cancels the dynamics (EQUATIONS.md, note under [50]).
+//! as a feedforward that cancels the dynamics (docs/EQUATIONS.md, note under \[50\]).
 //!
-//! F1 (sampled-data fix, section D of the notes): sig^(1/2)(z) has unbounded gain at z = 0, which
+//! F1 (sampled-data fix, docs/EQUATIONS.md, D): sig^(1/2)(z) has unbounded gain at z = 0, which
 //! a sampled loop cannot follow; inside |z| < w^2 it is replaced by the line z / w, continuous at
 //! the edge, with w = beta * T * lambda_hat so the added loop gain is bounded whatever the period
 //! and lambda_hat are.
 
 use crate::{Real, sig_half};
 
-/// Gains of [49] for one joint.
+/// Gains of \[49\] for one joint.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LawGains<T> {
     /// k4 > 1/2.
@@ -37,7 +37,7 @@ pub fn sig_half_layered<T: Real>(z: T, w: T) -> T {
     }
 }
 
-/// tau_hat of [49] for one joint. `layer_w` is the F1 width (0 for the paper's law).
+/// tau_hat of \[49\] for one joint. `layer_w` is the F1 width (0 for the paper's law).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn tau_hat<T: Real>(g: &LawGains<T>, z: T, e: T, zeta: T, h_hat: T, f_hat: T, layer_w: T) -> T {
@@ -46,7 +46,7 @@ pub fn tau_hat<T: Real>(g: &LawGains<T>, z: T, e: T, zeta: T, h_hat: T, f_hat: T
     -g.k4 * z - h_hat - zeta * e - robust - g.k5 * z * z * z - g.k6 * sig_half_layered(z, layer_w)
 }
 
-/// The command v_i = lambda_hat_i tau_hat_i of [20], the same for every drive of joint i [15].
+/// The command v_i = lambda_hat_i tau_hat_i of \[20\], the same for every drive of joint i \[15\].
 #[inline]
 pub fn command<T: Real>(lambda_hat: T, tau_hat: T) -> T {
     lambda_hat * tau_hat

@@ -1,18 +1,18 @@
 //! The paper's controller: prescribed-performance, fixed-time adaptive neural control of an
 //! n-joint manipulator whose joints are each driven by several redundant actuators that may get
-//! stuck (Lai et al., *Mathematics* 2023, 11(13), 2925, equations [15]-[50]).
+//! stuck (Lai et al., *Mathematics* 2023, 11(13), 2925, equations \[15\]-\[50\]).
 //!
 //! # Layers
 //!
 //! | module | what | paper |
 //! |---|---|---|
-//! | [`bounds`] | prescribed bounds xi_1(t) < e(t) < xi_2(t), error transformation theta | [25]-[28] |
-//! | [`virtual_control`] | virtual control alpha and its analytic derivative | [33]-[34] (+ C1) |
-//! | [`rbf`] | Gaussian RBF basis S(Z), tensor grid or explicit centres | [5]-[7] |
-//! | [`law`] | actual control tau_hat, actuator command v = lambda_hat tau_hat | [49], [15], [20] |
-//! | [`adapt`] | adaptive laws for lambda_hat, h_hat, W_hat | [45], [46], [50] |
-//! | [`controller`] | one sampled control period joining the above | section D of the notes |
-//! | [`reference`] | sinusoidal reference q_d(t) with analytic derivatives | section 4.2 |
+//! | [`bounds`] | prescribed bounds xi_1(t) < e(t) < xi_2(t), error transformation theta | \[25\]-\[28\] |
+//! | [`virtual_control`] | virtual control alpha and its analytic derivative | \[33\]-\[34\] (+ C1) |
+//! | [`rbf`] | Gaussian RBF basis S(Z), tensor grid or explicit centres | \[5\]-\[7\] |
+//! | [`law`] | actual control tau_hat, actuator command v = lambda_hat tau_hat | \[49\], \[15\], \[20\] |
+//! | [`adapt`] | adaptive laws for lambda_hat, h_hat, W_hat | \[45\], \[46\], \[50\] |
+//! | [`controller`] | one sampled control period joining the above | docs/EQUATIONS.md, D |
+//! | [`reference`](mod@reference) | sinusoidal reference q_d(t) with analytic derivatives | section 4.2 |
 //!
 //! # Invariants
 //!

@@ -1,4 +1,4 @@
-//! Gaussian radial-basis-function network basis S(Z), equations [5]-[7].
+//! Gaussian radial-basis-function network basis S(Z), equations \[5\]-\[7\].
 //!
 //! ```text
 //! s_k(Z) = exp(-|Z - v_k|^2 / sigma_k^2)       (denominator sigma^2, not 2 sigma^2)
@@ -32,7 +32,7 @@ pub trait Basis<T: Real, const J: usize, const N: usize> {
     fn validate(&self) -> Result<(), ConfigError>;
 
     /// For every joint i: `f_i = w_i . S(Z)` with the weights as they are, then
-    /// `w_i += add_i S(Z)` (the NN pass, [48] and [50]). `s` is scratch space. The default
+    /// `w_i += add_i S(Z)` (the NN pass, \[48\] and \[50\]). `s` is scratch space. The default
     /// materialises S(Z) in `s`; a layout with structure may do better.
     fn weights_pass(
         &self,
@@ -67,7 +67,7 @@ pub struct GridBasis<T> {
 }
 
 impl<T: Real> GridBasis<T> {
-    /// A grid with the given per-dimension `levels` and Gaussian `width` (sigma of [7]).
+    /// A grid with the given per-dimension `levels` and Gaussian `width` (sigma of \[7\]).
     ///
     /// # Errors
     /// [`ConfigError::OutOfRange`] if there are no levels, more than [`MAX_GRID_LEVELS`], a
@@ -107,7 +107,7 @@ impl<T: Real> GridBasis<T> {
         })
     }
 
-    /// The paper's layout (EQUATIONS.md A8): centres at {-1, +1}^(4J), width 2.
+    /// The paper's layout (docs/EQUATIONS.md A8): centres at {-1, +1}^(4J), width 2.
     pub fn paper() -> Self {
         let mut levels = [T::zero(); MAX_GRID_LEVELS];
         levels[0] = -T::one();
@@ -271,7 +271,7 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
 }
 
 impl<T: Real> GridBasis<T> {
-    /// The NN pass without materialising S: with S[a q + b] = P[a] Q[b],
+    /// The NN pass without materialising S: with S[a q + b] = P\[a\] Q\[b\],
     /// `w . S = sum_a P[a] (w_a . Q)` and `w_a += (add P[a]) Q`, so each row of the weights is
     /// swept against the small suffix grid Q. Saves the N multiplications and stores of S.
     pub fn weights_pass_fused<const J: usize, const N: usize>(
@@ -490,7 +490,7 @@ mod tests {
         [[0.3, -1.2], [0.05, 0.7], [-0.4, 2.0], [1.5, -0.9]]
     }
 
-    /// The product tree must equal the direct definition [7] for every node.
+    /// The product tree must equal the direct definition \[7\] for every node.
     #[test]
     fn grid_product_tree_equals_direct_gaussians() {
         let g = GridBasis::new(&[-1.0, 1.0], 2.0).unwrap();

@@ -1,9 +1,9 @@
 //! The desired trajectory q_d(t) with its analytic first and second derivatives.
 //!
-//! Section 4.2 of the paper uses `q_d = [sin(0.3 t), 2 cos(0.3 t)]` (EQUATIONS.md A2). Each joint
+//! Section 4.2 of the paper uses `q_d = [sin(0.3 t), 2 cos(0.3 t)]` (docs/EQUATIONS.md A2). Each joint
 //! here is `offset + amplitude * sin(omega t + phase)`. The phase is formed and wrapped to
 //! [0, 2 pi) in `f64` before it is converted to the controller's scalar, because `f32(t) * omega`
-//! loses the reference after hours of operation (section D of the notes).
+//! loses the reference after hours of operation (docs/EQUATIONS.md, D).
 
 use crate::Real;
 

@@ -1,4 +1,4 @@
-//! The virtual control alpha of [33]-[34] and its analytic time derivative.
+//! The virtual control alpha of \[33\]-\[34\] and its analytic time derivative.
 //!
 //! For the active bound xi* (xi_2 when e >= 0, xi_1 when e < 0):
 //! ```text
@@ -17,7 +17,7 @@
 use crate::config::K3Form;
 use crate::{BoundSample, Real, sig_half};
 
-/// The gains of [33]-[34] for one joint.
+/// The gains of \[33\]-\[34\] for one joint.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AlphaGains<T> {
     /// k1 > 0, 1/s.
@@ -26,24 +26,24 @@ pub struct AlphaGains<T> {
     pub k2: T,
     /// k3 > 0.
     pub k3: T,
-    /// k_a > 0 inside delta [34], 1/s^2.
+    /// k_a > 0 inside delta \[34\], 1/s^2.
     pub ka: T,
 }
 
 /// alpha, its derivative, and the by-products the control law needs.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Alpha<T> {
-    /// Virtual control alpha [33], rad/s.
+    /// Virtual control alpha \[33\], rad/s.
     pub alpha: T,
-    /// d alpha / dt, rad/s^2 (an input of the RBF network, Z of [43]).
+    /// d alpha / dt, rad/s^2 (an input of the RBF network, Z of \[43\]).
     pub alpha_dot: T,
-    /// theta of [27].
+    /// theta of \[27\].
     pub theta: T,
-    /// zeta of [40]: 1 / xi*^2.
+    /// zeta of \[40\]: 1 / xi*^2.
     pub zeta: T,
 }
 
-/// Evaluates [33]-[34] and alpha_dot for one joint.
+/// Evaluates \[33\]-\[34\] and alpha_dot for one joint.
 ///
 /// `e = q - q_d`, `e_dot = q_dot - q_d_dot` (both measured), `qd_dot`, `qd_ddot` from the
 /// reference; `e_floor` is the floor on |e| in the corrected K3 derivative (F2).

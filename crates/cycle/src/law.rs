@@ -12,7 +12,7 @@
 //! | [`PaperLaw`] | the paper's controller ([`ctrl::Controller`]); with `c = 0` and `h_gain = 0` it is the frozen-compensation baseline |
 //! | [`PdLaw`] | PD with gravity compensation from a [`GravityModel`] (in simulation: the true arm), split evenly over the drives |
 //!
-//! [`Funnel`] samples the reference and the prescribed bounds [25] on the same clock, for anyone
+//! [`Funnel`] samples the reference and the prescribed bounds \[25\] on the same clock, for anyone
 //! who judges a run against them.
 
 use ctrl::{

@@ -1,5 +1,5 @@
 //! One actuator of a joint: it saturates at its torque limit and, while a scheduled fault is
-//! active, delivers what the fault model says instead of its command ([14]:
+//! active, delivers what the fault model says instead of its command (\[14\]:
 //! `tau_ij = (1 - sigma_ij) v_ij + sigma_ij tau_bar_ij`).
 
 use heapless::Vec;

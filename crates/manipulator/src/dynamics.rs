@@ -1,4 +1,4 @@
-//! Rigid-body manipulator dynamics [1]: `D(q) q_ddot + C(q, q_dot) q_dot + G(q) = tau`.
+//! Rigid-body manipulator dynamics \[1\]: `D(q) q_ddot + C(q, q_dot) q_dot + G(q) = tau`.
 
 use nalgebra::{SMatrix, SVector};
 

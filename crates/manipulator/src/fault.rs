@@ -1,13 +1,13 @@
 //! Drive fault models: what a failed drive delivers instead of its command.
 //!
-//! The paper's model is the stuck fault [12]-[14]: from t_ij on, drive j of joint i delivers an
+//! The paper's model is the stuck fault \[12\]-\[14\]: from t_ij on, drive j of joint i delivers an
 //! unknown constant torque tau_bar_ij whatever it is commanded ("total loss of effectiveness",
 //! TLOE). The others are what real drives also do.
 
 /// How a faulty drive behaves.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum FaultKind<T> {
-    /// Delivers `torque_nm` whatever it is commanded ([13]-[14]; the paper's fault).
+    /// Delivers `torque_nm` whatever it is commanded (\[13\]-\[14\]; the paper's fault).
     Stuck {
         /// tau_bar, Nm (limited by the drive's torque limit).
         torque_nm: T,

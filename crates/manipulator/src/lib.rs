@@ -4,11 +4,11 @@
 //!
 //! | module | what | paper |
 //! |---|---|---|
-//! | [`dynamics`] | `D(q) q_ddot + C(q, q_dot) q_dot + G(q) = tau` for J joints | [1], [10] |
+//! | [`dynamics`] | `D(q) q_ddot + C(q, q_dot) q_dot + G(q) = tau` for J joints | \[1\], \[10\] |
 //! | [`two_link`] | the paper's 2-link arm (section 4.2, corrections C2 and E7) | section 4.2 |
-//! | [`fault`] | drive fault models: stuck (TLOE), loss of effectiveness, frozen, idle | [12]-[14] |
-//! | [`drive`] | one drive: torque limit, scheduled faults, the torque it really delivers | [11], [14] |
-//! | [`plant`] | J joints x M drives, joint torque = sum of drive torques, RK4 | [11], [16], [19] |
+//! | [`fault`] | drive fault models: stuck (TLOE), loss of effectiveness, frozen, idle | \[12\]-\[14\] |
+//! | [`drive`] | one drive: torque limit, scheduled faults, the torque it really delivers | \[11\], \[14\] |
+//! | [`plant`] | J joints x M drives, joint torque = sum of drive torques, RK4 | \[11\], \[16\], \[19\] |
 //!
 //! `no_std`, no `alloc`, generic over the scalar (`f32` on the MCU, `f64` on the host).
 #![cfg_attr(not(test), no_std)]

@@ -1,7 +1,7 @@
 //! The simulated arm: J joints, M drives per joint, fixed-step RK4.
 //!
 //! At the start of each control period every drive turns its command into the torque it really
-//! delivers (limit, faults); the joint receives the sum ([11], [16]: `tau_i = d_i v_i + h_i` when
+//! delivers (limit, faults); the joint receives the sum (\[11\], \[16\]: `tau_i = d_i v_i + h_i` when
 //! the drives of a joint get the same command v_i). Those torques are held over the period (zero-
 //! order hold, like a drive between two CAN commands) while the rigid-body dynamics are integrated
 //! with `substeps` RK4 steps.

@@ -1,4 +1,4 @@
-//! The paper's planar 2-link arm (section 4.2), with two corrections (EQUATIONS.md section 6):
+//! The paper's planar 2-link arm (section 4.2), with two corrections (docs/EQUATIONS.md section 6):
 //! - C2: D_11 carries the factor 2 on m2 l1 lc2 cos q2 (the printed D lacks it, which breaks the
 //!   skew-symmetry of D_dot - 2C that the printed C assumes, E6); `d11_coupling` = 1 gives the
 //!   literal form as a variant;
