@@ -30,6 +30,9 @@ cargo clippy --all-targets -- -D warnings
 cargo clippy --release --target "$THUMB" -p seam -p ctrl -p manipulator -p canproto -p cycle -p drive-emu -p closed-loop -p firmware -- -D warnings
 cargo clippy --release --target "$THUMB" -p firmware --no-default-features --features stm32f405 -- -D warnings
 
+stage "doc: cargo doc --workspace --no-deps with warnings as errors (the firmware documents on the host)"
+RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps
+
 stage "test (host: unit, property, closed-loop scenario and CLI tests)"
 cargo test
 

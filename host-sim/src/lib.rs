@@ -16,6 +16,7 @@
 #![warn(missing_docs)]
 
 pub mod can;
+pub mod error;
 pub mod hil;
 pub mod jitter;
 pub mod law;
@@ -30,6 +31,7 @@ use std::fs;
 use std::io::BufWriter;
 use std::path::Path;
 
+pub use error::Error;
 pub use law::ControllerKind;
 pub use scenario::{Precision, Scenario, ScenarioError};
 pub use sim::RunResult;
@@ -38,40 +40,57 @@ pub use summary::Summary;
 /// Runs `kind` on `s` (in `precision`) without writing anything.
 ///
 /// # Errors
-/// The scenario cannot be run with that controller (message names the field).
+/// [`Error::Config`] when the controller rejects the scenario's configuration (the message names
+/// the field); [`Error::Run`] when the start-up over the bus fails.
 pub fn simulate(
     s: &Scenario,
     kind: ControllerKind,
     precision: Precision,
     progress: &mut dyn FnMut(f64),
-) -> Result<RunResult, String> {
-    let law = law::build(s, kind, precision)?;
-    sim::run(s, law, kind, precision, progress)
+) -> Result<RunResult, Error> {
+    let law = build_law(s, kind, precision)?;
+    sim::run(s, law, kind, precision, progress).map_err(Error::Run)
+}
+
+/// The law `kind` for `s` in `precision`.
+///
+/// # Errors
+/// [`Error::Config`] naming the scenario file and the field.
+pub fn build_law(
+    s: &Scenario,
+    kind: ControllerKind,
+    precision: Precision,
+) -> Result<law::AnyLaw, Error> {
+    law::build(s, kind, precision).map_err(|message| Error::Config {
+        file: s.source.clone(),
+        message,
+    })
 }
 
 /// Writes `trace.csv`, `summary.json` and, if `plots`, the figures into `dir` (created).
 ///
 /// # Errors
-/// I/O or drawing errors, as text.
+/// [`Error::Io`] naming the file.
 pub fn write_outputs(
     dir: &Path,
     s: &Scenario,
     run: &RunResult,
     summary: &Summary,
     plots: bool,
-) -> Result<(), String> {
-    fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+) -> Result<(), Error> {
+    fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let csv = dir.join("trace.csv");
-    let f = fs::File::create(&csv).map_err(|e| format!("{}: {e}", csv.display()))?;
+    let f = fs::File::create(&csv).map_err(|e| Error::io(&csv, e))?;
     run.trace
         .write_csv(BufWriter::with_capacity(1 << 20, f))
-        .map_err(|e| format!("{}: {e}", csv.display()))?;
+        .map_err(|e| Error::io(&csv, e))?;
     let js = dir.join("summary.json");
-    let text = serde_json::to_string_pretty(summary).map_err(|e| e.to_string())?;
-    fs::write(&js, text + "\n").map_err(|e| format!("{}: {e}", js.display()))?;
+    let text = serde_json::to_string_pretty(summary).map_err(|e| Error::io(&js, e.into()))?;
+    fs::write(&js, text + "\n").map_err(|e| Error::io(&js, e))?;
     if plots {
         let label = format!("{:?}, {}", run.controller, summary.precision).to_lowercase();
-        plot::write_all(dir, s, &run.trace, &label).map_err(|e| format!("plots: {e}"))?;
+        plot::write_all(dir, s, &run.trace, &label)
+            .map_err(|e| Error::io(dir, std::io::Error::other(format!("figures: {e}"))))?;
     }
     Ok(())
 }

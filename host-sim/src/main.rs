@@ -4,7 +4,7 @@
 //! two ends over a CAN interface; `jitter` measures the loop's timing. See the README.
 
 use std::io::{IsTerminal, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -25,7 +25,7 @@ macro_rules! outln {
 }
 use host_sim::can::SocketBus;
 use host_sim::hil::{self, Mode};
-use host_sim::{ControllerKind, Precision, Scenario, Summary};
+use host_sim::{ControllerKind, Error, Precision, Scenario, Summary};
 
 #[derive(Parser)]
 #[command(
@@ -120,7 +120,7 @@ enum Cmd {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match cli.cmd {
+    let done = match cli.cmd {
         Cmd::Run {
             scenario,
             out,
@@ -154,50 +154,38 @@ fn main() -> ExitCode {
             priority,
             check,
         } => jitter(seconds, period_us, priority, check),
+    };
+    match done {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(e.exit_code())
+        }
     }
 }
 
-fn load(scenario: &Option<PathBuf>) -> Result<Scenario, ExitCode> {
-    match scenario {
-        Some(p) => Scenario::load(p),
-        None => Ok(Scenario::paper()),
+/// What a command ends with when nothing went wrong: 0, or 1 when a fault latched.
+fn outcome(fault: bool) -> ExitCode {
+    if fault {
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
     }
-    .map_err(|e| {
-        eprintln!("error: {e}");
-        ExitCode::from(2)
+}
+
+fn load(scenario: &Option<PathBuf>) -> Result<Scenario, Error> {
+    Ok(match scenario {
+        Some(p) => Scenario::load(p)?,
+        None => Scenario::paper(),
     })
 }
 
-/// The scenario and its control law; errors are printed and become exit code 2.
-fn load_with_law(
-    scenario: &Option<PathBuf>,
-    kind: ControllerKind,
-    precision: Option<Precision>,
-) -> Result<(Scenario, host_sim::law::AnyLaw), ExitCode> {
-    let s = load(scenario)?;
-    let law = host_sim::law::build(&s, kind, precision.unwrap_or(s.precision)).map_err(|e| {
-        eprintln!("error: {}: {e}", s.source);
-        ExitCode::from(2)
-    })?;
-    Ok((s, law))
-}
-
-fn open(iface: &str) -> Result<SocketBus, ExitCode> {
-    SocketBus::open(iface).map_err(|e| {
-        eprintln!("error: {e}");
-        ExitCode::from(2)
-    })
-}
-
-fn finish(dir: &std::path::Path, s: &Scenario, run: &host_sim::RunResult, plots: bool) -> ExitCode {
+fn finish(dir: &Path, s: &Scenario, run: &host_sim::RunResult, plots: bool) -> Result<(), Error> {
     let summary = Summary::new(s, run);
-    if let Err(e) = host_sim::write_outputs(dir, s, run, &summary, plots) {
-        eprintln!("error: {e}");
-        return ExitCode::FAILURE;
-    }
+    host_sim::write_outputs(dir, s, run, &summary, plots)?;
     out!("{}", summary.table());
     outln!("outputs in {}", dir.display());
-    ExitCode::SUCCESS
+    Ok(())
 }
 
 fn drives(
@@ -206,28 +194,18 @@ fn drives(
     mode: Mode,
     out: Option<PathBuf>,
     no_plots: bool,
-) -> ExitCode {
-    let s = match load(&scenario) {
-        Ok(s) => s,
-        Err(c) => return c,
-    };
-    let bus = match open(iface) {
-        Ok(b) => b,
-        Err(c) => return c,
-    };
+) -> Result<ExitCode, Error> {
+    let s = load(&scenario)?;
+    let bus = SocketBus::open(iface)?;
     let dir = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-drives", s.name)));
     eprintln!(
         "drives: {} x {} emulated ODrives on {iface}, {mode:?}",
         host_sim::scenario::JOINTS,
         s.drives_per_joint()
     );
-    match hil::run_drives(&s, bus, mode) {
-        Ok(run) => finish(&dir, &s, &run, !no_plots),
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    let run = hil::run_drives(&s, bus, mode).map_err(Error::Run)?;
+    finish(&dir, &s, &run, !no_plots)?;
+    Ok(ExitCode::SUCCESS)
 }
 
 fn controller_cmd(
@@ -237,32 +215,16 @@ fn controller_cmd(
     kind: ControllerKind,
     precision: Option<Precision>,
     priority: i32,
-) -> ExitCode {
-    let (s, law) = match load_with_law(&scenario, kind, precision) {
-        Ok(x) => x,
-        Err(c) => return c,
-    };
-    let bus = match open(iface) {
-        Ok(b) => b,
-        Err(c) => return c,
-    };
+) -> Result<ExitCode, Error> {
+    let s = load(&scenario)?;
+    let law = host_sim::build_law(&s, kind, precision.unwrap_or(s.precision))?;
+    let bus = SocketBus::open(iface)?;
     if mode == Mode::Realtime {
         eprintln!("controller: {}", host_sim::rt::make_realtime(priority));
     }
-    match hil::run_controller(&s, bus, mode, law) {
-        Ok(r) => {
-            out!("{}", r.report());
-            if r.fault.is_some() {
-                ExitCode::FAILURE
-            } else {
-                ExitCode::SUCCESS
-            }
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    let r = hil::run_controller(&s, bus, mode, law).map_err(Error::Run)?;
+    out!("{}", r.report());
+    Ok(outcome(r.fault.is_some()))
 }
 
 fn run_can(
@@ -273,15 +235,10 @@ fn run_can(
     no_plots: bool,
     iface: &str,
     mode: Mode,
-) -> ExitCode {
-    let (s, law) = match load_with_law(&scenario, kind, precision) {
-        Ok(x) => x,
-        Err(c) => return c,
-    };
-    let (dbus, cbus) = match (open(iface), open(iface)) {
-        (Ok(a), Ok(b)) => (a, b),
-        (Err(c), _) | (_, Err(c)) => return c,
-    };
+) -> Result<ExitCode, Error> {
+    let s = load(&scenario)?;
+    let law = host_sim::build_law(&s, kind, precision.unwrap_or(s.precision))?;
+    let (dbus, cbus) = (SocketBus::open(iface)?, SocketBus::open(iface)?);
     let dir = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-can", s.name)));
     let s2 = s.clone();
     let drives = std::thread::spawn(move || hil::run_drives(&s2, dbus, mode));
@@ -289,44 +246,21 @@ fn run_can(
     let run = drives
         .join()
         .unwrap_or_else(|_| Err("the drives thread panicked".into()));
-    match (ctl, run) {
-        (Ok(c), Ok(run)) => {
-            out!("{}", c.report());
-            let code = finish(&dir, &s, &run, !no_plots);
-            if c.fault.is_some() {
-                ExitCode::FAILURE
-            } else {
-                code
-            }
-        }
-        (Err(e), _) | (_, Err(e)) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
-        }
-    }
+    let (c, run) = (ctl.map_err(Error::Run)?, run.map_err(Error::Run)?);
+    out!("{}", c.report());
+    finish(&dir, &s, &run, !no_plots)?;
+    Ok(outcome(c.fault.is_some()))
 }
 
-fn jitter(seconds: u64, period_us: u64, priority: i32, check: bool) -> ExitCode {
-    match host_sim::jitter::measure(seconds, period_us, priority) {
-        Ok(r) => {
-            out!("{}", r.table());
-            match (check, r.check()) {
-                (true, Err(why)) => {
-                    eprintln!("jitter check FAILED: {why}");
-                    ExitCode::FAILURE
-                }
-                (true, Ok(())) => {
-                    outln!("jitter check passed");
-                    ExitCode::SUCCESS
-                }
-                (false, _) => ExitCode::SUCCESS,
-            }
-        }
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
-        }
+fn jitter(seconds: u64, period_us: u64, priority: i32, check: bool) -> Result<ExitCode, Error> {
+    let r = host_sim::jitter::measure(seconds, period_us, priority).map_err(Error::Run)?;
+    out!("{}", r.table());
+    if check {
+        r.check()
+            .map_err(|why| Error::Run(format!("jitter check FAILED: {why}")))?;
+        outln!("jitter check passed");
     }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn run(
@@ -335,18 +269,8 @@ fn run(
     controller: ControllerKind,
     precision: Option<Precision>,
     no_plots: bool,
-) -> ExitCode {
-    let s = match &scenario {
-        Some(p) => Scenario::load(p),
-        None => Ok(Scenario::paper()),
-    };
-    let s = match s {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("error: {e}");
-            return ExitCode::from(2);
-        }
-    };
+) -> Result<ExitCode, Error> {
+    let s = load(&scenario)?;
     let precision = precision.unwrap_or(s.precision);
     let dir = out.unwrap_or_else(|| PathBuf::from("out").join(&s.name));
 
@@ -367,26 +291,17 @@ fn run(
             let _ = std::io::stderr().flush();
         }
     };
-    let run = match host_sim::simulate(&s, controller, precision, &mut progress) {
-        Ok(r) => r,
-        Err(e) => {
-            eprintln!("error: {}: {e}", s.source);
-            return ExitCode::from(2);
-        }
-    };
+    let run = host_sim::simulate(&s, controller, precision, &mut progress)?;
     if shown {
         eprintln!();
     }
     let summary = Summary::new(&s, &run);
-    if let Err(e) = host_sim::write_outputs(&dir, &s, &run, &summary, !no_plots) {
-        eprintln!("error: {e}");
-        return ExitCode::FAILURE;
-    }
+    host_sim::write_outputs(&dir, &s, &run, &summary, !no_plots)?;
     out!("{}", summary.table());
     outln!(
         "outputs in {} (total {:.3} s)",
         dir.display(),
         started.elapsed().as_secs_f64()
     );
-    ExitCode::SUCCESS
+    Ok(ExitCode::SUCCESS)
 }

@@ -183,3 +183,21 @@ fn a_missing_file_is_an_error_naming_it() {
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/scenario.toml: cannot read"));
 }
+
+/// An output folder that cannot be made (its parent is a file) is an I/O error: exit code 3,
+/// naming the path.
+#[test]
+fn an_unwritable_output_is_exit_code_3_naming_the_path() {
+    let dir = tmp("unwritable");
+    let file = dir.join("a-file");
+    std::fs::write(&file, "").unwrap();
+    let out = file.join("out");
+    let o = bin()
+        .args(["run", "--no-plots", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(3));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(&*out.to_string_lossy()), "{err}");
+}

@@ -141,9 +141,11 @@ fn a_drive_missing_at_start_up_is_an_error_naming_it() {
         panic!("start-up with a drive missing must fail");
     };
     assert!(
-        err.contains("drive node 2 did not reach closed-loop control at start-up"),
+        err.to_string()
+            .contains("drive node 2 did not reach closed-loop control at start-up"),
         "{err}"
     );
+    assert_eq!(err.exit_code(), 1, "a run that failed, not a bad scenario");
 }
 
 /// Seeded lossy bus: 1 % of frames lost and 1 % held for 1.5 ms, both directions. Commands a drive
