@@ -42,8 +42,20 @@ cargo test -p canproto --test dbc -- --ignored
 stage "thumb: the no_std crates built for thumbv7em-none-eabihf (the firmware stages link them with no allocator)"
 cargo check-thumb
 
-stage "firmware: the closed loop on a Cortex-M4F under QEMU mps2-an386 (scripts/fw-qemu.sh)"
+stage "firmware: the closed loop on a Cortex-M4F under QEMU mps2-an386 (scripts/fw-qemu.sh), built from scenarios/paper.toml"
 bash scripts/fw-qemu.sh
+
+stage "firmware: built from a second scenario file (other gains, bounds, reference, node ids, faults) and run under QEMU"
+bash scripts/fw-qemu.sh scenarios/variant.toml
+
+stage "firmware: an invalid scenario file fails the firmware build, naming the file and the field"
+mkdir -p out/fw
+sed 's/^k4 = 2.0/k4 = 0.5/' scenarios/paper.toml > out/fw/invalid.toml
+if FIRMWARE_SCENARIO=out/fw/invalid.toml cargo fw > out/fw/invalid.log 2>&1; then
+    echo "the firmware built from an invalid scenario" >&2
+    exit 1
+fi
+grep -F "out/fw/invalid.toml: controller.joint[1].k4 = 0.5 must be > 0.5" out/fw/invalid.log
 
 stage "firmware: the STM32F405 board build (bxCAN1 1 Mbit/s, TIM2 1 kHz, RTT): builds, no allocator, fits"
 cargo fw-stm32

@@ -1,55 +1,72 @@
-//! What both boards run: the paper's controller (f32, J = 2, N = 256 grid) behind the crates'
-//! one law adapter (`cycle::PaperLaw`, the same code the host runs), inside the control cycle,
-//! driven by a 1 kHz interrupt. Boards differ only in where frames come from and go to, the
-//! clock, and the log backend.
+//! What both boards run: the controller of the scenario the firmware was built from (f32, J = 2,
+//! an N-node grid) behind the crates' one law adapter (`cycle::PaperLaw`, the same code the host
+//! runs), inside the control cycle, driven by a 1 kHz interrupt. Boards differ only in where
+//! frames come from and go to, the clock, and the log backend.
+//!
+//! The configuration is [`config`], written at build time from the scenario file named by
+//! `FIRMWARE_SCENARIO` (default `scenarios/paper.toml`) by `build.rs`.
 
 use canproto::NodeId;
-use ctrl::{Config, ConfigError, Controller, GridBasis, Reference};
+use ctrl::{ConfigError, Controller, GridBasis};
 use cycle::{CycleConfig, PaperLaw};
 use seam::Duration;
 
+/// The scenario's configuration, written by `build.rs` (see `scenario::firmware`).
+#[allow(clippy::all)] // generated code
+pub mod config {
+    include!(concat!(env!("OUT_DIR"), "/scenario.rs"));
+}
+
+pub use config::M;
+
 /// Control period.
-pub const PERIOD: Duration = Duration::from_millis(1);
+pub const PERIOD: Duration = Duration::from_micros(config::PERIOD_US);
 /// Joints.
 pub const J: usize = 2;
-/// Drives per joint.
-pub const M: usize = 2;
 /// Capacity of each frame queue (interrupt <-> cycle).
 pub const QUEUE: usize = 32;
 
-/// The law: the paper's controller in f32 on the tick clock (no f64 on the MCU).
-pub type Law = PaperLaw<f32, J, 256>;
+/// The law: the scenario's controller in f32 on the tick clock (no f64 on the MCU).
+pub type Law = PaperLaw<f32, J, { config::N }>;
 
-/// The paper's controller; `e0_rad` is the initial error it is checked against.
+/// The scenario's controller; `e0_rad` is the initial error it is checked against.
 ///
 /// # Errors
-/// An invalid configuration (never for the built-in one; checked by the host tests).
+/// An invalid configuration (never: `build.rs` validated it with the same constructors).
 pub fn law(e0_rad: [f32; J]) -> Result<Law, ConfigError> {
+    let basis = GridBasis::new(
+        &config::RBF_LEVELS.map(|x| x as f32),
+        config::RBF_WIDTH as f32,
+    )?;
     Ok(PaperLaw::new(
-        Controller::new(
-            Config::paper(PERIOD.as_secs_f64()),
-            GridBasis::paper(),
-            e0_rad,
-        )?,
-        &Reference::paper(),
+        Controller::new(config::CONTROLLER.cast::<f32>(), basis, e0_rad)?,
+        &config::REFERENCE,
     ))
 }
 
-/// The node ids of the drives (joint i, drive j), as in `scenarios/paper.toml`.
-pub const NODES: [[u8; M]; J] = [[1, 2], [3, 4]];
-
-fn node(id: u8) -> NodeId {
-    NodeId::new(id).unwrap_or_else(|| unreachable!("ids below 64"))
+/// The bounds of every joint, in f32 (the QEMU board judges the plant against them).
+#[cfg(feature = "qemu")]
+pub fn bounds() -> [ctrl::BoundParams<f32>; J] {
+    config::CONTROLLER.cast::<f32>().joints.map(|j| j.bounds)
 }
 
-/// The cycle's timing, as in `scenarios/paper.toml`.
+fn node(id: u8) -> NodeId {
+    NodeId::new(id).unwrap_or_else(|| unreachable!("node ids are validated below 64"))
+}
+
+/// The node id of drive j of joint i.
+pub fn nodes() -> [[NodeId; M]; J] {
+    config::NODES.map(|r| r.map(node))
+}
+
+/// The cycle's configuration.
 pub fn cycle_config() -> CycleConfig<J, M> {
     CycleConfig {
-        nodes: NODES.map(|r| r.map(node)),
-        encoder_max_age: Duration::from_millis(3),
-        heartbeat_timeout: Duration::from_millis(350),
-        startup_timeout: Duration::from_millis(1000),
-        max_lateness: Duration::from_micros(500),
-        retry: Duration::from_millis(100),
+        nodes: nodes(),
+        encoder_max_age: Duration::from_micros(config::ENCODER_MAX_AGE_US),
+        heartbeat_timeout: Duration::from_millis(config::HEARTBEAT_TIMEOUT_MS),
+        startup_timeout: Duration::from_millis(config::STARTUP_TIMEOUT_MS),
+        max_lateness: Duration::from_micros(config::MAX_LATENESS_US),
+        retry: Duration::from_millis(config::HEARTBEAT_MS),
     }
 }

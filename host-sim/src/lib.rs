@@ -3,7 +3,7 @@
 //!
 //! | module | what |
 //! |---|---|
-//! | [`scenario`] | TOML scenario format, validated before anything runs |
+//! | [`scenario`] | the `scenario` crate (re-exported): TOML scenario files, validated before anything runs |
 //! | [`law`] | the paper's controller (f64/f32), frozen-compensation and PD baselines |
 //! | [`sim`] | the closed loop through the protocol: emulated drives -> in-process bus -> control cycle -> drives -> RK4 plant |
 //! | [`trace`] | the per-period table and its CSV |
@@ -15,6 +15,8 @@
 //! | [`rt`] | absolute-deadline periodic loop, SCHED_FIFO, latency histograms |
 #![warn(missing_docs)]
 
+pub use ::scenario;
+
 pub mod can;
 pub mod error;
 pub mod hil;
@@ -22,7 +24,6 @@ pub mod jitter;
 pub mod law;
 pub mod plot;
 pub mod rt;
-pub mod scenario;
 pub mod sim;
 pub mod summary;
 pub mod trace;

@@ -27,6 +27,24 @@ use host_sim::can::SocketBus;
 use host_sim::hil::{self, Mode};
 use host_sim::{ControllerKind, Error, Precision, Scenario, Summary};
 
+/// `--precision`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum PrecisionArg {
+    /// Double precision (host).
+    F64,
+    /// Single precision (what the Cortex-M4F runs).
+    F32,
+}
+
+impl From<PrecisionArg> for Precision {
+    fn from(p: PrecisionArg) -> Self {
+        match p {
+            PrecisionArg::F64 => Precision::F64,
+            PrecisionArg::F32 => Precision::F32,
+        }
+    }
+}
+
 #[derive(Parser)]
 #[command(
     name = "host-sim",
@@ -52,7 +70,7 @@ enum Cmd {
         controller: ControllerKind,
         /// Override the scenario's controller precision.
         #[arg(long, value_enum)]
-        precision: Option<Precision>,
+        precision: Option<PrecisionArg>,
         /// Skip the PNG figures.
         #[arg(long)]
         no_plots: bool,
@@ -96,7 +114,7 @@ enum Cmd {
         controller: ControllerKind,
         /// Override the scenario's controller precision.
         #[arg(long, value_enum)]
-        precision: Option<Precision>,
+        precision: Option<PrecisionArg>,
         /// SCHED_FIFO priority in real-time mode.
         #[arg(long, default_value_t = 80)]
         priority: i32,
@@ -213,11 +231,11 @@ fn controller_cmd(
     iface: &str,
     mode: Mode,
     kind: ControllerKind,
-    precision: Option<Precision>,
+    precision: Option<PrecisionArg>,
     priority: i32,
 ) -> Result<ExitCode, Error> {
     let s = load(&scenario)?;
-    let law = host_sim::build_law(&s, kind, precision.unwrap_or(s.precision))?;
+    let law = host_sim::build_law(&s, kind, precision.map_or(s.precision, Precision::from))?;
     let bus = SocketBus::open(iface)?;
     if mode == Mode::Realtime {
         eprintln!("controller: {}", host_sim::rt::make_realtime(priority));
@@ -231,13 +249,13 @@ fn run_can(
     scenario: Option<PathBuf>,
     out: Option<PathBuf>,
     kind: ControllerKind,
-    precision: Option<Precision>,
+    precision: Option<PrecisionArg>,
     no_plots: bool,
     iface: &str,
     mode: Mode,
 ) -> Result<ExitCode, Error> {
     let s = load(&scenario)?;
-    let law = host_sim::build_law(&s, kind, precision.unwrap_or(s.precision))?;
+    let law = host_sim::build_law(&s, kind, precision.map_or(s.precision, Precision::from))?;
     let (dbus, cbus) = (SocketBus::open(iface)?, SocketBus::open(iface)?);
     let dir = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-can", s.name)));
     let s2 = s.clone();
@@ -267,11 +285,11 @@ fn run(
     scenario: Option<PathBuf>,
     out: Option<PathBuf>,
     controller: ControllerKind,
-    precision: Option<Precision>,
+    precision: Option<PrecisionArg>,
     no_plots: bool,
 ) -> Result<ExitCode, Error> {
     let s = load(&scenario)?;
-    let precision = precision.unwrap_or(s.precision);
+    let precision = precision.map_or(s.precision, Precision::from);
     let dir = out.unwrap_or_else(|| PathBuf::from("out").join(&s.name));
 
     let started = Instant::now();

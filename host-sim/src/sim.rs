@@ -8,15 +8,15 @@
 use std::time::Instant as WallInstant;
 
 use canproto::{BusMeter, NodeId, OdriveCanSimple};
-use closed_loop::{ClosedLoop, DriveSide, Period, Row};
+use closed_loop::{ClosedLoop, DriveSide, Period, Row, WorldSpec};
 use ctrl::JointDiag;
 use cycle::{ControlLaw, Cycle, CycleConfig, CycleFault, DriveHealth, Phase};
-use drive_emu::{ArmConfig, BusFaults, EmulatedArm, OdriveConfig, XorShift};
-use manipulator::{Drive, Plant, PlantState, TwoLinkArm};
+use drive_emu::{BusFaults, EmulatedArm, XorShift};
+use manipulator::{PlantState, TwoLinkArm};
 use seam::{Duration, Instant};
 
 use crate::law::{AnyLaw, Boxed, ControllerKind};
-use crate::scenario::{JOINTS, Precision, Scenario, faults_on};
+use crate::scenario::{JOINTS, Precision, Scenario};
 use crate::trace::Trace;
 
 /// Frames each way on the in-memory wire: a period's frames are at most 2 per drive from the
@@ -105,59 +105,47 @@ pub fn cycle_config<const M: usize>(s: &Scenario) -> CycleConfig<JOINTS, M> {
 /// The emulated arm (plant, drives, faults) of scenario `s` with `M` drives per joint.
 pub fn emulated_arm<const M: usize>(s: &Scenario) -> EmulatedArm<f64, TwoLinkArm<f64>, JOINTS, M> {
     let b = &s.bus;
-    let period_us = period_of(s).as_micros();
-    let encoder_us = (1e6 / b.encoder_hz).round() as u64;
-    let drives: [[Drive<f64>; M]; JOINTS] = core::array::from_fn(|i| {
-        core::array::from_fn(|j| {
-            let limit = s
-                .drive_limits_nm
-                .get(i)
-                .and_then(|d| d.get(j))
-                .copied()
-                .unwrap_or(1.0);
-            let mut d =
-                Drive::new(limit).unwrap_or_else(|| unreachable!("limits are validated > 0"));
-            for w in faults_on(&s.faults, i, j).filter_map(|f| f.drive_window()) {
-                // The scenario checks the count per drive.
-                let _ = d.add_fault(w);
-            }
-            d
-        })
-    });
-    let init = PlantState {
-        q_rad: s.q0_rad,
-        q_dot_rad_s: s.q_dot0_rad_s,
-    };
-    let plant = Plant::new(s.arm, init, drives, s.plant_substeps);
-    let cfg = ArmConfig {
-        drives: core::array::from_fn(|i| {
-            core::array::from_fn(|j| OdriveConfig {
-                node: node(b.node_ids[i][j]),
-                heartbeat_period: Duration::from_millis(b.heartbeat_ms),
-                encoder_period: Duration::from_micros(encoder_us),
-                // Drive j reports j periods after drive 0: the drives of a joint take turns.
-                encoder_phase: Duration::from_micros((j as u64 * period_us) % encoder_us),
-                watchdog_timeout: Duration::from_millis(b.watchdog_ms),
-                rad_per_turn: core::f32::consts::TAU,
-            })
-        }),
-        can_faults: core::array::from_fn(|i| {
+    let drive_faults: Vec<_> = s
+        .faults
+        .iter()
+        .filter_map(|f| f.drive_window().map(|w| (f.joint, f.drive, w)))
+        .collect();
+    let can_faults: Vec<_> = s
+        .faults
+        .iter()
+        .filter_map(|f| f.can_window().map(|w| (f.joint, f.drive, w)))
+        .collect();
+    WorldSpec {
+        arm: s.arm,
+        initial: PlantState {
+            q_rad: s.q0_rad,
+            q_dot_rad_s: s.q_dot0_rad_s,
+        },
+        substeps: s.plant_substeps,
+        torque_limit_nm: core::array::from_fn(|i| {
             core::array::from_fn(|j| {
-                let mut v = heapless::Vec::new();
-                for w in faults_on(&s.faults, i, j).filter_map(|f| f.can_window()) {
-                    let _ = v.push(w);
-                }
-                v
+                s.drive_limits_nm
+                    .get(i)
+                    .and_then(|d| d.get(j))
+                    .copied()
+                    .unwrap_or(1.0)
             })
         }),
+        drive_faults: &drive_faults,
+        can_faults: &can_faults,
+        nodes: core::array::from_fn(|i| core::array::from_fn(|j| node(b.node_ids[i][j]))),
+        heartbeat: Duration::from_millis(b.heartbeat_ms),
+        encoder_period: Duration::from_micros((1e6 / b.encoder_hz).round() as u64),
+        watchdog: Duration::from_millis(b.watchdog_ms),
         bus_faults: BusFaults {
             drop_rate: b.drop_rate,
             delay_rate: b.delay_rate,
             delay: Duration::from_micros(b.delay_us),
             rng: XorShift::new(b.seed),
         },
-    };
-    EmulatedArm::new(plant, cfg)
+        period: period_of(s),
+    }
+    .build()
 }
 
 /// The drive side of scenario `s`: its emulated arm, judged against its funnel.

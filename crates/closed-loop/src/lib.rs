@@ -23,12 +23,99 @@
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
 
-use canproto::DriveProtocol;
+use canproto::{DriveProtocol, NodeId};
 use ctrl::BoundSample;
 use cycle::{ControlLaw, Cycle, CycleReport, Funnel};
-use drive_emu::EmulatedArm;
-use manipulator::{Dynamics, PlantState, Real, StepTorques};
+use drive_emu::{ArmConfig, BusFaults, CanFaultWindow, EmulatedArm, OdriveConfig};
+use manipulator::{Drive, Dynamics, FaultWindow, Plant, PlantState, Real, StepTorques};
 use seam::{Bus, Duration, Instant, RawFrame, Wire};
+
+/// Everything that makes the emulated world of a scenario: the arm, its drives with their limits
+/// and faults, the drives' CAN behaviour and the bus faults. The host fills it from a scenario
+/// file, the QEMU firmware from the configuration its build wrote from one.
+#[derive(Clone, Debug)]
+pub struct WorldSpec<'a, T, A, const J: usize, const M: usize> {
+    /// The arm's dynamics.
+    pub arm: A,
+    /// Its state at power-up.
+    pub initial: PlantState<T, J>,
+    /// RK4 substeps per control period.
+    pub substeps: u32,
+    /// Torque limit of drive j of joint i, Nm (> 0).
+    pub torque_limit_nm: [[T; M]; J],
+    /// Physical drive faults: (joint, drive, window), 0-based; silent on the bus.
+    pub drive_faults: &'a [(usize, usize, FaultWindow<T>)],
+    /// Bus-visible drive faults: (joint, drive, window), 0-based.
+    pub can_faults: &'a [(usize, usize, CanFaultWindow)],
+    /// Node id of drive j of joint i.
+    pub nodes: [[NodeId; M]; J],
+    /// The drives' heartbeat interval.
+    pub heartbeat: Duration,
+    /// Each drive's encoder report interval; the drives of a joint take turns, drive j reporting
+    /// j control periods after drive 1.
+    pub encoder_period: Duration,
+    /// The drives' watchdog timeout.
+    pub watchdog: Duration,
+    /// Dropped and delayed frames.
+    pub bus_faults: BusFaults,
+    /// The control period.
+    pub period: Duration,
+}
+
+impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> WorldSpec<'_, T, A, J, M> {
+    /// The emulated arm of this world, all drives IDLE, brakes on. Faults beyond what a drive can
+    /// carry (`manipulator::MAX_FAULTS_PER_DRIVE`, `drive_emu::arm::MAX_CAN_FAULTS`) and a
+    /// non-positive torque limit (a 1 Nm drive instead) are the caller's to reject first: the
+    /// scenario's validation does.
+    pub fn build(self) -> EmulatedArm<T, A, J, M> {
+        let drives: [[Drive<T>; M]; J] = core::array::from_fn(|i| {
+            core::array::from_fn(|j| {
+                let mut d = Drive::new(self.torque_limit_nm[i][j])
+                    .or_else(|| Drive::new(T::one()))
+                    .unwrap_or_else(|| unreachable!("1 Nm is a valid limit"));
+                for (_, _, w) in self
+                    .drive_faults
+                    .iter()
+                    .filter(|(a, b, _)| (*a, *b) == (i, j))
+                {
+                    let _ = d.add_fault(*w);
+                }
+                d
+            })
+        });
+        let plant = Plant::new(self.arm, self.initial, drives, self.substeps);
+        let enc = self.encoder_period.as_micros().max(1);
+        let cfg = ArmConfig {
+            drives: core::array::from_fn(|i| {
+                core::array::from_fn(|j| OdriveConfig {
+                    node: self.nodes[i][j],
+                    heartbeat_period: self.heartbeat,
+                    encoder_period: self.encoder_period,
+                    encoder_phase: Duration::from_micros(
+                        (j as u64).saturating_mul(self.period.as_micros()) % enc,
+                    ),
+                    watchdog_timeout: self.watchdog,
+                    rad_per_turn: core::f32::consts::TAU,
+                })
+            }),
+            can_faults: core::array::from_fn(|i| {
+                core::array::from_fn(|j| {
+                    let mut v = heapless::Vec::new();
+                    for (_, _, w) in self
+                        .can_faults
+                        .iter()
+                        .filter(|(a, b, _)| (*a, *b) == (i, j))
+                    {
+                        let _ = v.push(*w);
+                    }
+                    v
+                })
+            }),
+            bus_faults: self.bus_faults,
+        };
+        EmulatedArm::new(plant, cfg)
+    }
+}
 
 /// What the plant did over one period, with the funnel it is judged against.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -10,16 +10,15 @@
 use core::cell::RefCell;
 use core::sync::atomic::{AtomicBool, Ordering};
 
-use closed_loop::{ClosedLoop, CycleTimer, DriveSide};
+use closed_loop::{ClosedLoop, CycleTimer, DriveSide, WorldSpec};
 use cortex_m::interrupt::{self, Mutex};
 use cortex_m::peripheral::SYST;
 use cortex_m::peripheral::syst::SystClkSource;
 use cortex_m_rt::exception;
 use cortex_m_semihosting::{debug, hprintln};
-use ctrl::{BoundParams, Reference};
 use cycle::{Cycle, Funnel, Phase};
-use drive_emu::{ArmConfig, BusFaults, EmulatedArm, OdriveConfig};
-use manipulator::{Drive, FaultKind, FaultWindow, Plant, PlantState, TwoLinkArm};
+use drive_emu::{BusFaults, EmulatedArm, XorShift};
+use manipulator::{PlantState, TwoLinkArm};
 use seam::{Duration, Instant};
 
 use crate::app::{self, J, Law, M, QUEUE};
@@ -31,8 +30,8 @@ const RELOAD: u32 = 25_000;
 /// Instructions per SysTick tick under `-icount shift=3` (8 ns per instruction, that is a
 /// 125 MHz CPU, near the STM32F405's 168 MHz; SysTick at 25 MHz ticks every 40 ns).
 pub const INSTR_PER_TICK: u32 = 5;
-/// Periods of physics to run: the paper's 20 s.
-const PERIODS: u32 = 20_000;
+/// Periods of physics to run: the scenario's duration.
+const PERIODS: u32 = app::config::world::PERIODS;
 /// Instruction histogram: buckets of 100 instructions up to 25,000.
 const BUCKETS: usize = 250;
 
@@ -93,40 +92,30 @@ static STATE: Mutex<RefCell<Option<State>>> = Mutex::new(RefCell::new(None));
 static DONE: AtomicBool = AtomicBool::new(false);
 
 fn arm() -> Arm {
-    let d = || Drive::new(50.0f32).unwrap_or_else(|| unreachable!("positive limit"));
-    let (a, mut b, c, mut e) = (d(), d(), d(), d());
-    // The paper's fault: drive 2 of each joint stuck at (-5, -2) Nm from 5 s to 10 s.
-    let stuck = |t: f32| FaultWindow {
-        kind: FaultKind::Stuck { torque_nm: t },
-        start_s: 5.0,
-        end_s: Some(10.0),
-    };
-    let _ = b.add_fault(stuck(-5.0));
-    let _ = e.add_fault(stuck(-2.0));
-    let plant = Plant::new(
-        TwoLinkArm::paper(),
-        PlantState {
-            q_rad: [0.2, 1.8],
-            q_dot_rad_s: [0.0, 0.0],
+    use app::config::{HEARTBEAT_MS, world as c};
+    WorldSpec {
+        arm: c::ARM,
+        initial: PlantState {
+            q_rad: c::Q0_RAD,
+            q_dot_rad_s: c::Q_DOT0_RAD_S,
         },
-        [[a, b], [c, e]],
-        10,
-    );
-    let cfg = ArmConfig {
-        drives: core::array::from_fn(|i| {
-            core::array::from_fn(|j| OdriveConfig {
-                node: canproto::NodeId::new(app::NODES[i][j]).unwrap_or_else(|| unreachable!()),
-                heartbeat_period: Duration::from_millis(100),
-                encoder_period: Duration::from_millis(2),
-                encoder_phase: Duration::from_millis(j as u64),
-                watchdog_timeout: Duration::from_millis(200),
-                rad_per_turn: core::f32::consts::TAU,
-            })
-        }),
-        can_faults: Default::default(),
-        bus_faults: BusFaults::NONE,
-    };
-    EmulatedArm::new(plant, cfg)
+        substeps: c::SUBSTEPS,
+        torque_limit_nm: c::DRIVE_LIMITS_NM,
+        drive_faults: c::DRIVE_FAULTS,
+        can_faults: c::CAN_FAULTS,
+        nodes: app::nodes(),
+        heartbeat: Duration::from_millis(HEARTBEAT_MS),
+        encoder_period: Duration::from_micros(c::ENCODER_PERIOD_US),
+        watchdog: Duration::from_millis(c::WATCHDOG_MS),
+        bus_faults: BusFaults {
+            drop_rate: c::DROP_RATE,
+            delay_rate: c::DELAY_RATE,
+            delay: Duration::from_micros(c::DELAY_US),
+            rng: XorShift::new(c::SEED),
+        },
+        period: app::PERIOD,
+    }
+    .build()
 }
 
 /// Board entry.
@@ -136,11 +125,11 @@ pub fn run() -> ! {
     let Some(mut cp) = cortex_m::Peripherals::take() else {
         fail("core peripherals taken")
     };
-    let law = match app::law([0.2, -0.2]) {
+    let law = match app::law(app::config::world::E0_RAD.map(|e| e as f32)) {
         Ok(l) => l,
         Err(_) => fail("invalid controller configuration"),
     };
-    let funnel = Funnel::new(&Reference::paper(), [BoundParams::paper(); J]);
+    let funnel = Funnel::new(&app::config::REFERENCE, app::bounds());
     let state = State {
         cl: ClosedLoop::new(
             DriveSide::new(arm(), funnel, app::PERIOD),
@@ -166,7 +155,9 @@ pub fn run() -> ! {
     };
     interrupt::free(|cs| STATE.borrow(cs).replace(Some(state)));
     log::info!(
-        "firmware (qemu mps2-an386): paper scenario, 1 kHz SysTick, {} periods",
+        "firmware (qemu mps2-an386): scenario {} ({}), 1 kHz SysTick, {} periods",
+        app::config::SCENARIO,
+        app::config::SOURCE,
         PERIODS
     );
     cp.SYST.set_clock_source(SystClkSource::Core);
@@ -271,7 +262,7 @@ fn instructions(mut f: impl FnMut()) -> u32 {
 /// Where the instructions of one cycle go, for the README and for optimisation.
 fn breakdown() {
     use core::hint::black_box;
-    let Ok(mut law) = app::law([0.2, -0.2]) else {
+    let Ok(mut law) = app::law(app::config::world::E0_RAD.map(|e| e as f32)) else {
         return;
     };
     let q = [0.21f32, 1.79];
@@ -284,7 +275,7 @@ fn breakdown() {
             &qd,
         ));
     });
-    let r = Reference::paper().ticked::<f32>();
+    let r = app::config::REFERENCE.ticked::<f32>();
     let reference = instructions(|| {
         black_box(r.sample_us(black_box(1_234_000)));
     });
@@ -403,11 +394,7 @@ pub fn emergency_stop() {
             return false;
         };
         let now = Instant::from_micros(st.k * 1000);
-        for n in app::NODES
-            .iter()
-            .flatten()
-            .filter_map(|n| canproto::NodeId::new(*n))
-        {
+        for n in app::nodes().into_iter().flatten() {
             st.cl.drives.receive(
                 now,
                 &canproto::Message::SetInputTorque { torque_nm: 0.0 }.emit(n),

@@ -126,7 +126,11 @@ pub fn run() -> ! {
         CAN.borrow(cs).replace(Some(can1));
         CONTROL.borrow(cs).replace(Some(control));
     });
-    log::info!("firmware (stm32f405): bxCAN1 1 Mbit/s, TIM2 1 kHz");
+    log::info!(
+        "firmware (stm32f405): scenario {} ({}), bxCAN1 1 Mbit/s, TIM2 1 kHz",
+        app::config::SCENARIO,
+        app::config::SOURCE
+    );
     // SAFETY: the handlers' shared state is initialised above, behind critical sections.
     unsafe {
         pac::NVIC::unmask(Interrupt::CAN1_RX0);
@@ -217,11 +221,7 @@ pub fn emergency_stop() {
             return;
         };
         let Some(can) = can.as_mut() else { return };
-        for n in app::NODES
-            .iter()
-            .flatten()
-            .filter_map(|n| canproto::NodeId::new(*n))
-        {
+        for n in app::nodes().into_iter().flatten() {
             for m in [
                 canproto::Message::SetInputTorque { torque_nm: 0.0 },
                 canproto::Message::Estop,

@@ -4,6 +4,14 @@
 //!
 //! Unknown keys and missing keys are errors; so is every value the controller or the plant would
 //! reject. Each message names the file and the field. The format is documented in the README.
+//!
+//! Two users: `host-sim` reads a scenario at run time; the firmware's build script reads one at
+//! build time with the same code and has [`firmware::rust_config`] write its configuration, so a
+//! gain tuned in a file reaches the MCU through the same validation.
+#![deny(missing_docs)]
+#![forbid(unsafe_code)]
+
+pub mod firmware;
 
 use std::fmt;
 use std::path::Path;
@@ -14,7 +22,7 @@ use manipulator::{FaultKind, FaultWindow, TwoLinkArm};
 use serde::Deserialize;
 
 /// The built-in paper scenario (`scenarios/paper.toml`), used when no file is given.
-pub const PAPER_TOML: &str = include_str!("../../scenarios/paper.toml");
+pub const PAPER_TOML: &str = include_str!("../../../scenarios/paper.toml");
 
 /// Number of joints of the simulated arm (the paper's 2-link arm).
 pub const JOINTS: usize = 2;
@@ -41,7 +49,7 @@ impl fmt::Display for ScenarioError {
 impl std::error::Error for ScenarioError {}
 
 /// Scalar precision of the controller.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Precision {
     /// Double precision (host).
