@@ -131,7 +131,7 @@ fn invalid_values_are_rejected_with_the_field_named() {
         (
             "rho",
             PAPER.replacen("rho_inf_hi_rad = 0.08", "rho_inf_hi_rad = 1.5", 1),
-            "controller.joint[1].rho0_hi_rad = 1 must be > rho_inf_hi_rad",
+            "controller.joint[1].bounds.rho0_hi_rad = 1 must be > bounds.rho_inf_hi_rad",
         ),
         (
             "e0",
@@ -154,6 +154,16 @@ fn invalid_values_are_rejected_with_the_field_named() {
             "fault[1].torque_nm is required",
         ),
         (
+            "extra",
+            PAPER.replace("q_rad = [0.2, 1.8]", "q_rad = [0.2, 1.8, 0.0]"),
+            "initial.q_rad: 3 entries, must be 2",
+        ),
+        (
+            "bounds",
+            PAPER.replacen("kb_hi = 1.0", "kb_hi = 1.0\nkb_x = 1.0", 1),
+            "unknown field `kb_x`",
+        ),
+        (
             "hz",
             PAPER.replace("control_hz = 1000.0", "control_hz = -1.0"),
             "run.control_hz = -1 must be > 0",
@@ -161,7 +171,7 @@ fn invalid_values_are_rejected_with_the_field_named() {
         (
             "grid",
             PAPER.replace("levels = [-1.0, 1.0]", "levels = [-1.0, 0.0, 0.5, 1.0]"),
-            "controller.rbf.levels",
+            "rbf.levels",
         ),
     ];
     for (name, toml, msg) in cases {

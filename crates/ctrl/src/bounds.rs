@@ -13,6 +13,8 @@ use crate::Real;
 /// The six constants of one joint's funnel \[25\]. All are positive and `rho_inf < rho_0`
 /// (checked by [`crate::Config::validate`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct BoundParams<T> {
     /// |xi_1(0)|, rad.
     pub rho0_lo_rad: T,

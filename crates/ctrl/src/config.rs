@@ -11,6 +11,8 @@ use crate::{BoundParams, Real};
 
 /// Which k3 term of \[33\] to use.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
 pub enum K3Form {
     /// `-k3 sqrt(|xi*|) sig^(1/2)(e)`: the tight AM-GM bound of \[36\]-\[37\] (correction C1). The
     /// paper's proof is unchanged and alpha is continuous at e = 0.
@@ -22,6 +24,8 @@ pub enum K3Form {
 
 /// Gains and initial estimates of one joint.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct JointConfig<T> {
     /// k1 > 0 of \[33\], 1/s.
     pub k1: T,
@@ -55,24 +59,41 @@ pub struct JointConfig<T> {
     pub bounds: BoundParams<T>,
 }
 
-/// The whole controller configuration for `J` joints.
+/// The whole controller configuration for `J` joints. Read from a scenario's `[controller]`
+/// table (feature `serde`), where the joints are `[[controller.joint]]` and the period comes from
+/// the run's control rate.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Deserialize))]
+#[cfg_attr(
+    feature = "serde",
+    serde(
+        deny_unknown_fields,
+        bound(
+            deserialize = "T: serde::Deserialize<'de> + Default, [JointConfig<T>; J]: serde::Deserialize<'de>"
+        )
+    )
+)]
 pub struct Config<T, const J: usize> {
     /// Nominal control period, s: the adaptive laws are integrated with it (forward Euler).
+    #[cfg_attr(feature = "serde", serde(skip))]
     pub dt_s: T,
     /// k3 term of \[33\].
     pub k3_form: K3Form,
     /// Per-joint gains.
+    #[cfg_attr(feature = "serde", serde(rename = "joint"))]
     pub joints: [JointConfig<T>; J],
     /// F1: boundary layer on sig^(1/2)(z) of width `beta * dt * lambda_hat` (None: the paper's
     /// law unchanged, which chatters when sampled).
+    #[cfg_attr(feature = "serde", serde(default))]
     pub boundary_layer_beta: Option<T>,
     /// F2: floor on |e| inside alpha_dot's corrected k3 term, rad (> 0).
     pub alpha_dot_e_floor_rad: T,
     /// F3: largest change of lambda_hat in one period, as a fraction of lambda_hat (None: no
     /// clamp).
+    #[cfg_attr(feature = "serde", serde(default))]
     pub lambda_step_frac: Option<T>,
-    /// Optional projection of lambda_hat onto [min, max] (the paper has none, E12).
+    /// Optional projection of lambda_hat onto \[min, max\] (the paper has none, E12).
+    #[cfg_attr(feature = "serde", serde(default))]
     pub lambda_range: Option<(T, T)>,
 }
 
@@ -294,8 +315,14 @@ impl<T: Real, const J: usize> Config<T, J> {
             check(None, "lambda_step_frac", fr, fr > zero, "must be > 0")?;
         }
         if let Some((lo, hi)) = self.lambda_range {
-            check(None, "lambda_min", lo, lo > zero, "must be > 0")?;
-            check(None, "lambda_max", hi, hi > lo, "must be > lambda_min")?;
+            check(None, "lambda_range[1]", lo, lo > zero, "must be > 0")?;
+            check(
+                None,
+                "lambda_range[2]",
+                hi,
+                hi > lo,
+                "must be > lambda_range[1]",
+            )?;
         }
         for (i, j) in self.joints.iter().enumerate() {
             let i = Some(i);
@@ -328,34 +355,56 @@ impl<T: Real, const J: usize> Config<T, J> {
             let b = &j.bounds;
             check(
                 i,
-                "rho_inf_lo_rad",
+                "bounds.rho_inf_lo_rad",
                 b.rho_inf_lo_rad,
                 b.rho_inf_lo_rad > zero,
                 "must be > 0",
             )?;
             check(
                 i,
-                "rho0_lo_rad",
+                "bounds.rho0_lo_rad",
                 b.rho0_lo_rad,
                 b.rho0_lo_rad > b.rho_inf_lo_rad,
-                "must be > rho_inf_lo_rad",
+                "must be > bounds.rho_inf_lo_rad",
             )?;
-            check(i, "kb_lo", b.kb_lo, b.kb_lo > zero, "must be > 0")?;
+            check(i, "bounds.kb_lo", b.kb_lo, b.kb_lo > zero, "must be > 0")?;
             check(
                 i,
-                "rho_inf_hi_rad",
+                "bounds.rho_inf_hi_rad",
                 b.rho_inf_hi_rad,
                 b.rho_inf_hi_rad > zero,
                 "must be > 0",
             )?;
             check(
                 i,
-                "rho0_hi_rad",
+                "bounds.rho0_hi_rad",
                 b.rho0_hi_rad,
                 b.rho0_hi_rad > b.rho_inf_hi_rad,
-                "must be > rho_inf_hi_rad",
+                "must be > bounds.rho_inf_hi_rad",
             )?;
-            check(i, "kb_hi", b.kb_hi, b.kb_hi > zero, "must be > 0")?;
+            check(i, "bounds.kb_hi", b.kb_hi, b.kb_hi > zero, "must be > 0")?;
+        }
+        Ok(())
+    }
+}
+
+impl<T: Real, const J: usize> Config<T, J> {
+    /// Checks that the initial error `e0_rad` lies strictly inside the bounds at t = 0, the
+    /// paper's requirement for prescribed performance.
+    ///
+    /// # Errors
+    /// [`ConfigError::InitialErrorOutsideBounds`] for the first joint outside.
+    pub fn check_initial_error(&self, e0_rad: &[T; J]) -> Result<(), ConfigError> {
+        for (i, (j, e)) in self.joints.iter().zip(e0_rad).enumerate() {
+            let b = j.bounds.sample(T::zero());
+            if !(e.is_finite() && b.lo < *e && *e < b.hi) {
+                return Err(ConfigError::InitialErrorOutsideBounds {
+                    joint: i,
+                    e_rad: e.to_f64(),
+                    lo_rad: b.lo.to_f64(),
+                    hi_rad: b.hi.to_f64(),
+                });
+            }
         }
         Ok(())
     }
@@ -397,7 +446,7 @@ mod tests {
             (
                 "rho0",
                 |c| c.joints[0].bounds.rho0_hi_rad = 0.05,
-                "joint 1: rho0_hi_rad = 0.05 must be > rho_inf_hi_rad",
+                "joint 1: bounds.rho0_hi_rad = 0.05 must be > bounds.rho_inf_hi_rad",
             ),
             ("dt", |c| c.dt_s = 0.0, "dt_s = 0 must be > 0"),
             (
@@ -408,7 +457,7 @@ mod tests {
             (
                 "range",
                 |c| c.lambda_range = Some((2.0, 1.0)),
-                "lambda_max = 1 must be > lambda_min",
+                "lambda_range[2] = 1 must be > lambda_range[1]",
             ),
         ];
         for (name, mutate, msg) in cases {

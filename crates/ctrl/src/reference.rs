@@ -11,6 +11,8 @@ const TAU: f64 = core::f64::consts::TAU;
 
 /// `offset + amplitude * sin(omega t + phase)` for one joint.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct Sinusoid {
     /// Amplitude, rad.
     pub amplitude_rad: f64,
@@ -33,8 +35,16 @@ pub struct RefSample<T, const J: usize> {
     pub q_ddot_rad_s2: [T; J],
 }
 
-/// One sinusoid per joint.
+/// One sinusoid per joint (a scenario's `[[reference]]` list, feature `serde`).
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Deserialize))]
+#[cfg_attr(
+    feature = "serde",
+    serde(
+        transparent,
+        bound(deserialize = "[Sinusoid; J]: serde::Deserialize<'de>")
+    )
+)]
 pub struct Reference<const J: usize> {
     /// The joints' sinusoids.
     pub joints: [Sinusoid; J],
@@ -63,6 +73,31 @@ impl Reference<2> {
 }
 
 impl<const J: usize> Reference<J> {
+    /// Checks that every value is finite.
+    ///
+    /// # Errors
+    /// [`crate::ConfigError::OutOfRange`] naming the joint and the field (`reference.<field>`).
+    pub fn validate(&self) -> Result<(), crate::ConfigError> {
+        for (i, s) in self.joints.iter().enumerate() {
+            for (field, value) in [
+                ("reference.amplitude_rad", s.amplitude_rad),
+                ("reference.omega_rad_s", s.omega_rad_s),
+                ("reference.phase_rad", s.phase_rad),
+                ("reference.offset_rad", s.offset_rad),
+            ] {
+                if !value.is_finite() {
+                    return Err(crate::ConfigError::OutOfRange {
+                        joint: Some(i),
+                        field,
+                        value,
+                        rule: "must be finite",
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Samples the reference at `t_s` in the scalar `T`.
     pub fn sample<T: Real>(&self, t_s: f64) -> RefSample<T, J> {
         let mut r = RefSample {

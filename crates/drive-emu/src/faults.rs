@@ -27,6 +27,27 @@ pub struct CanFaultWindow {
 }
 
 impl CanFaultWindow {
+    /// Checks the window: `start_s >= 0`, `end_s > start_s`, both finite, and at least one
+    /// error bit for a reported fault.
+    ///
+    /// # Errors
+    /// The first offending field.
+    pub fn validate(&self) -> Result<(), manipulator::PlantError> {
+        let err = |field, value, rule| Err(manipulator::PlantError { field, value, rule });
+        if !(self.start_s >= 0.0 && self.start_s.is_finite()) {
+            return err("start_s", self.start_s, "must be >= 0");
+        }
+        if let Some(e) = self.end_s
+            && !(e > self.start_s && e.is_finite())
+        {
+            return err("end_s", e, "must be > start_s");
+        }
+        if self.fault == (CanFault::Reported { error_bits: 0 }) {
+            return err("error_bits", 0.0, "must name at least one error bit");
+        }
+        Ok(())
+    }
+
     /// Active at `t_s`?
     pub fn active_at(&self, t_s: f64) -> bool {
         t_s >= self.start_s && self.end_s.is_none_or(|e| t_s < e)

@@ -20,9 +20,9 @@ pub struct Drive<T> {
 
 impl<T: Real> Drive<T> {
     /// A healthy drive that saturates at +-`torque_limit_nm`. Returns None unless the limit is
-    /// positive.
+    /// positive and finite.
     pub fn new(torque_limit_nm: T) -> Option<Self> {
-        (torque_limit_nm > T::zero()).then(|| Self {
+        (torque_limit_nm > T::zero() && torque_limit_nm.is_finite()).then(|| Self {
             torque_limit_nm,
             faults: Vec::new(),
             frozen_nm: None,

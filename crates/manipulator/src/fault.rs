@@ -34,6 +34,39 @@ pub struct FaultWindow<T> {
     pub end_s: Option<T>,
 }
 
+impl<T: crate::Real> FaultWindow<T> {
+    /// Checks the window (`start_s >= 0`, `end_s > start_s`, both finite) and the kind's value
+    /// (a finite stuck torque, an effectiveness in \[0, 1)).
+    ///
+    /// # Errors
+    /// The first offending field.
+    pub fn validate(&self) -> Result<(), crate::PlantError> {
+        use crate::error::check;
+        let zero = T::zero();
+        check(
+            "start_s",
+            self.start_s.to_f64(),
+            self.start_s >= zero,
+            "must be >= 0",
+        )?;
+        if let Some(e) = self.end_s {
+            check("end_s", e.to_f64(), e > self.start_s, "must be > start_s")?;
+        }
+        match self.kind {
+            FaultKind::Stuck { torque_nm } => {
+                check("torque_nm", torque_nm.to_f64(), true, "must be finite")
+            }
+            FaultKind::LossOfEffectiveness { effectiveness: k } => check(
+                "effectiveness",
+                k.to_f64(),
+                k >= zero && k < T::one(),
+                "must be in [0, 1)",
+            ),
+            FaultKind::StuckAtLast | FaultKind::Idle => Ok(()),
+        }
+    }
+}
+
 impl<T: PartialOrd + Copy> FaultWindow<T> {
     /// True when the fault is active at `t_s`.
     #[inline]

@@ -13,15 +13,18 @@
 //! `no_std`, no `alloc`, generic over the scalar (`f32` on the MCU, `f64` on the host).
 #![cfg_attr(not(test), no_std)]
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod drive;
 pub mod dynamics;
+pub mod error;
 pub mod fault;
 pub mod plant;
 pub mod two_link;
 
 pub use drive::{Drive, MAX_FAULTS_PER_DRIVE};
 pub use dynamics::Dynamics;
+pub use error::PlantError;
 pub use fault::{FaultKind, FaultWindow};
 pub use plant::{Plant, PlantState, StepTorques};
 pub use two_link::{TwoLinkArm, TwoLinkTerms};

@@ -8,8 +8,16 @@
 
 use crate::{Drive, Dynamics, Real};
 
-/// Joint positions and velocities.
+/// Joint positions and velocities (a scenario's `[initial]`, feature `serde`).
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Deserialize))]
+#[cfg_attr(
+    feature = "serde",
+    serde(
+        deny_unknown_fields,
+        bound(deserialize = "[T; J]: serde::Deserialize<'de>")
+    )
+)]
 pub struct PlantState<T, const J: usize> {
     /// q, rad.
     pub q_rad: [T; J],

@@ -13,8 +13,10 @@
 
 use crate::{Dynamics, Real};
 
-/// Physical parameters of the 2-link arm.
+/// Physical parameters of the 2-link arm (a scenario's `[plant]`, feature `serde`).
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct TwoLinkArm<T> {
     /// Link 1 mass, kg.
     pub m1_kg: T,
@@ -54,6 +56,39 @@ impl<T: Real> TwoLinkArm<T> {
             g_m_s2: T::lit(9.81),
             d11_coupling: T::lit(2.0),
         }
+    }
+
+    /// Checks that lengths and masses are positive, inertias and gravity non-negative, and
+    /// `d11_coupling` in \[0, 2\].
+    ///
+    /// # Errors
+    /// The first offending field.
+    pub fn validate(&self) -> Result<(), crate::PlantError> {
+        use crate::error::check;
+        for (field, v) in [
+            ("m1_kg", self.m1_kg),
+            ("m2_kg", self.m2_kg),
+            ("l1_m", self.l1_m),
+            ("l2_m", self.l2_m),
+            ("lc1_m", self.lc1_m),
+            ("lc2_m", self.lc2_m),
+        ] {
+            check(field, v.to_f64(), v > T::zero(), "must be > 0")?;
+        }
+        for (field, v) in [
+            ("j1_kgm2", self.j1_kgm2),
+            ("j2_kgm2", self.j2_kgm2),
+            ("g_m_s2", self.g_m_s2),
+        ] {
+            check(field, v.to_f64(), v >= T::zero(), "must be >= 0")?;
+        }
+        let c = self.d11_coupling;
+        check(
+            "d11_coupling",
+            c.to_f64(),
+            c >= T::zero() && c <= T::lit(2.0),
+            "must be in [0, 2] (2 is physical)",
+        )
     }
 
     /// The same arm with masses and inertias scaled by `k` (for robustness tests).

@@ -11,12 +11,13 @@
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
 
+mod file;
 pub mod firmware;
 
 use std::fmt;
 use std::path::Path;
 
-use ctrl::{BoundParams, Config, ConfigError, JointConfig, K3Form, Reference, Sinusoid};
+use ctrl::{Config, ConfigError, Reference};
 use drive_emu::{CanFault, CanFaultWindow};
 use manipulator::{FaultKind, FaultWindow, TwoLinkArm};
 use serde::Deserialize;
@@ -58,8 +59,9 @@ pub enum Precision {
     F32,
 }
 
-/// RBF layout as read from the file.
-#[derive(Clone, Debug, PartialEq)]
+/// The RBF layout, the `[rbf]` table.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, tag = "layout", rename_all = "lowercase")]
 pub enum RbfSpec {
     /// Tensor grid: the same levels on all 8 inputs, one width.
     Grid {
@@ -148,8 +150,9 @@ impl FaultSpec {
     }
 }
 
-/// The drives on the bus and the cycle's timing.
-#[derive(Clone, Debug, PartialEq)]
+/// The drives on the bus and the cycle's timing, the `[bus]` table.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct BusSpec {
     /// Node id of drive j of joint i.
     pub node_ids: Vec<Vec<u8>>,
@@ -216,170 +219,6 @@ pub struct Scenario {
     pub bus: BusSpec,
 }
 
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct File {
-    name: String,
-    run: RunT,
-    initial: InitialT,
-    reference: Vec<RefT>,
-    controller: ControllerT,
-    baseline_pd: Option<PdGains>,
-    plant: PlantT,
-    bus: BusT,
-    #[serde(default)]
-    fault: Vec<FaultT>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct BusT {
-    node_ids: Vec<Vec<u8>>,
-    bitrate_bps: u32,
-    encoder_hz: f64,
-    heartbeat_ms: u64,
-    watchdog_ms: u64,
-    encoder_max_age_ms: f64,
-    heartbeat_timeout_ms: u64,
-    startup_timeout_ms: u64,
-    max_lateness_us: u64,
-    drop_rate: f64,
-    delay_rate: f64,
-    delay_us: u64,
-    seed: u64,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RunT {
-    duration_s: f64,
-    control_hz: f64,
-    plant_substeps: u32,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct InitialT {
-    q_rad: [f64; JOINTS],
-    q_dot_rad_s: [f64; JOINTS],
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RefT {
-    amplitude_rad: f64,
-    omega_rad_s: f64,
-    phase_rad: f64,
-    offset_rad: f64,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields, rename_all = "lowercase")]
-enum K3T {
-    Corrected,
-    Literal,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ControllerT {
-    precision: Precision,
-    k3_form: K3T,
-    alpha_dot_e_floor_rad: f64,
-    boundary_layer_beta: Option<f64>,
-    lambda_step_frac: Option<f64>,
-    lambda_min: Option<f64>,
-    lambda_max: Option<f64>,
-    rbf: RbfT,
-    joint: Vec<JointT>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields, tag = "layout", rename_all = "lowercase")]
-enum RbfT {
-    Grid {
-        levels: Vec<f64>,
-        width: f64,
-    },
-    Centres {
-        centres: Vec<[f64; 8]>,
-        widths: Vec<f64>,
-    },
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct JointT {
-    k1: f64,
-    k2: f64,
-    k3: f64,
-    ka: f64,
-    k4: f64,
-    k5: f64,
-    k6: f64,
-    epsilon: f64,
-    c: f64,
-    h_gain: f64,
-    nn_gain: f64,
-    sigma_mod: f64,
-    lambda_hat0: f64,
-    h_hat0: f64,
-    rho0_lo_rad: f64,
-    rho_inf_lo_rad: f64,
-    kb_lo: f64,
-    rho0_hi_rad: f64,
-    rho_inf_hi_rad: f64,
-    kb_hi: f64,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields, tag = "model", rename_all = "snake_case")]
-enum PlantT {
-    TwoLink {
-        m1_kg: f64,
-        m2_kg: f64,
-        l1_m: f64,
-        l2_m: f64,
-        lc1_m: f64,
-        lc2_m: f64,
-        j1_kgm2: f64,
-        j2_kgm2: f64,
-        g_m_s2: f64,
-        d11_coupling: f64,
-        joint: Vec<PlantJointT>,
-    },
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct PlantJointT {
-    drive_torque_limit_nm: Vec<f64>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct FaultT {
-    joint: usize,
-    drive: usize,
-    kind: FaultKindT,
-    start_s: f64,
-    end_s: Option<f64>,
-    torque_nm: Option<f64>,
-    effectiveness: Option<f64>,
-    error_bits: Option<u32>,
-}
-
-#[derive(Deserialize, Clone, Copy, PartialEq, Eq, Debug)]
-#[serde(rename_all = "lowercase")]
-enum FaultKindT {
-    Stuck,
-    Loss,
-    Frozen,
-    Idle,
-    Reported,
-    Gone,
-}
-
 impl Scenario {
     /// The built-in paper scenario.
     pub fn paper() -> Self {
@@ -412,9 +251,12 @@ impl Scenario {
             source: source.to_string(),
             message,
         };
-        let f: File =
+        let table: toml::Table =
             toml::from_str(text).map_err(|e| err(e.to_string().trim_end().to_string()))?;
-        build(f)
+        file::check_lengths(&table).map_err(err)?;
+        let f: file::File =
+            toml::from_str(text).map_err(|e| err(e.to_string().trim_end().to_string()))?;
+        f.build()
             .map(|s| Scenario {
                 source: source.to_string(),
                 ..s
@@ -444,21 +286,6 @@ impl Scenario {
     }
 }
 
-fn positive(name: &str, v: f64) -> Result<(), String> {
-    if v > 0.0 && v.is_finite() {
-        Ok(())
-    } else {
-        Err(format!("{name} = {v} must be > 0"))
-    }
-}
-
-fn finite(name: &str, v: &[f64]) -> Result<(), String> {
-    match v.iter().find(|x| !x.is_finite()) {
-        Some(x) => Err(format!("{name} = {x} must be finite")),
-        None => Ok(()),
-    }
-}
-
 /// Maps a controller validation error to the scenario's field names.
 pub fn config_error_message(e: &ConfigError) -> String {
     match *e {
@@ -467,9 +294,16 @@ pub fn config_error_message(e: &ConfigError) -> String {
             field,
             value,
             rule,
-        } => {
-            format!("controller.joint[{}].{field} = {value} {rule}", j + 1)
-        }
+        } => match field.strip_prefix("reference.") {
+            Some(f) => format!("reference[{}].{f} = {value} {rule}", j + 1),
+            None => format!("controller.joint[{}].{field} = {value} {rule}", j + 1),
+        },
+        ConfigError::OutOfRange {
+            joint: None,
+            field,
+            value,
+            rule,
+        } if field.starts_with("rbf.") => format!("{field} = {value} {rule}"),
         ConfigError::OutOfRange {
             joint: None,
             field,
@@ -490,428 +324,9 @@ pub fn config_error_message(e: &ConfigError) -> String {
             dims,
             nodes,
         } => format!(
-            "controller.rbf.levels: {levels} levels on {dims} inputs make {levels}^{dims} nodes; this build supports grids of 1, 2 or 3 levels (not {nodes} nodes)"
+            "rbf.levels: {levels} levels on {dims} inputs make {levels}^{dims} nodes; this build supports grids of 1, 2 or 3 levels (not {nodes} nodes)"
         ),
     }
-}
-
-fn whole_micros(name: &str, period_s: f64) -> Result<u64, String> {
-    let us = period_s * 1e6;
-    if (us - us.round()).abs() > 1e-6 || us.round() < 1.0 {
-        return Err(format!(
-            "{name} must give a period of a whole number of microseconds (got {us} us)"
-        ));
-    }
-    Ok(us.round() as u64)
-}
-
-fn build_bus(b: &BusT, drives: usize, control_period_s: f64) -> Result<BusSpec, String> {
-    if b.node_ids.len() != JOINTS || b.node_ids.iter().any(|r| r.len() != drives) {
-        return Err(format!(
-            "bus.node_ids: must list {drives} node ids for each of the {JOINTS} joints"
-        ));
-    }
-    let mut seen = [false; 64];
-    for id in b.node_ids.iter().flatten() {
-        let slot = seen
-            .get_mut(usize::from(*id))
-            .ok_or_else(|| format!("bus.node_ids: {id} is not a node id (0 to 63)"))?;
-        if *slot {
-            return Err(format!("bus.node_ids: node {id} appears twice"));
-        }
-        *slot = true;
-    }
-    positive("bus.encoder_hz", b.encoder_hz)?;
-    whole_micros("bus.encoder_hz", 1.0 / b.encoder_hz)?;
-    positive("bus.encoder_max_age_ms", b.encoder_max_age_ms)?;
-    for (n, v) in [
-        ("bus.bitrate_bps", u64::from(b.bitrate_bps)),
-        ("bus.heartbeat_ms", b.heartbeat_ms),
-        ("bus.watchdog_ms", b.watchdog_ms),
-        ("bus.heartbeat_timeout_ms", b.heartbeat_timeout_ms),
-        ("bus.startup_timeout_ms", b.startup_timeout_ms),
-    ] {
-        if v == 0 {
-            return Err(format!("{n} = 0 must be > 0"));
-        }
-    }
-    if b.heartbeat_timeout_ms <= b.heartbeat_ms {
-        return Err(format!(
-            "bus.heartbeat_timeout_ms = {} must be > bus.heartbeat_ms = {} (a drive would look silent between heartbeats)",
-            b.heartbeat_timeout_ms, b.heartbeat_ms
-        ));
-    }
-    if b.watchdog_ms <= b.heartbeat_ms {
-        return Err(format!(
-            "bus.watchdog_ms = {} must be > bus.heartbeat_ms = {}: start-up waits one heartbeat for closed loop before commands flow",
-            b.watchdog_ms, b.heartbeat_ms
-        ));
-    }
-    if b.encoder_max_age_ms * 1e-3 < control_period_s {
-        return Err(format!(
-            "bus.encoder_max_age_ms = {} is shorter than one control period",
-            b.encoder_max_age_ms
-        ));
-    }
-    for (n, v) in [
-        ("bus.drop_rate", b.drop_rate),
-        ("bus.delay_rate", b.delay_rate),
-    ] {
-        if !(0.0..1.0).contains(&v) {
-            return Err(format!("{n} = {v} must be in [0, 1)"));
-        }
-    }
-    Ok(BusSpec {
-        node_ids: b.node_ids.clone(),
-        bitrate_bps: b.bitrate_bps,
-        encoder_hz: b.encoder_hz,
-        heartbeat_ms: b.heartbeat_ms,
-        watchdog_ms: b.watchdog_ms,
-        encoder_max_age_ms: b.encoder_max_age_ms,
-        heartbeat_timeout_ms: b.heartbeat_timeout_ms,
-        startup_timeout_ms: b.startup_timeout_ms,
-        max_lateness_us: b.max_lateness_us,
-        drop_rate: b.drop_rate,
-        delay_rate: b.delay_rate,
-        delay_us: b.delay_us,
-        seed: b.seed,
-    })
-}
-
-fn build(f: File) -> Result<Scenario, String> {
-    positive("run.duration_s", f.run.duration_s)?;
-    positive("run.control_hz", f.run.control_hz)?;
-    whole_micros("run.control_hz", 1.0 / f.run.control_hz)?;
-    if f.run.plant_substeps == 0 {
-        return Err("run.plant_substeps = 0 must be >= 1".into());
-    }
-    finite("initial.q_rad", &f.initial.q_rad)?;
-    finite("initial.q_dot_rad_s", &f.initial.q_dot_rad_s)?;
-    if f.reference.len() != JOINTS {
-        return Err(format!(
-            "reference: {} entries, the arm has {JOINTS} joints",
-            f.reference.len()
-        ));
-    }
-    let mut sin = [Sinusoid {
-        amplitude_rad: 0.0,
-        omega_rad_s: 0.0,
-        phase_rad: 0.0,
-        offset_rad: 0.0,
-    }; JOINTS];
-    for (i, r) in f.reference.iter().enumerate() {
-        finite(
-            &format!("reference[{}]", i + 1),
-            &[r.amplitude_rad, r.omega_rad_s, r.phase_rad, r.offset_rad],
-        )?;
-        sin[i] = Sinusoid {
-            amplitude_rad: r.amplitude_rad,
-            omega_rad_s: r.omega_rad_s,
-            phase_rad: r.phase_rad,
-            offset_rad: r.offset_rad,
-        };
-    }
-    let c = &f.controller;
-    if c.joint.len() != JOINTS {
-        return Err(format!(
-            "controller.joint: {} entries, the arm has {JOINTS} joints",
-            c.joint.len()
-        ));
-    }
-    let lambda_range = match (c.lambda_min, c.lambda_max) {
-        (None, None) => None,
-        (Some(a), Some(b)) => Some((a, b)),
-        _ => return Err("controller: lambda_min and lambda_max go together".into()),
-    };
-    let jc = |j: &JointT| JointConfig {
-        k1: j.k1,
-        k2: j.k2,
-        k3: j.k3,
-        ka: j.ka,
-        k4: j.k4,
-        k5: j.k5,
-        k6: j.k6,
-        epsilon: j.epsilon,
-        c: j.c,
-        h_gain: j.h_gain,
-        nn_gain: j.nn_gain,
-        sigma_mod: j.sigma_mod,
-        lambda_hat0: j.lambda_hat0,
-        h_hat0: j.h_hat0,
-        bounds: BoundParams {
-            rho0_lo_rad: j.rho0_lo_rad,
-            rho_inf_lo_rad: j.rho_inf_lo_rad,
-            kb_lo: j.kb_lo,
-            rho0_hi_rad: j.rho0_hi_rad,
-            rho_inf_hi_rad: j.rho_inf_hi_rad,
-            kb_hi: j.kb_hi,
-        },
-    };
-    let controller = Config {
-        dt_s: 1.0 / f.run.control_hz,
-        k3_form: match c.k3_form {
-            K3T::Corrected => K3Form::Corrected,
-            K3T::Literal => K3Form::Literal,
-        },
-        joints: [jc(&c.joint[0]), jc(&c.joint[1])],
-        boundary_layer_beta: c.boundary_layer_beta,
-        alpha_dot_e_floor_rad: c.alpha_dot_e_floor_rad,
-        lambda_step_frac: c.lambda_step_frac,
-        lambda_range,
-    };
-    controller
-        .validate()
-        .map_err(|e| config_error_message(&e))?;
-    let rbf = match &c.rbf {
-        RbfT::Grid { levels, width } => {
-            ctrl::GridBasis::new(levels, *width).map_err(|e| config_error_message(&e))?;
-            if !(1..=3).contains(&levels.len()) {
-                return Err(format!(
-                    "controller.rbf.levels: {} levels make {}^8 nodes; this build supports grids of 1, 2 or 3 levels",
-                    levels.len(),
-                    levels.len()
-                ));
-            }
-            RbfSpec::Grid {
-                levels: levels.clone(),
-                width: *width,
-            }
-        }
-        RbfT::Centres { centres, widths } => {
-            if centres.is_empty() || centres.len() > MAX_CENTRES {
-                return Err(format!(
-                    "controller.rbf.centres: {} centres, must be 1 to {MAX_CENTRES}",
-                    centres.len()
-                ));
-            }
-            if widths.len() != centres.len() {
-                return Err(format!(
-                    "controller.rbf.widths: {} widths for {} centres",
-                    widths.len(),
-                    centres.len()
-                ));
-            }
-            for (k, (v, w)) in centres.iter().zip(widths).enumerate() {
-                finite(&format!("controller.rbf.centres[{}]", k + 1), v)?;
-                positive(&format!("controller.rbf.widths[{}]", k + 1), *w)?;
-            }
-            RbfSpec::Centres {
-                centres: centres.clone(),
-                widths: widths.clone(),
-            }
-        }
-    };
-    if let Some(pd) = &f.baseline_pd {
-        finite("baseline_pd.kp_nm_rad", &pd.kp_nm_rad)?;
-        finite("baseline_pd.kd_nm_s_rad", &pd.kd_nm_s_rad)?;
-    }
-    let PlantT::TwoLink {
-        m1_kg,
-        m2_kg,
-        l1_m,
-        l2_m,
-        lc1_m,
-        lc2_m,
-        j1_kgm2,
-        j2_kgm2,
-        g_m_s2,
-        d11_coupling,
-        joint,
-    } = f.plant;
-    for (n, v) in [
-        ("plant.m1_kg", m1_kg),
-        ("plant.m2_kg", m2_kg),
-        ("plant.l1_m", l1_m),
-        ("plant.l2_m", l2_m),
-        ("plant.lc1_m", lc1_m),
-        ("plant.lc2_m", lc2_m),
-    ] {
-        positive(n, v)?;
-    }
-    for (n, v) in [
-        ("plant.j1_kgm2", j1_kgm2),
-        ("plant.j2_kgm2", j2_kgm2),
-        ("plant.g_m_s2", g_m_s2),
-    ] {
-        if !(v >= 0.0 && v.is_finite()) {
-            return Err(format!("{n} = {v} must be >= 0"));
-        }
-    }
-    if !(0.0..=2.0).contains(&d11_coupling) {
-        return Err(format!(
-            "plant.d11_coupling = {d11_coupling} must be in [0, 2] (2 is physical)"
-        ));
-    }
-    let arm = TwoLinkArm {
-        m1_kg,
-        m2_kg,
-        l1_m,
-        l2_m,
-        lc1_m,
-        lc2_m,
-        j1_kgm2,
-        j2_kgm2,
-        g_m_s2,
-        d11_coupling,
-    };
-    if joint.len() != JOINTS {
-        return Err(format!(
-            "plant.joint: {} entries, the arm has {JOINTS} joints",
-            joint.len()
-        ));
-    }
-    let m = joint[0].drive_torque_limit_nm.len();
-    for (i, j) in joint.iter().enumerate() {
-        let n = j.drive_torque_limit_nm.len();
-        if n == 0 || n > MAX_DRIVES {
-            return Err(format!(
-                "plant.joint[{}].drive_torque_limit_nm: {n} drives, must be 1 to {MAX_DRIVES}",
-                i + 1
-            ));
-        }
-        if n != m {
-            return Err(format!(
-                "plant.joint[{}].drive_torque_limit_nm: {n} drives, but joint 1 has {m}; every joint needs the same count",
-                i + 1
-            ));
-        }
-        for (k, l) in j.drive_torque_limit_nm.iter().enumerate() {
-            positive(
-                &format!("plant.joint[{}].drive_torque_limit_nm[{}]", i + 1, k + 1),
-                *l,
-            )?;
-        }
-    }
-    let mut faults = Vec::new();
-    for (n, ft) in f.fault.iter().enumerate() {
-        let at = format!("fault[{}]", n + 1);
-        if ft.joint == 0 || ft.joint > JOINTS {
-            return Err(format!("{at}.joint = {} must be 1 to {JOINTS}", ft.joint));
-        }
-        if ft.drive == 0 || ft.drive > m {
-            return Err(format!("{at}.drive = {} must be 1 to {m}", ft.drive));
-        }
-        if !(ft.start_s >= 0.0 && ft.start_s.is_finite()) {
-            return Err(format!("{at}.start_s = {} must be >= 0", ft.start_s));
-        }
-        if let Some(e) = ft.end_s
-            && !(e > ft.start_s && e.is_finite())
-        {
-            return Err(format!("{at}.end_s = {e} must be > start_s"));
-        }
-        let need = |field: &str, v: Option<f64>| {
-            v.ok_or_else(|| format!("{at}.{field} is required for kind = {:?}", ft.kind))
-        };
-        let extra = |field: &str, v: Option<f64>| match v {
-            Some(_) => Err(format!(
-                "{at}.{field} does not apply to kind = {:?}",
-                ft.kind
-            )),
-            None => Ok(()),
-        };
-        let no_bits = || match ft.error_bits {
-            Some(_) => Err(format!(
-                "{at}.error_bits does not apply to kind = {:?}",
-                ft.kind
-            )),
-            None => Ok(()),
-        };
-        let action = match ft.kind {
-            FaultKindT::Stuck => {
-                extra("effectiveness", ft.effectiveness)?;
-                no_bits()?;
-                let t = need("torque_nm", ft.torque_nm)?;
-                finite(&format!("{at}.torque_nm"), &[t])?;
-                FaultAction::Drive(FaultKind::Stuck { torque_nm: t })
-            }
-            FaultKindT::Loss => {
-                extra("torque_nm", ft.torque_nm)?;
-                no_bits()?;
-                let k = need("effectiveness", ft.effectiveness)?;
-                if !(0.0..1.0).contains(&k) {
-                    return Err(format!("{at}.effectiveness = {k} must be in [0, 1)"));
-                }
-                FaultAction::Drive(FaultKind::LossOfEffectiveness { effectiveness: k })
-            }
-            FaultKindT::Frozen | FaultKindT::Idle | FaultKindT::Gone => {
-                extra("torque_nm", ft.torque_nm)?;
-                extra("effectiveness", ft.effectiveness)?;
-                no_bits()?;
-                match ft.kind {
-                    FaultKindT::Frozen => FaultAction::Drive(FaultKind::StuckAtLast),
-                    FaultKindT::Idle => FaultAction::Drive(FaultKind::Idle),
-                    _ => FaultAction::Bus(CanFault::Gone),
-                }
-            }
-            FaultKindT::Reported => {
-                extra("torque_nm", ft.torque_nm)?;
-                extra("effectiveness", ft.effectiveness)?;
-                let bits = ft
-                    .error_bits
-                    .ok_or_else(|| format!("{at}.error_bits is required for kind = Reported"))?;
-                if bits == 0 {
-                    return Err(format!(
-                        "{at}.error_bits = 0 must name at least one error bit"
-                    ));
-                }
-                FaultAction::Bus(CanFault::Reported { error_bits: bits })
-            }
-        };
-        faults.push(FaultSpec {
-            joint: ft.joint - 1,
-            drive: ft.drive - 1,
-            action,
-            start_s: ft.start_s,
-            end_s: ft.end_s,
-        });
-    }
-    for d in 0..m {
-        for i in 0..JOINTS {
-            let count = faults_on(&faults, i, d).count();
-            if count > manipulator::MAX_FAULTS_PER_DRIVE {
-                return Err(format!(
-                    "fault: {count} faults on joint {} drive {}, at most {} per drive",
-                    i + 1,
-                    d + 1,
-                    manipulator::MAX_FAULTS_PER_DRIVE
-                ));
-            }
-        }
-    }
-    let bus = build_bus(&f.bus, m, 1.0 / f.run.control_hz)?;
-    let s = Scenario {
-        name: f.name,
-        source: String::new(),
-        duration_s: f.run.duration_s,
-        control_hz: f.run.control_hz,
-        plant_substeps: f.run.plant_substeps,
-        q0_rad: f.initial.q_rad,
-        q_dot0_rad_s: f.initial.q_dot_rad_s,
-        reference: Reference { joints: sin },
-        controller,
-        precision: c.precision,
-        rbf,
-        baseline_pd: f.baseline_pd,
-        arm,
-        drive_limits_nm: joint.into_iter().map(|j| j.drive_torque_limit_nm).collect(),
-        faults,
-        bus,
-    };
-    // The initial error must lie inside the funnel; the same check the controller makes.
-    for (i, (e, j)) in s.e0_rad().iter().zip(&s.controller.joints).enumerate() {
-        let b = j.bounds.sample(0.0);
-        if !(b.lo < *e && *e < b.hi) {
-            return Err(config_error_message(
-                &ConfigError::InitialErrorOutsideBounds {
-                    joint: i,
-                    e_rad: *e,
-                    lo_rad: b.lo,
-                    hi_rad: b.hi,
-                },
-            ));
-        }
-    }
-    Ok(s)
 }
 
 #[cfg(test)]

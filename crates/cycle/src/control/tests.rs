@@ -1,0 +1,220 @@
+//! Unit tests of `control`.
+
+use std::collections::VecDeque;
+
+use canproto::{AxisState, Message, OdriveCanSimple};
+use ctrl::JointDiag;
+use seam::BusError;
+
+use super::*;
+
+#[derive(Default)]
+struct Loopback {
+    rx: VecDeque<RawFrame>,
+    tx: Vec<RawFrame>,
+}
+
+impl Bus for Loopback {
+    fn try_recv(&mut self) -> Option<RawFrame> {
+        self.rx.pop_front()
+    }
+    fn try_send(&mut self, f: &RawFrame) -> Result<(), BusError> {
+        self.tx.push(*f);
+        Ok(())
+    }
+}
+
+struct Echo;
+
+impl ControlLaw<1> for Echo {
+    type Scalar = f32;
+
+    fn step(&mut self, _t: Duration, q: &[f32; 1], _qd: &[f32; 1]) -> LawOutput<f32, 1> {
+        LawOutput {
+            command_nm: [-q[0]],
+            fault: None,
+        }
+    }
+
+    fn diagnostics(&self) -> [JointDiag<f32>; 1] {
+        [JointDiag::zero()]
+    }
+}
+
+fn n(k: u8) -> NodeId {
+    NodeId::new(k).unwrap()
+}
+
+fn cfg() -> CycleConfig<1, 2> {
+    CycleConfig {
+        nodes: [[n(1), n(2)]],
+        encoder_max_age: Duration::from_millis(3),
+        heartbeat_timeout: Duration::from_millis(350),
+        startup_timeout: Duration::from_millis(1000),
+        max_lateness: Duration::from_micros(500),
+        retry: Duration::from_millis(100),
+    }
+}
+
+fn ms(t: u64) -> Instant {
+    Instant::from_micros(t * 1000)
+}
+
+fn heartbeat(node: u8) -> RawFrame {
+    Message::Heartbeat {
+        axis_error: 0,
+        axis_state: AxisState::ClosedLoopControl,
+        procedure_result: 0,
+        trajectory_done: false,
+    }
+    .emit(n(node))
+}
+
+fn encoder(node: u8, turns: f32) -> RawFrame {
+    Message::EncoderEstimates {
+        pos_turns: turns,
+        vel_turns_s: 0.0,
+    }
+    .emit(n(node))
+}
+
+fn running() -> (Cycle<OdriveCanSimple, 1, 2>, Loopback) {
+    let mut c = Cycle::new(cfg(), OdriveCanSimple::default(), ms(0));
+    let mut bus = Loopback::default();
+    c.poll(ms(0), Duration::ZERO, &mut bus, &mut Echo);
+    // Torque mode and closed loop requested from both drives.
+    let sent: Vec<_> = bus
+        .tx
+        .drain(..)
+        .map(|f| Message::parse(&f).unwrap())
+        .collect();
+    assert!(sent.contains(&(
+        n(2),
+        Message::SetAxisState {
+            state: AxisState::ClosedLoopControl
+        }
+    )));
+    bus.rx
+        .extend([heartbeat(1), heartbeat(2), encoder(1, 0.25)]);
+    let rep = c.poll(ms(1), Duration::ZERO, &mut bus, &mut Echo);
+    assert_eq!(rep.phase, Phase::Running { t0: ms(1) });
+    (c, bus)
+}
+
+#[test]
+fn runs_once_every_drive_is_closed_loop_and_commands_every_drive() {
+    let (_c, bus) = running();
+    let cmds: Vec<_> = bus.tx.iter().map(|f| Message::parse(f).unwrap()).collect();
+    let q = 0.25 * core::f32::consts::TAU;
+    assert_eq!(
+        cmds,
+        vec![
+            (n(1), Message::SetInputTorque { torque_nm: -q }),
+            (n(2), Message::SetInputTorque { torque_nm: -q })
+        ]
+    );
+}
+
+#[test]
+fn a_late_period_latches_the_timing_fault_in_that_period() {
+    let (mut c, mut bus) = running();
+    bus.tx.clear();
+    bus.rx.push_back(encoder(2, 0.1));
+    let rep = c.poll(ms(2), Duration::from_micros(501), &mut bus, &mut Echo);
+    assert_eq!(
+        rep.phase,
+        Phase::Stopped(CycleFault::TimingViolation { late_us: 501 })
+    );
+    assert_eq!(
+        rep.command_nm, None,
+        "the late period commands nothing but the safe stop"
+    );
+    let sent: Vec<_> = bus
+        .tx
+        .iter()
+        .map(|f| Message::parse(f).unwrap().1)
+        .collect();
+    assert_eq!(
+        sent,
+        vec![
+            Message::SetInputTorque { torque_nm: 0.0 },
+            Message::SetInputTorque { torque_nm: 0.0 },
+            Message::Estop,
+            Message::Estop
+        ]
+    );
+    // Latched: good periods do not restart it.
+    bus.rx.extend([heartbeat(1), encoder(1, 0.1)]);
+    assert!(matches!(
+        c.poll(ms(3), Duration::ZERO, &mut bus, &mut Echo).phase,
+        Phase::Stopped(_)
+    ));
+    assert_eq!(CycleFault::TimingViolation { late_us: 0 }.code(), 48);
+}
+
+#[test]
+fn bad_frames_and_unknown_nodes_are_counted_and_ignored() {
+    let (mut c, mut bus) = running();
+    bus.rx.extend([
+        RawFrame::new(1 << 5 | 0x09, &[1, 2, 3]).unwrap(), // wrong length
+        RawFrame::new(1 << 5 | 0x0C, &[0; 8]).unwrap(),    // command not in use
+        heartbeat(9),                                      // not one of ours
+        encoder(1, 0.1),
+    ]);
+    let rep = c.poll(ms(2), Duration::ZERO, &mut bus, &mut Echo);
+    assert!(matches!(rep.phase, Phase::Running { .. }));
+    assert_eq!((c.rejected, c.unknown_node), (2, 1));
+}
+
+#[test]
+fn feedback_fails_over_and_a_joint_without_feedback_stops_safely() {
+    let (mut c, mut bus) = running();
+    // Drive 1's reports stop; drive 2's take over.
+    bus.rx.push_back(encoder(2, 0.5));
+    let rep = c.poll(ms(2), Duration::ZERO, &mut bus, &mut Echo);
+    assert_eq!(rep.feedback[0].map(|f| f.0), Some(1));
+    // NaN reports are not feedback: once the last good one is 3 ms old, the cycle stops.
+    for t in 3..=5 {
+        bus.rx.push_back(encoder(2, f32::NAN));
+        let rep = c.poll(ms(t), Duration::ZERO, &mut bus, &mut Echo);
+        assert!(matches!(rep.phase, Phase::Running { .. }), "t = {t}");
+    }
+    bus.tx.clear();
+    let rep = c.poll(ms(6), Duration::ZERO, &mut bus, &mut Echo);
+    assert_eq!(
+        rep.phase,
+        Phase::Stopped(CycleFault::NoFeedback { joint: 0 })
+    );
+    assert!(
+        bus.tx
+            .iter()
+            .any(|f| Message::parse(f).unwrap().1 == Message::Estop)
+    );
+}
+
+#[test]
+fn start_up_timeout_names_the_drive_that_did_not_answer() {
+    let mut c = Cycle::new(cfg(), OdriveCanSimple::default(), ms(0));
+    let mut bus = Loopback::default();
+    for t in (0..=1050).step_by(50) {
+        bus.rx.push_back(heartbeat(1));
+        c.poll(ms(t), Duration::ZERO, &mut bus, &mut Echo);
+    }
+    assert_eq!(
+        c.phase(),
+        Phase::Stopped(CycleFault::StartupTimeout { missing: 1 << 2 })
+    );
+    assert_eq!(
+        format!("{}", CycleFault::StartupTimeout { missing: 1 << 2 }),
+        "drive node 2 did not reach closed-loop control at start-up"
+    );
+    assert_eq!(
+        format!(
+            "{}",
+            CycleFault::StartupTimeout {
+                missing: 1 << 2 | 1 << 4
+            }
+        ),
+        "drive nodes 2, 4 did not reach closed-loop control at start-up"
+    );
+}

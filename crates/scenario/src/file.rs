@@ -1,0 +1,432 @@
+//! The scenario file's layout and its one validation. Tables that are configuration types of the
+//! crates deserialise onto those types directly (`[initial]` is a `manipulator::PlantState`,
+//! `[[reference]]` a `ctrl::Reference`, `[controller]` a `ctrl::Config`, `[plant]` a
+//! `manipulator::TwoLinkArm`, `[bus]` this crate's [`BusSpec`], `[rbf]` its [`RbfSpec`]), and
+//! their values are checked by those types' own constructors and `validate` methods; only what
+//! belongs to the run itself (duration, rates, the shape of the drive lists, fault indices) is
+//! checked here. Every message names the field as it is spelled in the file.
+
+use ctrl::{CentresBasis, Config, GridBasis, Reference};
+use drive_emu::{CanFault, CanFaultWindow};
+use manipulator::{Drive, FaultKind, FaultWindow, PlantError, PlantState, TwoLinkArm};
+use serde::Deserialize;
+
+use crate::{
+    BusSpec, FaultAction, FaultSpec, JOINTS, MAX_CENTRES, MAX_DRIVES, PdGains, Precision, RbfSpec,
+    Scenario, config_error_message,
+};
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(crate) struct File {
+    name: String,
+    run: Run,
+    initial: PlantState<f64, JOINTS>,
+    reference: Reference<JOINTS>,
+    controller: Config<f64, JOINTS>,
+    rbf: RbfSpec,
+    baseline_pd: Option<PdGains>,
+    plant: Plant,
+    drives: Drives,
+    bus: BusSpec,
+    #[serde(default)]
+    fault: Vec<Fault>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Run {
+    duration_s: f64,
+    control_hz: f64,
+    plant_substeps: u32,
+    precision: Precision,
+}
+
+#[derive(Deserialize)]
+#[serde(tag = "model", rename_all = "snake_case")]
+enum Plant {
+    TwoLink(TwoLinkArm<f64>),
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Drives {
+    torque_limit_nm: Vec<Vec<f64>>,
+}
+
+/// A fault as written: its kind, and the one value that kind takes.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Fault {
+    joint: usize,
+    drive: usize,
+    kind: Kind,
+    start_s: f64,
+    end_s: Option<f64>,
+    torque_nm: Option<f64>,
+    effectiveness: Option<f64>,
+    error_bits: Option<u32>,
+}
+
+#[derive(Deserialize, Clone, Copy, PartialEq, Eq, Debug)]
+#[serde(rename_all = "lowercase")]
+enum Kind {
+    Stuck,
+    Loss,
+    Frozen,
+    Idle,
+    Reported,
+    Gone,
+}
+
+/// Arrays whose length the types fix. Deserialising `[T; N]` reads N elements and ignores the
+/// rest, so a third joint's value would be dropped without a word: the lengths are checked on
+/// the parsed document first.
+pub(crate) fn check_lengths(doc: &toml::Table) -> Result<(), String> {
+    let fixed: [(&str, &str, usize); 7] = [
+        ("initial", "q_rad", JOINTS),
+        ("initial", "q_dot_rad_s", JOINTS),
+        ("controller", "joint", JOINTS),
+        ("controller", "lambda_range", 2),
+        ("baseline_pd", "kp_nm_rad", JOINTS),
+        ("baseline_pd", "kd_nm_s_rad", JOINTS),
+        ("", "reference", JOINTS),
+    ];
+    let len = |table: &str, key: &str| {
+        let t = if table.is_empty() {
+            Some(doc)
+        } else {
+            doc.get(table).and_then(toml::Value::as_table)
+        };
+        t.and_then(|t| t.get(key))
+            .and_then(toml::Value::as_array)
+            .map(Vec::len)
+    };
+    for (table, key, want) in fixed {
+        if let Some(n) = len(table, key)
+            && n != want
+        {
+            let name = if table.is_empty() {
+                key.to_string()
+            } else {
+                format!("{table}.{key}")
+            };
+            return Err(format!("{name}: {n} entries, must be {want}"));
+        }
+    }
+    let centres = doc
+        .get("rbf")
+        .and_then(|r| r.get("centres"))
+        .and_then(toml::Value::as_array);
+    for (k, c) in centres.into_iter().flatten().enumerate() {
+        if let Some(n) = c.as_array().map(Vec::len)
+            && n != 8
+        {
+            return Err(format!(
+                "rbf.centres[{}]: {n} coordinates, must be 8 (laid out as Z = [q, q_dot, alpha, alpha_dot])",
+                k + 1
+            ));
+        }
+    }
+    Ok(())
+}
+
+fn positive(name: &str, v: f64) -> Result<(), String> {
+    if v > 0.0 && v.is_finite() {
+        Ok(())
+    } else {
+        Err(format!("{name} = {v} must be > 0"))
+    }
+}
+
+fn finite(name: &str, v: &[f64]) -> Result<(), String> {
+    match v.iter().find(|x| !x.is_finite()) {
+        Some(x) => Err(format!("{name} = {x} must be finite")),
+        None => Ok(()),
+    }
+}
+
+fn plant_error(table: &str, e: PlantError) -> String {
+    format!("{table}.{e}")
+}
+
+fn whole_micros(name: &str, period_s: f64) -> Result<u64, String> {
+    let us = period_s * 1e6;
+    if (us - us.round()).abs() > 1e-6 || us.round() < 1.0 {
+        return Err(format!(
+            "{name} must give a period of a whole number of microseconds (got {us} us)"
+        ));
+    }
+    Ok(us.round() as u64)
+}
+
+fn check_rbf(rbf: &RbfSpec) -> Result<(), String> {
+    let msg = |e: ctrl::ConfigError| config_error_message(&e);
+    match rbf {
+        RbfSpec::Grid { levels, width } => {
+            GridBasis::new(levels, *width).map_err(msg)?;
+            if !(1..=3).contains(&levels.len()) {
+                return Err(format!(
+                    "rbf.levels: {} levels make {}^8 nodes; this build supports grids of 1, 2 or 3 levels",
+                    levels.len(),
+                    levels.len()
+                ));
+            }
+        }
+        RbfSpec::Centres { centres, widths } => {
+            if widths.len() != centres.len() {
+                return Err(format!(
+                    "rbf.widths: {} widths for {} centres",
+                    widths.len(),
+                    centres.len()
+                ));
+            }
+            let mut basis = Box::new(CentresBasis::<f64, JOINTS, MAX_CENTRES>::new());
+            for (k, (v, w)) in centres.iter().zip(widths).enumerate() {
+                let z = [[v[0], v[1]], [v[2], v[3]], [v[4], v[5]], [v[6], v[7]]];
+                basis
+                    .push(z, *w)
+                    .map_err(|e| format!("rbf centre {}: {}", k + 1, msg(e)))?;
+            }
+            ctrl::Basis::<f64, JOINTS, MAX_CENTRES>::validate(&*basis).map_err(msg)?;
+        }
+    }
+    Ok(())
+}
+
+fn check_bus(b: &BusSpec, drives: usize, control_period_s: f64) -> Result<(), String> {
+    if b.node_ids.len() != JOINTS || b.node_ids.iter().any(|r| r.len() != drives) {
+        return Err(format!(
+            "bus.node_ids: must list {drives} node ids for each of the {JOINTS} joints"
+        ));
+    }
+    let mut seen = [false; 64];
+    for id in b.node_ids.iter().flatten() {
+        let slot = seen
+            .get_mut(usize::from(*id))
+            .ok_or_else(|| format!("bus.node_ids: {id} is not a node id (0 to 63)"))?;
+        if *slot {
+            return Err(format!("bus.node_ids: node {id} appears twice"));
+        }
+        *slot = true;
+    }
+    positive("bus.encoder_hz", b.encoder_hz)?;
+    whole_micros("bus.encoder_hz", 1.0 / b.encoder_hz)?;
+    positive("bus.encoder_max_age_ms", b.encoder_max_age_ms)?;
+    for (n, v) in [
+        ("bus.bitrate_bps", u64::from(b.bitrate_bps)),
+        ("bus.heartbeat_ms", b.heartbeat_ms),
+        ("bus.watchdog_ms", b.watchdog_ms),
+        ("bus.heartbeat_timeout_ms", b.heartbeat_timeout_ms),
+        ("bus.startup_timeout_ms", b.startup_timeout_ms),
+    ] {
+        if v == 0 {
+            return Err(format!("{n} = 0 must be > 0"));
+        }
+    }
+    if b.heartbeat_timeout_ms <= b.heartbeat_ms {
+        return Err(format!(
+            "bus.heartbeat_timeout_ms = {} must be > bus.heartbeat_ms = {} (a drive would look silent between heartbeats)",
+            b.heartbeat_timeout_ms, b.heartbeat_ms
+        ));
+    }
+    if b.watchdog_ms <= b.heartbeat_ms {
+        return Err(format!(
+            "bus.watchdog_ms = {} must be > bus.heartbeat_ms = {}: start-up waits one heartbeat for closed loop before commands flow",
+            b.watchdog_ms, b.heartbeat_ms
+        ));
+    }
+    if b.encoder_max_age_ms * 1e-3 < control_period_s {
+        return Err(format!(
+            "bus.encoder_max_age_ms = {} is shorter than one control period",
+            b.encoder_max_age_ms
+        ));
+    }
+    for (n, v) in [
+        ("bus.drop_rate", b.drop_rate),
+        ("bus.delay_rate", b.delay_rate),
+    ] {
+        if !(0.0..1.0).contains(&v) {
+            return Err(format!("{n} = {v} must be in [0, 1)"));
+        }
+    }
+    Ok(())
+}
+
+fn check_drives(d: &Drives) -> Result<usize, String> {
+    if d.torque_limit_nm.len() != JOINTS {
+        return Err(format!(
+            "drives.torque_limit_nm: {} lists, the arm has {JOINTS} joints",
+            d.torque_limit_nm.len()
+        ));
+    }
+    let m = d.torque_limit_nm[0].len();
+    for (i, limits) in d.torque_limit_nm.iter().enumerate() {
+        let n = limits.len();
+        if n == 0 || n > MAX_DRIVES {
+            return Err(format!(
+                "drives.torque_limit_nm[{}]: {n} drives, must be 1 to {MAX_DRIVES}",
+                i + 1
+            ));
+        }
+        if n != m {
+            return Err(format!(
+                "drives.torque_limit_nm[{}]: {n} drives, but joint 1 has {m}; every joint needs the same count",
+                i + 1
+            ));
+        }
+        for (k, l) in limits.iter().enumerate() {
+            if Drive::new(*l).is_none() {
+                return Err(format!(
+                    "drives.torque_limit_nm[{}][{}] = {l} must be > 0",
+                    i + 1,
+                    k + 1
+                ));
+            }
+        }
+    }
+    Ok(m)
+}
+
+fn fault(n: usize, ft: &Fault, drives: usize) -> Result<FaultSpec, String> {
+    let at = format!("fault[{}]", n + 1);
+    if ft.joint == 0 || ft.joint > JOINTS {
+        return Err(format!("{at}.joint = {} must be 1 to {JOINTS}", ft.joint));
+    }
+    if ft.drive == 0 || ft.drive > drives {
+        return Err(format!("{at}.drive = {} must be 1 to {drives}", ft.drive));
+    }
+    // Exactly the value its kind takes.
+    let wants = match ft.kind {
+        Kind::Stuck => "torque_nm",
+        Kind::Loss => "effectiveness",
+        Kind::Reported => "error_bits",
+        Kind::Frozen | Kind::Idle | Kind::Gone => "",
+    };
+    for (field, given) in [
+        ("torque_nm", ft.torque_nm.is_some()),
+        ("effectiveness", ft.effectiveness.is_some()),
+        ("error_bits", ft.error_bits.is_some()),
+    ] {
+        if given && field != wants {
+            return Err(format!(
+                "{at}.{field} does not apply to kind = {:?}",
+                ft.kind
+            ));
+        }
+        if !given && field == wants {
+            return Err(format!("{at}.{field} is required for kind = {:?}", ft.kind));
+        }
+    }
+    let kind = |k| FaultAction::Drive(k);
+    let action = match ft.kind {
+        Kind::Stuck => kind(FaultKind::Stuck {
+            torque_nm: ft.torque_nm.unwrap_or_default(),
+        }),
+        Kind::Loss => kind(FaultKind::LossOfEffectiveness {
+            effectiveness: ft.effectiveness.unwrap_or_default(),
+        }),
+        Kind::Frozen => kind(FaultKind::StuckAtLast),
+        Kind::Idle => kind(FaultKind::Idle),
+        Kind::Gone => FaultAction::Bus(CanFault::Gone),
+        Kind::Reported => FaultAction::Bus(CanFault::Reported {
+            error_bits: ft.error_bits.unwrap_or_default(),
+        }),
+    };
+    match action {
+        FaultAction::Drive(kind) => FaultWindow {
+            kind,
+            start_s: ft.start_s,
+            end_s: ft.end_s,
+        }
+        .validate(),
+        FaultAction::Bus(fault) => CanFaultWindow {
+            fault,
+            start_s: ft.start_s,
+            end_s: ft.end_s,
+        }
+        .validate(),
+    }
+    .map_err(|e| plant_error(&at, e))?;
+    Ok(FaultSpec {
+        joint: ft.joint - 1,
+        drive: ft.drive - 1,
+        action,
+        start_s: ft.start_s,
+        end_s: ft.end_s,
+    })
+}
+
+impl File {
+    /// Validates the file and turns it into a scenario.
+    pub(crate) fn build(self) -> Result<Scenario, String> {
+        let r = &self.run;
+        positive("run.duration_s", r.duration_s)?;
+        positive("run.control_hz", r.control_hz)?;
+        whole_micros("run.control_hz", 1.0 / r.control_hz)?;
+        if r.plant_substeps == 0 {
+            return Err("run.plant_substeps = 0 must be >= 1".into());
+        }
+        finite("initial.q_rad", &self.initial.q_rad)?;
+        finite("initial.q_dot_rad_s", &self.initial.q_dot_rad_s)?;
+        self.reference
+            .validate()
+            .map_err(|e| config_error_message(&e))?;
+        let mut controller = self.controller;
+        controller.dt_s = 1.0 / r.control_hz;
+        controller
+            .validate()
+            .map_err(|e| config_error_message(&e))?;
+        check_rbf(&self.rbf)?;
+        if let Some(pd) = &self.baseline_pd {
+            finite("baseline_pd.kp_nm_rad", &pd.kp_nm_rad)?;
+            finite("baseline_pd.kd_nm_s_rad", &pd.kd_nm_s_rad)?;
+        }
+        let Plant::TwoLink(arm) = self.plant;
+        arm.validate().map_err(|e| plant_error("plant", e))?;
+        let m = check_drives(&self.drives)?;
+        let faults = self
+            .fault
+            .iter()
+            .enumerate()
+            .map(|(n, f)| fault(n, f, m))
+            .collect::<Result<Vec<_>, _>>()?;
+        for i in 0..JOINTS {
+            for d in 0..m {
+                let count = crate::faults_on(&faults, i, d).count();
+                if count > manipulator::MAX_FAULTS_PER_DRIVE {
+                    return Err(format!(
+                        "fault: {count} faults on joint {} drive {}, at most {} per drive",
+                        i + 1,
+                        d + 1,
+                        manipulator::MAX_FAULTS_PER_DRIVE
+                    ));
+                }
+            }
+        }
+        check_bus(&self.bus, m, controller.dt_s)?;
+        let s = Scenario {
+            name: self.name,
+            source: String::new(),
+            duration_s: r.duration_s,
+            control_hz: r.control_hz,
+            plant_substeps: r.plant_substeps,
+            q0_rad: self.initial.q_rad,
+            q_dot0_rad_s: self.initial.q_dot_rad_s,
+            reference: self.reference,
+            controller,
+            precision: r.precision,
+            rbf: self.rbf,
+            baseline_pd: self.baseline_pd,
+            arm,
+            drive_limits_nm: self.drives.torque_limit_nm,
+            faults,
+            bus: self.bus,
+        };
+        // The same check the controller makes when it is built.
+        controller
+            .check_initial_error(&s.e0_rad())
+            .map_err(|e| config_error_message(&e))?;
+        Ok(s)
+    }
+}
