@@ -3,7 +3,7 @@
 //! processes (`host-sim drives`, `host-sim controller`) or two threads (`host-sim run --can`).
 //!
 //! Two timing modes:
-//! - **real time**: both sides run on absolute 1 kHz deadlines of the host clock;
+//! - **real time**: both sides run on absolute deadlines of the host clock, one per control period;
 //! - **lockstep**: the drives send `Sim_Sync(k)` after period k's feedback, the controller runs
 //!   period k on it and answers `Sim_Ack(k)` after its commands, and the drives advance the
 //!   physics once the ack is in; deterministic on a slow or emulated machine (see [`crate::can`]).
@@ -194,7 +194,7 @@ pub struct ControllerRun {
     pub phase: Phase,
     /// The latched fault, if any.
     pub fault: Option<CycleFault>,
-    /// Frames sent and received by the cycle.
+    /// Frames sent by the cycle.
     pub tx_frames: u64,
     /// Frames received and decoded.
     pub rx_frames: u64,

@@ -205,8 +205,8 @@ impl JitterReport {
         self.ours.missed as f64 / (self.ours.periods + self.ours.missed).max(1) as f64
     }
 
-    /// The deadlines the kernel itself made any 1 kHz task miss in this run (cyclictest's late
-    /// samples), as a fraction of the periods.
+    /// The deadlines the kernel itself made any task of this period miss in this run
+    /// (cyclictest's late samples), as a fraction of the periods.
     pub fn yardstick_missed_fraction(&self) -> f64 {
         self.cyclictest.missed_equiv as f64
             / (self.cyclictest.count + self.cyclictest.missed_equiv).max(1) as f64

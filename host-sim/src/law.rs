@@ -98,9 +98,7 @@ fn paper_law<T: Real + Send + 'static>(
                     r,
                 )),
                 n => {
-                    return Err(format!(
-                        "controller.rbf.levels: {n} levels are not supported (1 to 3)"
-                    ));
+                    return Err(format!("rbf.levels: {n} levels are not supported (1 to 3)"));
                 }
             }
         }

@@ -13,6 +13,7 @@
 //! | [`hil`] | the drives and the controller over a real CAN interface, real time or lockstep |
 //! | [`jitter`] | the control loop's timing against cyclictest in the same run |
 //! | [`rt`] | absolute-deadline periodic loop, SCHED_FIFO, latency histograms |
+//! | [`error`] | [`Error`]: what can go wrong, one kind per exit code |
 #![warn(missing_docs)]
 
 pub use ::scenario;

@@ -130,7 +130,8 @@ enum Cmd {
         /// SCHED_FIFO priority of both loops.
         #[arg(long, default_value_t = 80)]
         priority: i32,
-        /// Exit with 1 unless our p99 latency <= 1.5 x cyclictest's + 50 us and < 1 % missed.
+        /// Exit with 1 unless our p99 latency <= 1.5 x cyclictest's + 50 us and missed deadlines
+        /// < 1 % beyond cyclictest's.
         #[arg(long)]
         check: bool,
     },

@@ -51,8 +51,8 @@ pub struct WorldSpec<'a, T, A, const J: usize, const M: usize> {
     pub nodes: [[NodeId; M]; J],
     /// The drives' heartbeat interval.
     pub heartbeat: Duration,
-    /// Each drive's encoder report interval; the drives of a joint take turns, drive j reporting
-    /// j control periods after drive 1.
+    /// Each drive's encoder report interval; the drives of a joint take turns, drive j (0-based)
+    /// reporting j control periods after the first.
     pub encoder_period: Duration,
     /// The drives' watchdog timeout.
     pub watchdog: Duration,

@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! lambda_hat_dot = -c z tau_hat                [45]   (fault-compensating gain, 1/d_i ideally)
-//! h_hat_dot      = gamma_h z                   [46]   (stuck-torque estimate; paper: gamma_h = 1)
+//! h_hat_dot      = h_gain z                    [46]   (stuck-torque estimate; paper: h_gain = 1)
 //! W_hat_dot      = Q (z S(Z) - m W_hat)        [50]   (sigma-modification)
 //! ```
 //! The paper gives lambda_hat neither a bound nor a projection (E12) and with \[45\] it only grows.

@@ -42,6 +42,7 @@
 //! ```
 #![cfg_attr(not(test), no_std)]
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 #![doc(test(attr(deny(unused_must_use))))]
 
 pub mod adapt;

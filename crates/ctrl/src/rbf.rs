@@ -7,7 +7,7 @@
 //! Two layouts:
 //! - [`GridBasis`]: centres on a tensor grid (the same L levels on every one of the 4J input
 //!   dimensions, N = L^(4J) nodes) with one width. The Gaussian factorises over dimensions, so
-//!   S(Z) costs 4J*L exponentials plus about 2N multiplications (a product tree), not N
+//!   S(Z) costs 4J*L exponentials plus about N multiplications (a product tree), not N
 //!   exponentials. The factors are not multiplied further into fewer exponentials: each is at
 //!   most 1, so the products can only underflow to zero, never overflow in `f32`.
 //! - [`CentresBasis`]: an explicit list of up to N centres, each with its own width; unused

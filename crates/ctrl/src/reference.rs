@@ -119,11 +119,11 @@ impl<const J: usize> Reference<J> {
     }
 }
 
-/// The reference prepared for a periodic loop on the MCU: sampled from integer microseconds,
-/// with the phase kept in 64-bit fixed point (one turn = 2^64): it wraps exactly, and the only
-/// drift is the rounding of the rate to 2^-64 turn per microsecond, under 1e-5 rad a year. It
-/// needs no floating-point division and no `f64` (emulated on a Cortex-M4F): each sample costs
-/// one 64-bit multiplication, a conversion and the `f32` sine / cosine.
+/// The reference prepared for a periodic loop, on the MCU and the host alike: sampled from
+/// integer microseconds, with the phase kept in 64-bit fixed point (one turn = 2^64): it wraps
+/// exactly, and the only drift is the rounding of the rate to 2^-64 turn per microsecond, under
+/// 1e-5 rad a year. It needs no floating-point division and no `f64` (emulated on a Cortex-M4F):
+/// each sample costs one 64-bit multiplication, a conversion and the `f32` sine / cosine.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TickReference<T, const J: usize> {
     turns_per_us: [u64; J],

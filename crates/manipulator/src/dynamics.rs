@@ -16,7 +16,7 @@ pub trait Dynamics<T: Real, const J: usize> {
     fn gravity(&self, q: &[T; J]) -> [T; J];
 
     /// q_ddot = D^-1 (tau - C q_dot - G). Returns zeros if D is singular (never for a physical
-    /// arm; the plant then flags its state as non-finite-free but frozen rather than panicking).
+    /// arm): the plant then coasts rather than panicking.
     fn accel(&self, q: &[T; J], q_dot: &[T; J], tau: &[T; J]) -> [T; J] {
         let d = SMatrix::<T, J, J>::from_fn(|r, c| self.inertia(q)[r][c]);
         let cm = self.coriolis(q, q_dot);

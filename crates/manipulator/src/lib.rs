@@ -9,6 +9,7 @@
 //! | [`fault`] | drive fault models: stuck (TLOE), loss of effectiveness, frozen, idle | \[12\]-\[14\] |
 //! | [`drive`] | one drive: torque limit, scheduled faults, the torque it really delivers | \[11\], \[14\] |
 //! | [`plant`] | J joints x M drives, joint torque = sum of drive torques, RK4 | \[11\], \[16\], \[19\] |
+//! | [`error`] | [`PlantError`]: the field, value and rule of a rejected parameter or fault window | - |
 //!
 //! `no_std`, no `alloc`, generic over the scalar (`f32` on the MCU, `f64` on the host).
 #![cfg_attr(not(test), no_std)]

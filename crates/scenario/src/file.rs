@@ -3,8 +3,9 @@
 //! `[[reference]]` a `ctrl::Reference`, `[controller]` a `ctrl::Config`, `[plant]` a
 //! `manipulator::TwoLinkArm`, `[bus]` this crate's [`BusSpec`], `[rbf]` its [`RbfSpec`]), and
 //! their values are checked by those types' own constructors and `validate` methods; only what
-//! belongs to the run itself (duration, rates, the shape of the drive lists, fault indices) is
-//! checked here. Every message names the field as it is spelled in the file.
+//! belongs to the run itself (duration, rates, the initial state, the shape of the drive lists,
+//! fault indices, the `[bus]` table) is checked here. Every message names the field as it is
+//! spelled in the file.
 
 use ctrl::{CentresBasis, Config, GridBasis, Reference};
 use drive_emu::{CanFault, CanFaultWindow};

@@ -1,11 +1,12 @@
 //! The firmware's configuration, written as Rust source from a validated scenario: the firmware's
-//! build script reads the scenario file named by `FIRMWARE_SCENARIO` with [`crate::Scenario::load`]
-//! (the validation `host-sim` uses), checks what the MCU build can hold, and includes what this
-//! module writes. Constants only, so everything lands in flash.
+//! build script reads the scenario file named by `FIRMWARE_SCENARIO`, parses it with
+//! [`crate::Scenario::from_toml_str`] (the validation `host-sim` uses), checks what the MCU build
+//! can hold, and includes what this module writes. Constants only, so everything lands in flash.
 //!
 //! Controller values are written as `f64` and cast to `f32` on the chip at start-up by
-//! `ctrl::Config::cast`, the same rounding the host's `f32` runs use; the emulated world of the
-//! QEMU board is written directly in `f32`, as `f64 as f32` rounds it.
+//! `ctrl::Config::cast`, the same rounding the host's `f32` runs use; the emulated arm of the
+//! QEMU board (its parameters, state, drive limits and drive faults) is written directly in `f32`,
+//! as `f64 as f32` rounds it.
 
 use std::fmt::Write;
 
@@ -45,14 +46,14 @@ fn array<T>(xs: &[T], item: impl Fn(&T) -> String) -> String {
 pub fn rust_config(s: &Scenario) -> Result<String, String> {
     let RbfSpec::Grid { levels, width } = &s.rbf else {
         return Err(
-            "controller.rbf.layout: the firmware is built for the grid layout only (its fused NN pass); \"centres\" runs on the host"
+            "rbf.layout: the firmware is built for the grid layout only (its fused NN pass); \"centres\" runs on the host"
                 .into(),
         );
     };
     let nodes = levels.len().pow(4 * JOINTS as u32);
     if nodes > MAX_FIRMWARE_NODES {
         return Err(format!(
-            "controller.rbf.levels: {} levels make {nodes} nodes; the firmware holds at most {MAX_FIRMWARE_NODES} (RAM budget 64 KiB)",
+            "rbf.levels: {} levels make {nodes} nodes; the firmware holds at most {MAX_FIRMWARE_NODES} (RAM budget 64 KiB)",
             levels.len()
         ));
     }
@@ -297,18 +298,11 @@ mod tests {
             width: 2.0,
         };
         let e = rust_config(&s).unwrap_err();
-        assert!(
-            e.starts_with("controller.rbf.levels: 3 levels make 6561 nodes"),
-            "{e}"
-        );
+        assert!(e.starts_with("rbf.levels: 3 levels make 6561 nodes"), "{e}");
         s.rbf = RbfSpec::Centres {
             centres: vec![[0.0; 8]],
             widths: vec![1.0],
         };
-        assert!(
-            rust_config(&s)
-                .unwrap_err()
-                .starts_with("controller.rbf.layout")
-        );
+        assert!(rust_config(&s).unwrap_err().starts_with("rbf.layout"));
     }
 }

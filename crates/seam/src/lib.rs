@@ -6,8 +6,8 @@
 //! | [`frame`] | [`RawFrame`]: a classic CAN frame by value, to and from any `embedded_can::Frame` |
 //! | [`bus`] | the [`Bus`] trait (non-blocking receive and send), the `embedded-can` adapter [`CanBus`], and [`Wire`], two fixed frame queues joining two ends in memory |
 //!
-//! It is the leaf of the dependency graph: the protocol (`canproto`), the control cycle
-//! (`cycle`) and the emulated drives (`drive-emu`) meet here without knowing each other. The
+//! It is the leaf of the dependency graph: the control cycle (`cycle`) and the emulated drives
+//! (`drive-emu`) meet here and in the protocol (`canproto`) without knowing each other. The
 //! clock and the bus hardware belong to the shells (bxCAN and SysTick on the MCU, SocketCAN and
 //! CLOCK_MONOTONIC on Linux); they hand their values across this seam.
 //!

@@ -1,8 +1,9 @@
 //! QEMU `mps2-an386` (Cortex-M4 with FPU): the whole closed loop on the target CPU. The bus is an
 //! in-memory loopback to the emulated ODrives and the arm, running on the same chip in f32.
-//! SysTick at 1 kHz of virtual time is the control interrupt; under `-icount shift=3` QEMU runs
-//! one instruction per 8 ns of virtual time (a 125 MHz CPU), so SysTick (25 MHz) counts the
-//! instructions of a control cycle deterministically, 5 per tick.
+//! SysTick once per control period of virtual time (1 kHz in the paper's scenario) is the control
+//! interrupt; under `-icount shift=3` QEMU runs one instruction per 8 ns of virtual time (a
+//! 125 MHz CPU), so SysTick (25 MHz) counts the instructions of a control cycle
+//! deterministically, 5 per tick.
 //!
 //! The report goes out over semihosting and the run ends with a semihosting exit code: 0 when
 //! both errors stayed inside their bounds at every period and no fault latched.
@@ -25,8 +26,10 @@ use crate::app::{self, J, Law, M, QUEUE};
 use crate::logger::{Console, Logger};
 use crate::stack;
 
-/// SysTick ticks per period: 25 MHz x 1 ms.
-const RELOAD: u32 = 25_000;
+/// SysTick ticks per microsecond (25 MHz).
+const TICKS_PER_US: u32 = 25;
+/// SysTick ticks per control period.
+const RELOAD: u32 = TICKS_PER_US * app::config::PERIOD_US as u32;
 /// Instructions per SysTick tick under `-icount shift=3` (8 ns per instruction, that is a
 /// 125 MHz CPU, near the STM32F405's 168 MHz; SysTick at 25 MHz ticks every 40 ns).
 pub const INSTR_PER_TICK: u32 = 5;
@@ -155,9 +158,10 @@ pub fn run() -> ! {
     };
     interrupt::free(|cs| STATE.borrow(cs).replace(Some(state)));
     log::info!(
-        "firmware (qemu mps2-an386): scenario {} ({}), 1 kHz SysTick, {} periods",
+        "firmware (qemu mps2-an386): scenario {} ({}), SysTick every {} us, {} periods",
         app::config::SCENARIO,
         app::config::SOURCE,
+        app::config::PERIOD_US,
         PERIODS
     );
     cp.SYST.set_clock_source(SystClkSource::Core);
@@ -188,9 +192,9 @@ fn ticks_between(earlier: u32, later: u32) -> u32 {
 
 fn period(st: &mut State) {
     let entry = SYST::get_current();
-    let late_us = (RELOAD - 1 - entry.min(RELOAD - 1)) / 25;
+    let late_us = (RELOAD - 1 - entry.min(RELOAD - 1)) / TICKS_PER_US;
     st.late_max_us = st.late_max_us.max(late_us);
-    let now = Instant::from_micros(st.k * 1000);
+    let now = Instant::from_micros(st.k * app::config::PERIOD_US);
     st.instr.k = st.k;
     let p = st.cl.step(
         now,
@@ -259,7 +263,8 @@ fn instructions(mut f: impl FnMut()) -> u32 {
     ticks_between(t0, t1) * INSTR_PER_TICK
 }
 
-/// Where the instructions of one cycle go, for the README and for optimisation.
+/// Where the instructions of one cycle go, for the README and for optimisation: the law step of
+/// this build's scenario, and the parts of the paper's grid (256 nodes) measured alone.
 fn breakdown() {
     use core::hint::black_box;
     let Ok(mut law) = app::law(app::config::world::E0_RAD.map(|e| e as f32)) else {
@@ -393,7 +398,7 @@ pub fn emergency_stop() {
         let Some(st) = guard.as_mut() else {
             return false;
         };
-        let now = Instant::from_micros(st.k * 1000);
+        let now = Instant::from_micros(st.k * app::config::PERIOD_US);
         for n in app::nodes().into_iter().flatten() {
             st.cl.drives.receive(
                 now,

@@ -5,7 +5,7 @@
 //!
 //! Bit timing at 1 Mbit/s from APB1 = 42 MHz: prescaler 3 (71.4 ns quanta), 1 + 11 + 2 = 14
 //! quanta per bit, sample point 85.7 %, SJW 1: BTR = 0x001A_0002.
-#![allow(unsafe_code)] // NVIC unmasking and the panic path's direct register access, each with SAFETY
+#![allow(unsafe_code)] // NVIC unmasking, with SAFETY
 
 use core::cell::RefCell;
 
@@ -108,7 +108,10 @@ pub fn run() -> ! {
     // is checked against zero, and the cycle's start-up brings the drives up first.
     let Ok(law) = app::law([0.0; J]) else { halt() };
     let mut timer = dp.TIM2.counter_us(&mut rcc);
-    if timer.start(1.millis()).is_err() {
+    if timer
+        .start((app::config::PERIOD_US as u32).micros())
+        .is_err()
+    {
         halt()
     }
     timer.listen(Event::Update);
@@ -157,10 +160,10 @@ fn TIM2() {
             &mut Queues,
             &mut c.law,
         );
-        if c.k % 10_000 == 0 {
+        if (c.k * app::config::PERIOD_US).is_multiple_of(10_000_000) {
             log::info!(
                 "t = {} s: {:?}; stack high-water {} B",
-                c.k / 1000,
+                c.k * app::config::PERIOD_US / 1_000_000,
                 rep.phase,
                 crate::stack::used_bytes()
             );

@@ -173,7 +173,7 @@ fn feedback_fails_over_and_a_joint_without_feedback_stops_safely() {
     bus.rx.push_back(encoder(2, 0.5));
     let rep = c.poll(ms(2), Duration::ZERO, &mut bus, &mut Echo);
     assert_eq!(rep.feedback[0].map(|f| f.0), Some(1));
-    // NaN reports are not feedback: once the last good one is 3 ms old, the cycle stops.
+    // NaN reports are not feedback: once the last good one is more than 3 ms old, the cycle stops.
     for t in 3..=5 {
         bus.rx.push_back(encoder(2, f32::NAN));
         let rep = c.poll(ms(t), Duration::ZERO, &mut bus, &mut Echo);
