@@ -27,7 +27,7 @@ cargo fmt --all -- --check
 
 stage "clippy (host, all targets; MCU build of the no_std crates)"
 cargo clippy --all-targets -- -D warnings
-cargo clippy --release --target "$THUMB" -p seam -p ctrl -p manipulator -p canproto -p cycle -p drive-emu -p closed-loop -p firmware -- -D warnings
+cargo clippy --release --target "$THUMB" -p seam -p scalar -p ctrl -p manipulator -p canproto -p cycle -p drive-emu -p closed-loop -p firmware -- -D warnings
 cargo clippy --release --target "$THUMB" -p firmware --no-default-features --features stm32f405 -- -D warnings
 
 stage "doc: cargo doc --workspace --no-deps with warnings as errors (the firmware documents on the host)"

@@ -132,7 +132,7 @@ pub struct Row<T, const J: usize, const M: usize> {
     pub torques: StepTorques<T, J, M>,
 }
 
-impl<T: ctrl::Real, const J: usize, const M: usize> Row<T, J, M> {
+impl<T: Real, const J: usize, const M: usize> Row<T, J, M> {
     /// Tracking error e = q - q_d of each joint, rad.
     pub fn e_rad(&self) -> [T; J] {
         core::array::from_fn(|i| self.state.q_rad[i] - self.q_d_rad[i])
@@ -156,7 +156,7 @@ pub struct DriveSide<T, A, const J: usize, const M: usize> {
 
 impl<T, A, const J: usize, const M: usize> DriveSide<T, A, J, M>
 where
-    T: Real + ctrl::Real,
+    T: Real,
     A: Dynamics<T, J>,
 {
     /// `arm`, judged against `funnel`, integrated over `period` each step.
@@ -165,7 +165,7 @@ where
             arm,
             funnel,
             period,
-            dt_s: <T as ctrl::Real>::secs_from_micros(period.as_micros()),
+            dt_s: T::secs_from_micros(period.as_micros()),
         }
     }
 
@@ -248,7 +248,7 @@ impl<P, L, T, A, const J: usize, const M: usize, const Q: usize> ClosedLoop<P, L
 where
     P: DriveProtocol,
     L: ControlLaw<J>,
-    T: Real + ctrl::Real,
+    T: Real,
     A: Dynamics<T, J>,
 {
     /// The loop of `drives`, `cycle` and `law`, with an empty wire.

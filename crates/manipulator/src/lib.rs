@@ -30,19 +30,6 @@ pub use fault::{FaultKind, FaultWindow};
 pub use plant::{Plant, PlantState, StepTorques};
 pub use two_link::{TwoLinkArm, TwoLinkTerms};
 
-/// The scalar the plant runs on; any `Copy` `nalgebra::RealField` (`f32`, `f64`).
-pub trait Real: nalgebra::RealField + Copy {
-    /// Converts an `f64` constant.
-    #[inline(always)]
-    fn lit(x: f64) -> Self {
-        nalgebra::convert(x)
-    }
-
-    /// This value as `f64` (exact for `f32` and `f64`).
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self.to_subset().unwrap_or(f64::NAN)
-    }
-}
-
-impl<T: nalgebra::RealField + Copy> Real for T {}
+/// The scalar the plant runs on (`f32` on the MCU, `f64` on the host): the workspace's one
+/// scalar trait.
+pub use scalar::Real;
