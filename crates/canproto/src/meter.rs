@@ -15,6 +15,7 @@ pub struct BusMeter {
 
 impl BusMeter {
     /// Counts one frame.
+    #[inline]
     pub fn count(&mut self, f: &RawFrame) {
         if let Some(c) = self.frames_by_cmd.get_mut(usize::from(f.id() & 0x1F)) {
             *c = c.saturating_add(1);
@@ -23,11 +24,13 @@ impl BusMeter {
     }
 
     /// Total frames counted.
+    #[inline]
     pub fn frames(&self) -> u64 {
         self.frames_by_cmd.iter().sum()
     }
 
     /// Worst-case load in percent of `bitrate` over `elapsed_s`.
+    #[inline]
     pub fn load_percent(&self, bitrate: u32, elapsed_s: f64) -> f64 {
         if elapsed_s <= 0.0 || bitrate == 0 {
             return 0.0;

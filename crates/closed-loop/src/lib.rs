@@ -185,16 +185,19 @@ where
     }
 
     /// Puts what the drives have due at `now` on `bus`.
+    #[inline]
     pub fn emit(&mut self, now: Instant, bus: &mut impl Bus) {
         self.arm.emit(now, bus);
     }
 
     /// Hands a frame from the controller's side to the drives.
+    #[inline]
     pub fn receive(&mut self, now: Instant, frame: &RawFrame) {
         self.arm.receive(now, frame);
     }
 
     /// Integrates the period from `now`, once the brakes have released.
+    #[inline]
     pub fn advance(&mut self, now: Instant) -> Option<Row<T, J, M>> {
         let t = self.arm.physics_time(now)?;
         let state = *self.arm.plant().state();
@@ -262,6 +265,7 @@ where
     }
 
     /// One period at `now`, which started `lateness` after its deadline.
+    #[inline]
     pub fn step(
         &mut self,
         now: Instant,

@@ -164,20 +164,19 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
     /// over the weights costs about 1,000 instructions on the MCU.
     pub fn w_norm(&self) -> [T; J] {
         core::array::from_fn(|i| {
-            // Eight partial sums: independent chains the host's compiler can vectorise (one
-            // left-to-right sum is a 256-long chain of dependent additions).
-            let mut acc = [T::zero(); 8];
-            let mut chunks = self.w.0[i].chunks_exact(8);
-            for c in &mut chunks {
-                for (a, x) in acc.iter_mut().zip(c) {
-                    *a += *x * *x;
+            // Partial sums in lanes: independent chains the host vectorises (one left-to-right
+            // sum is a 256-long chain of dependent additions). Chunks of a compile-time length
+            // and a reduction in vector order ((0 + 2) + (1 + 3)); an eight-lane version with
+            // neighbours paired made the compiler shuffle every chunk, 3x the instructions.
+            let (chunks, rest) = self.w.0[i].as_chunks::<4>();
+            let mut acc = [T::zero(); 4];
+            for c in chunks {
+                for k in 0..4 {
+                    acc[k] += c[k] * c[k];
                 }
             }
-            for x in chunks.remainder() {
-                acc[0] += *x * *x;
-            }
-            let sum =
-                ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
+            let tail = rest.iter().fold(T::zero(), |a, x| a + *x * *x);
+            let sum = ((acc[0] + acc[2]) + (acc[1] + acc[3])) + tail;
             self.w_scale[i].abs() * sum.sqrt()
         })
     }

@@ -17,6 +17,7 @@ pub enum BusError {
 }
 
 impl core::fmt::Display for BusError {
+    #[inline]
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         f.write_str(match self {
             Self::Full => "CAN transmit queue full",
@@ -52,6 +53,7 @@ pub struct CanBus<C> {
 
 impl<C> CanBus<C> {
     /// Wraps `can`.
+    #[inline]
     pub fn new(can: C) -> Self {
         Self {
             can,
@@ -62,6 +64,7 @@ impl<C> CanBus<C> {
 }
 
 impl<C: embedded_can::nb::Can> Bus for CanBus<C> {
+    #[inline]
     fn try_recv(&mut self) -> Option<RawFrame> {
         loop {
             match self.can.receive() {
@@ -78,6 +81,7 @@ impl<C: embedded_can::nb::Can> Bus for CanBus<C> {
         }
     }
 
+    #[inline]
     fn try_send(&mut self, frame: &RawFrame) -> Result<(), BusError> {
         let f: C::Frame = frame.to_frame().ok_or(BusError::Down)?;
         match self.can.transmit(&f) {
@@ -105,6 +109,7 @@ pub struct QueueEnd<'a, const N: usize> {
 
 impl<const N: usize> Wire<N> {
     /// Both queues empty.
+    #[inline]
     pub const fn new() -> Self {
         Self {
             a_to_b: Deque::new(),
@@ -113,6 +118,7 @@ impl<const N: usize> Wire<N> {
     }
 
     /// End A.
+    #[inline]
     pub fn a(&mut self) -> QueueEnd<'_, N> {
         QueueEnd {
             rx: &mut self.b_to_a,
@@ -121,6 +127,7 @@ impl<const N: usize> Wire<N> {
     }
 
     /// End B.
+    #[inline]
     pub fn b(&mut self) -> QueueEnd<'_, N> {
         QueueEnd {
             rx: &mut self.a_to_b,
@@ -129,16 +136,19 @@ impl<const N: usize> Wire<N> {
     }
 
     /// Frames waiting for end B.
+    #[inline]
     pub fn pending_for_b(&self) -> usize {
         self.a_to_b.len()
     }
 }
 
 impl<const N: usize> Bus for QueueEnd<'_, N> {
+    #[inline]
     fn try_recv(&mut self) -> Option<RawFrame> {
         self.rx.pop_front()
     }
 
+    #[inline]
     fn try_send(&mut self, frame: &RawFrame) -> Result<(), BusError> {
         self.tx.push_back(*frame).map_err(|_| BusError::Full)
     }

@@ -14,6 +14,7 @@ pub struct RawFrame {
 
 impl RawFrame {
     /// A frame with identifier `id` (at most 0x7FF) and `data` (at most 8 bytes); None otherwise.
+    #[inline]
     pub fn new(id: u16, data: &[u8]) -> Option<Self> {
         if id > 0x7FF || data.len() > 8 {
             return None;
@@ -28,27 +29,32 @@ impl RawFrame {
     }
 
     /// The 11-bit identifier.
+    #[inline]
     pub fn id(&self) -> u16 {
         self.id
     }
 
     /// The data bytes.
+    #[inline]
     pub fn data(&self) -> &[u8] {
         self.data.get(..usize::from(self.len)).unwrap_or(&[])
     }
 
     /// Data length code.
+    #[inline]
     pub fn len(&self) -> usize {
         usize::from(self.len)
     }
 
     /// True when the frame carries no data.
+    #[inline]
     pub fn is_empty(&self) -> bool {
         self.len == 0
     }
 
     /// Converts from any `embedded_can` frame; None for extended ids and remote frames, which
     /// CAN Simple does not use in this product.
+    #[inline]
     pub fn from_frame<F: Frame>(f: &F) -> Option<Self> {
         match f.id() {
             Id::Standard(s) if !f.is_remote_frame() => Self::new(s.as_raw(), f.data()),
@@ -57,6 +63,7 @@ impl RawFrame {
     }
 
     /// Converts into any `embedded_can` frame type.
+    #[inline]
     pub fn to_frame<F: Frame>(&self) -> Option<F> {
         F::new(StandardId::new(self.id)?, self.data())
     }
@@ -64,6 +71,7 @@ impl RawFrame {
     /// Bits this frame occupies on the bus, worst case with bit stuffing: classic base frame
     /// `47 + 8n` bits of which `34 + 8n` are subject to stuffing (one stuff bit per 4 in the worst
     /// case), plus a 3-bit interframe space already counted in the 47.
+    #[inline]
     pub fn worst_case_bits(&self) -> u32 {
         let n = u32::from(self.len);
         47 + 8 * n + (34 + 8 * n - 1) / 4

@@ -17,16 +17,19 @@ impl Instant {
     pub const ZERO: Self = Self(0);
 
     /// From microseconds.
+    #[inline]
     pub const fn from_micros(us: u64) -> Self {
         Self(us)
     }
 
     /// Microseconds since the origin.
+    #[inline]
     pub const fn as_micros(self) -> u64 {
         self.0
     }
 
     /// `self - earlier`, or zero if `earlier` is later.
+    #[inline]
     pub const fn saturating_since(self, earlier: Self) -> Duration {
         Duration(self.0.saturating_sub(earlier.0))
     }
@@ -37,21 +40,25 @@ impl Duration {
     pub const ZERO: Self = Self(0);
 
     /// From microseconds.
+    #[inline]
     pub const fn from_micros(us: u64) -> Self {
         Self(us)
     }
 
     /// From milliseconds.
+    #[inline]
     pub const fn from_millis(ms: u64) -> Self {
         Self(ms.saturating_mul(1000))
     }
 
     /// Microseconds.
+    #[inline]
     pub const fn as_micros(self) -> u64 {
         self.0
     }
 
     /// Seconds as `f64`.
+    #[inline]
     pub fn as_secs_f64(self) -> f64 {
         self.0 as f64 * 1e-6
     }
@@ -59,12 +66,14 @@ impl Duration {
 
 impl Add<Duration> for Instant {
     type Output = Instant;
+    #[inline]
     fn add(self, d: Duration) -> Instant {
         Instant(self.0.saturating_add(d.0))
     }
 }
 
 impl AddAssign<Duration> for Instant {
+    #[inline]
     fn add_assign(&mut self, d: Duration) {
         self.0 = self.0.saturating_add(d.0);
     }
@@ -82,6 +91,7 @@ pub struct Ticker {
 
 impl Ticker {
     /// The first deadline is `start`, then one every `period`.
+    #[inline]
     pub const fn new(start: Instant, period: Duration) -> Self {
         Self {
             next: start,
@@ -91,21 +101,25 @@ impl Ticker {
     }
 
     /// The next deadline.
+    #[inline]
     pub const fn deadline(&self) -> Instant {
         self.next
     }
 
     /// The period.
+    #[inline]
     pub const fn period(&self) -> Duration {
         self.period
     }
 
     /// Deadlines taken so far (skipped ones included).
+    #[inline]
     pub const fn ticks(&self) -> u64 {
         self.ticks
     }
 
     /// Takes the next deadline and schedules the one after it; returns the deadline taken.
+    #[inline]
     pub fn tick(&mut self) -> Instant {
         let due = self.next;
         self.next += self.period;
@@ -116,6 +130,7 @@ impl Ticker {
     /// Skips the deadlines a whole period or more behind `now` (an overrun longer than a period),
     /// so the loop resumes on its grid instead of running them back to back; returns how many.
     /// The next deadline, at most one period old, is then run late, and its lateness reported.
+    #[inline]
     pub fn skip_missed(&mut self, now: Instant) -> u64 {
         let behind = now.saturating_since(self.next).as_micros() / self.period.as_micros().max(1);
         if behind > 0 {
