@@ -68,5 +68,6 @@ pub fn cycle_config() -> CycleConfig<J, M> {
         startup_timeout: Duration::from_millis(config::STARTUP_TIMEOUT_MS),
         max_lateness: Duration::from_micros(config::MAX_LATENESS_US),
         retry: Duration::from_millis(config::HEARTBEAT_MS),
+        torque_limit_nm: config::DRIVE_LIMITS_NM,
     }
 }

@@ -182,6 +182,7 @@ fn drives_m<const M: usize>(
             elapsed_s,
         },
         health_events: Vec::new(),
+        saturated_periods: [0; JOINTS],
     })
 }
 
@@ -202,6 +203,8 @@ pub struct ControllerRun {
     pub rejected: u32,
     /// Frames from unknown nodes.
     pub unknown_node: u32,
+    /// Periods in which joint i's command exceeded a drive's limit and was clamped.
+    pub saturated_periods: [u32; JOINTS],
     /// Health changes: (seconds since start, joint, drive, health).
     pub health_events: Vec<(f64, usize, usize, DriveHealth)>,
     /// Real-time timing (None in lockstep).
@@ -337,6 +340,7 @@ fn controller_m<S: ctrl::Real, const M: usize>(
         rx_frames: cycle.rx.frames(),
         rejected: cycle.rejected,
         unknown_node: cycle.unknown_node,
+        saturated_periods: cycle.saturated_periods,
         health_events: events,
         timing,
     })
@@ -346,13 +350,14 @@ impl ControllerRun {
     /// A short report for the terminal.
     pub fn report(&self) -> String {
         let mut out = format!(
-            "controller: {} periods, phase {:?}; {} frames sent, {} received, {} rejected, {} from unknown nodes\n",
+            "controller: {} periods, phase {:?}; {} frames sent, {} received, {} rejected, {} from unknown nodes; commands clamped to the drives' limits in {:?} periods (per joint)\n",
             self.periods,
             self.phase,
             self.tx_frames,
             self.rx_frames,
             self.rejected,
-            self.unknown_node
+            self.unknown_node,
+            self.saturated_periods
         );
         if let Some(t) = &self.timing {
             out += &format!(

@@ -78,6 +78,9 @@ pub struct RunResult {
     pub bus: BusStats,
     /// Changes of drive health the cycle saw: (physics time s, joint, drive, new health), 0-based.
     pub health_events: Vec<(f64, usize, usize, DriveHealth)>,
+    /// Periods in which joint i's command exceeded a drive's limit and the cycle clamped it
+    /// (zero where the cycle ran on the other side of a CAN interface).
+    pub saturated_periods: [u32; JOINTS],
 }
 
 /// The control period of scenario `s`.
@@ -99,7 +102,19 @@ pub fn cycle_config<const M: usize>(s: &Scenario) -> CycleConfig<JOINTS, M> {
         startup_timeout: Duration::from_millis(b.startup_timeout_ms),
         max_lateness: Duration::from_micros(b.max_lateness_us),
         retry: Duration::from_millis(b.heartbeat_ms),
+        torque_limit_nm: core::array::from_fn(|i| {
+            core::array::from_fn(|j| drive_limit(s, i, j) as f32)
+        }),
     }
+}
+
+/// The torque limit of drive j of joint i (validated > 0 and finite by the scenario).
+fn drive_limit(s: &Scenario, i: usize, j: usize) -> f64 {
+    s.drive_limits_nm
+        .get(i)
+        .and_then(|d| d.get(j))
+        .copied()
+        .unwrap_or(1.0)
 }
 
 /// The emulated arm (plant, drives, faults) of scenario `s` with `M` drives per joint.
@@ -122,15 +137,7 @@ pub fn emulated_arm<const M: usize>(s: &Scenario) -> EmulatedArm<f64, TwoLinkArm
             q_dot_rad_s: s.q_dot0_rad_s,
         },
         substeps: s.plant_substeps,
-        torque_limit_nm: core::array::from_fn(|i| {
-            core::array::from_fn(|j| {
-                s.drive_limits_nm
-                    .get(i)
-                    .and_then(|d| d.get(j))
-                    .copied()
-                    .unwrap_or(1.0)
-            })
-        }),
+        torque_limit_nm: core::array::from_fn(|i| core::array::from_fn(|j| drive_limit(s, i, j))),
         drive_faults: &drive_faults,
         can_faults: &can_faults,
         nodes: core::array::from_fn(|i| core::array::from_fn(|j| node(b.node_ids[i][j]))),
@@ -337,5 +344,6 @@ fn run_m<S: ctrl::Real, const M: usize>(
             elapsed_s: now.saturating_since(Instant::ZERO).as_secs_f64(),
         },
         health_events,
+        saturated_periods: cl.cycle.saturated_periods,
     })
 }

@@ -34,6 +34,8 @@ pub struct JointSummary {
     pub final_lambda_hat: f64,
     /// h_hat at the end, Nm.
     pub final_h_hat: f64,
+    /// Periods in which its command exceeded a drive's limit and the cycle clamped it.
+    pub saturated_periods: u32,
 }
 
 /// Bus figures of the run (both directions, worst-case bit stuffing).
@@ -179,6 +181,7 @@ impl Summary {
                     peak_tau_cmd_nm: peak_cmd,
                     final_lambda_hat: last.get(c.lambda_hat()).copied().unwrap_or(f64::NAN),
                     final_h_hat: last.get(c.h_hat()).copied().unwrap_or(f64::NAN),
+                    saturated_periods: run.saturated_periods[i],
                 }
             })
             .collect();

@@ -73,6 +73,19 @@ fn a_stuck_torque_beyond_the_healthy_drives_limit_cannot_be_compensated() {
         saturated > 1000,
         "healthy drive saturated for only {saturated} periods"
     );
+    // The cycle's envelope saw it too: it clamped joint 1's command in at least as many periods,
+    // and no drive was ever sent more than its limit.
+    let clamped = o.summary.joints[0].saturated_periods as usize;
+    assert!(clamped >= saturated, "clamped {clamped} < {saturated}");
+    let cmd = tr.joint(0).cmd();
+    assert!(
+        tr.iter_rows().any(|r| r[cmd].abs() > 50.0),
+        "the law asked for more"
+    );
+    for j in 0..2 {
+        let c = tr.drive_col(0, j);
+        assert!(tr.iter_rows().all(|r| r[c].abs() <= 50.0));
+    }
 }
 
 #[test]

@@ -26,6 +26,8 @@ fn paper_scenario_stays_inside_the_bounds_in_f64() {
         assert!(settle < 0.5, "joint {} settles at {settle} s", j.joint);
         // The stuck drives (5 s to 10 s) disturb the error but it stays below rho_inf.
         assert!(j.max_abs_e_fault_rad.expect("fault window") < 0.08);
+        // Never near the drives' limits: the envelope does not touch the nominal run.
+        assert_eq!(j.saturated_periods, 0, "joint {}", j.joint);
     }
 }
 

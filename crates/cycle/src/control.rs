@@ -36,6 +36,12 @@ pub enum CycleFault {
         /// Bit n set: node n did not answer.
         missing: u64,
     },
+    /// The law returned a command that is not a finite `f32` (NaN, infinite, or beyond f32's
+    /// range once rounded to the wire's type) for joint `joint` (0-based).
+    NonFiniteCommand {
+        /// The joint.
+        joint: usize,
+    },
     /// The controller latched a fault.
     Controller(Fault),
 }
@@ -47,6 +53,7 @@ impl CycleFault {
             Self::TimingViolation { .. } => 48,
             Self::NoFeedback { .. } => 49,
             Self::StartupTimeout { .. } => 50,
+            Self::NonFiniteCommand { .. } => 51,
             Self::Controller(f) => f.code(),
         }
     }
@@ -71,6 +78,11 @@ impl core::fmt::Display for CycleFault {
                 }
                 f.write_str(" did not reach closed-loop control at start-up")
             }
+            Self::NonFiniteCommand { joint } => write!(
+                f,
+                "joint {}: the law's command is not a finite f32; nothing of it was sent",
+                joint + 1
+            ),
             Self::Controller(c) => write!(f, "controller fault: {c}"),
         }
     }
@@ -108,6 +120,9 @@ pub struct CycleConfig<const J: usize, const M: usize> {
     pub max_lateness: Duration,
     /// Interval of start-up requests and of Estop repeats while stopped.
     pub retry: Duration,
+    /// Torque limit of drive j of joint i, Nm (> 0, finite): the same number the drive is
+    /// configured with. Every command is clamped to it before it is sent.
+    pub torque_limit_nm: [[f32; M]; J],
 }
 
 /// What one period did; `T` is the law's scalar.
@@ -115,8 +130,11 @@ pub struct CycleConfig<const J: usize, const M: usize> {
 pub struct CycleReport<T, const J: usize, const M: usize> {
     /// Phase after the period.
     pub phase: Phase,
-    /// Torque sent to the drives of each joint this period (None: nothing sent).
+    /// The law's command of each joint this period, rounded to the wire's f32 (None: nothing
+    /// sent). What each drive got is this clamped to its limit.
     pub command_nm: Option<[f32; J]>,
+    /// Joints whose command exceeded a drive's limit this period (and was clamped).
+    pub saturated: [bool; J],
     /// Feedback used: (drive index, q, q_dot) per joint, when running.
     pub feedback: [Option<(usize, f32, f32)>; J],
     /// The law's output, when it ran.
@@ -143,6 +161,8 @@ pub struct Cycle<P, const J: usize, const M: usize> {
     pub unknown_node: u32,
     /// Frames the bus would not take.
     pub tx_failed: u32,
+    /// Periods in which joint i's command exceeded a drive's limit and was clamped.
+    pub saturated_periods: [u32; J],
 }
 
 impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
@@ -159,6 +179,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             rejected: 0,
             unknown_node: 0,
             tx_failed: 0,
+            saturated_periods: [0; J],
         }
     }
 
@@ -188,11 +209,11 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         }
     }
 
-    fn send_all(&mut self, bus: &mut impl Bus, cmd: impl Fn(usize) -> DriveCommand) {
+    fn send_all(&mut self, bus: &mut impl Bus, cmd: impl Fn(usize, usize) -> DriveCommand) {
         for i in 0..J {
             for j in 0..M {
                 let node = self.cfg.nodes[i][j];
-                self.send(bus, node, cmd(i));
+                self.send(bus, node, cmd(i, j));
             }
         }
     }
@@ -213,8 +234,8 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
     fn stop(&mut self, bus: &mut impl Bus, now: Instant, fault: CycleFault) {
         log::error!("cycle stopped: {fault}; zero torque and Estop to every drive");
         self.phase = Phase::Stopped(fault);
-        self.send_all(bus, |_| DriveCommand::Torque(0.0));
-        self.send_all(bus, |_| DriveCommand::Estop);
+        self.send_all(bus, |_, _| DriveCommand::Torque(0.0));
+        self.send_all(bus, |_, _| DriveCommand::Estop);
         self.last_retry = Some(now);
     }
 
@@ -242,6 +263,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         let mut report = CycleReport {
             phase: self.phase,
             command_nm: None,
+            saturated: [false; J],
             feedback: [None; J],
             law: None,
             health,
@@ -297,7 +319,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             Phase::Stopped(_) => {
                 if self.retry_due(now) {
                     self.last_retry = Some(now);
-                    self.send_all(bus, |_| DriveCommand::Estop);
+                    self.send_all(bus, |_, _| DriveCommand::Estop);
                 }
             }
         }
@@ -345,8 +367,25 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             self.stop(bus, now, CycleFault::Controller(f));
             return;
         }
+        // The envelope, on the f32 that goes on the wire: a value that was finite in f64 may
+        // overflow f32 (no unchecked narrowing), and NaN or infinity never reach a drive.
         let command_nm = out.command_nm.map(Real::round_to_f32);
-        self.send_all(bus, |i| DriveCommand::Torque(command_nm[i]));
+        if let Some(joint) = command_nm.iter().position(|c| !c.is_finite()) {
+            self.stop(bus, now, CycleFault::NonFiniteCommand { joint });
+            return;
+        }
+        let limits = self.cfg.torque_limit_nm;
+        for i in 0..J {
+            let over = limits[i].iter().any(|lim| command_nm[i].abs() > *lim);
+            report.saturated[i] = over;
+            if over {
+                self.saturated_periods[i] = self.saturated_periods[i].saturating_add(1);
+            }
+        }
+        self.send_all(bus, |i, j| {
+            let lim = limits[i][j];
+            DriveCommand::Torque(command_nm[i].max(-lim).min(lim))
+        });
         report.command_nm = Some(command_nm);
         log::trace!(
             "t = {} us: q = {q:?}, command = {command_nm:?} Nm",

@@ -149,6 +149,11 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
     );
     let _ = writeln!(
         w,
+        "/// Torque limit of drive j of joint i, Nm: the drives' own, and the cycle's envelope.\npub const DRIVE_LIMITS_NM: [[f32; M]; 2] = {};",
+        array(&s.drive_limits_nm, |r| array(r, |x| f32l(*x)))
+    );
+    let _ = writeln!(
+        w,
         "/// The cycle's timing.\npub const ENCODER_MAX_AGE_US: u64 = {};\npub const HEARTBEAT_TIMEOUT_MS: u64 = {};\npub const STARTUP_TIMEOUT_MS: u64 = {};\npub const MAX_LATENESS_US: u64 = {};\npub const HEARTBEAT_MS: u64 = {};",
         (b.encoder_max_age_ms * 1e3).round() as u64,
         b.heartbeat_timeout_ms,
@@ -161,7 +166,7 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
     // build links no arm model).
     let _ = writeln!(
         w,
-        "/// The emulated drives and arm (the QEMU board runs them on the chip).\n#[cfg(feature = \"qemu\")]\npub mod world {{\nuse super::M;"
+        "/// The emulated drives and arm (the QEMU board runs them on the chip).\n#[cfg(feature = \"qemu\")]\npub mod world {{"
     );
     let _ = writeln!(w, "/// Periods of physics to run.");
     let _ = writeln!(w, "pub const PERIODS: u32 = {};", s.steps());
@@ -187,11 +192,10 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
     );
     let _ = writeln!(
         w,
-        "/// Initial state, RK4 substeps per period and drive torque limits (QEMU board).\npub const Q0_RAD: [f32; 2] = {};\npub const Q_DOT0_RAD_S: [f32; 2] = {};\npub const SUBSTEPS: u32 = {};\npub const DRIVE_LIMITS_NM: [[f32; M]; 2] = {};",
+        "/// Initial state and RK4 substeps per period (QEMU board).\npub const Q0_RAD: [f32; 2] = {};\npub const Q_DOT0_RAD_S: [f32; 2] = {};\npub const SUBSTEPS: u32 = {};",
         array(&s.q0_rad, |x| f32l(*x)),
         array(&s.q_dot0_rad_s, |x| f32l(*x)),
         s.plant_substeps,
-        array(&s.drive_limits_nm, |r| array(r, |x| f32l(*x)))
     );
     let window = |start: f64, end: Option<f64>| {
         format!(

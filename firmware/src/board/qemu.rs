@@ -103,7 +103,7 @@ fn arm() -> Arm {
             q_dot_rad_s: c::Q_DOT0_RAD_S,
         },
         substeps: c::SUBSTEPS,
-        torque_limit_nm: c::DRIVE_LIMITS_NM,
+        torque_limit_nm: app::config::DRIVE_LIMITS_NM,
         drive_faults: c::DRIVE_FAULTS,
         can_faults: c::CAN_FAULTS,
         nodes: app::nodes(),

@@ -53,6 +53,7 @@ fn cfg() -> CycleConfig<1, 2> {
         startup_timeout: Duration::from_millis(1000),
         max_lateness: Duration::from_micros(500),
         retry: Duration::from_millis(100),
+        torque_limit_nm: [[2.0, 1.0]],
     }
 }
 
@@ -102,17 +103,125 @@ fn running() -> (Cycle<OdriveCanSimple, 1, 2>, Loopback) {
 }
 
 #[test]
-fn runs_once_every_drive_is_closed_loop_and_commands_every_drive() {
-    let (_c, bus) = running();
+fn runs_once_every_drive_is_closed_loop_and_commands_every_drive_within_its_limit() {
+    let (c, bus) = running();
     let cmds: Vec<_> = bus.tx.iter().map(|f| Message::parse(f).unwrap()).collect();
+    // The law asks -pi/2 Nm; drive 1 (limit 2 Nm) gets it, drive 2 (limit 1 Nm) its limit.
     let q = 0.25 * core::f32::consts::TAU;
     assert_eq!(
         cmds,
         vec![
             (n(1), Message::SetInputTorque { torque_nm: -q }),
-            (n(2), Message::SetInputTorque { torque_nm: -q })
+            (n(2), Message::SetInputTorque { torque_nm: -1.0 })
         ]
     );
+    assert_eq!(c.saturated_periods, [1]);
+}
+
+/// A law whose commands are given, in f64 (which may overflow the wire's f32).
+struct Scripted(Vec<f64>);
+
+impl ControlLaw<1> for Scripted {
+    type Scalar = f64;
+
+    fn step(&mut self, _t: Duration, _q: &[f32; 1], _qd: &[f32; 1]) -> LawOutput<f64, 1> {
+        LawOutput {
+            command_nm: [if self.0.is_empty() {
+                0.0
+            } else {
+                self.0.remove(0)
+            }],
+            fault: None,
+        }
+    }
+
+    fn diagnostics(&self) -> [JointDiag<f64>; 1] {
+        [JointDiag::zero()]
+    }
+}
+
+/// Drives the cycle to running with `law`, then one period per command with fresh feedback;
+/// returns every frame the cycle sent after start-up, period by period, and the final phase.
+fn run_scripted(commands: &[f64]) -> (Vec<Vec<Message>>, Phase) {
+    let mut c = Cycle::new(cfg(), OdriveCanSimple::default(), ms(0));
+    let mut bus = Loopback::default();
+    let mut law = Scripted(commands.to_vec());
+    c.poll(ms(0), Duration::ZERO, &mut bus, &mut law);
+    bus.rx.extend([heartbeat(1), heartbeat(2)]);
+    let mut periods = Vec::new();
+    for k in 0..commands.len() as u64 {
+        bus.tx.clear();
+        bus.rx.push_back(encoder(1 + (k % 2) as u8, 0.1));
+        c.poll(ms(1 + k), Duration::ZERO, &mut bus, &mut law);
+        periods.push(
+            bus.tx
+                .iter()
+                .map(|f| Message::parse(f).unwrap().1)
+                .collect(),
+        );
+    }
+    (periods, c.phase())
+}
+
+#[test]
+fn a_command_that_is_not_a_finite_f32_stops_and_sends_only_the_stop() {
+    for bad in [f64::NAN, f64::INFINITY, -1e300] {
+        let (periods, phase) = run_scripted(&[0.5, bad, 0.5]);
+        assert_eq!(
+            periods[0],
+            vec![
+                Message::SetInputTorque { torque_nm: 0.5 },
+                Message::SetInputTorque { torque_nm: 0.5 }
+            ]
+        );
+        assert_eq!(
+            periods[1],
+            vec![
+                Message::SetInputTorque { torque_nm: 0.0 },
+                Message::SetInputTorque { torque_nm: 0.0 },
+                Message::Estop,
+                Message::Estop
+            ],
+            "{bad}"
+        );
+        assert!(periods[2].iter().all(|m| *m == Message::Estop), "{bad}");
+        assert_eq!(
+            phase,
+            Phase::Stopped(CycleFault::NonFiniteCommand { joint: 0 })
+        );
+    }
+    assert_eq!(CycleFault::NonFiniteCommand { joint: 0 }.code(), 51);
+}
+
+proptest::proptest! {
+    /// Whatever the law returns (any f64 bits: NaN, infinities, values beyond f32), every torque
+    /// the cycle puts on the bus is finite and within its drive's limit, and once it has stopped
+    /// it sends nothing but zero torque and Estop.
+    #[test]
+    fn no_command_on_the_bus_is_non_finite_or_over_its_limit(
+        bits in proptest::collection::vec(proptest::prelude::any::<u64>(), 1..40),
+        scale in proptest::prelude::prop_oneof![proptest::prelude::Just(1.0), proptest::prelude::Just(1e-300)],
+    ) {
+        let commands: Vec<f64> = bits.iter().map(|b| f64::from_bits(*b) * scale).collect();
+        let (periods, _) = run_scripted(&commands);
+        let limits = cfg().torque_limit_nm[0];
+        let mut stopped = false;
+        for msgs in &periods {
+            let mut drive = 0;
+            for m in msgs {
+                match *m {
+                    Message::SetInputTorque { torque_nm } => {
+                        proptest::prop_assert!(torque_nm.is_finite());
+                        proptest::prop_assert!(torque_nm.abs() <= limits[drive % 2], "{torque_nm}");
+                        proptest::prop_assert!(!stopped || torque_nm == 0.0);
+                        drive += 1;
+                    }
+                    Message::Estop => stopped = true,
+                    ref other => proptest::prop_assert!(false, "unexpected {other:?}"),
+                }
+            }
+        }
+    }
 }
 
 #[test]
