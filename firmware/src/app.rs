@@ -69,5 +69,6 @@ pub fn cycle_config() -> CycleConfig<J, M> {
         max_lateness: Duration::from_micros(config::MAX_LATENESS_US),
         retry: Duration::from_millis(config::HEARTBEAT_MS),
         torque_limit_nm: config::DRIVE_LIMITS_NM,
+        feedback: config::FEEDBACK,
     }
 }

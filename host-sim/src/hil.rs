@@ -183,6 +183,7 @@ fn drives_m<const M: usize>(
         },
         health_events: Vec::new(),
         saturated_periods: [0; JOINTS],
+        implausible_reports: [0; JOINTS],
     })
 }
 

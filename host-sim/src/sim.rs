@@ -10,7 +10,7 @@ use std::time::Instant as WallInstant;
 use canproto::{BusMeter, NodeId, OdriveCanSimple};
 use closed_loop::{ClosedLoop, DriveSide, Period, Row, WorldSpec};
 use ctrl::JointDiag;
-use cycle::{ControlLaw, Cycle, CycleConfig, CycleFault, DriveHealth, Phase};
+use cycle::{ControlLaw, Cycle, CycleConfig, CycleFault, DriveHealth, FeedbackLimits, Phase};
 use drive_emu::{BusFaults, EmulatedArm, XorShift};
 use manipulator::{PlantState, TwoLinkArm};
 use seam::{Duration, Instant};
@@ -81,6 +81,8 @@ pub struct RunResult {
     /// Periods in which joint i's command exceeded a drive's limit and the cycle clamped it
     /// (zero where the cycle ran on the other side of a CAN interface).
     pub saturated_periods: [u32; JOINTS],
+    /// Encoder reports of joint i's drives the cycle dropped as implausible.
+    pub implausible_reports: [u32; JOINTS],
 }
 
 /// The control period of scenario `s`.
@@ -104,6 +106,15 @@ pub fn cycle_config<const M: usize>(s: &Scenario) -> CycleConfig<JOINTS, M> {
         retry: Duration::from_millis(b.heartbeat_ms),
         torque_limit_nm: core::array::from_fn(|i| {
             core::array::from_fn(|j| drive_limit(s, i, j) as f32)
+        }),
+        feedback: core::array::from_fn(|i| {
+            let f = &s.feedback;
+            FeedbackLimits {
+                pos_min_rad: f.position_range_rad[i][0] as f32,
+                pos_max_rad: f.position_range_rad[i][1] as f32,
+                max_speed_rad_s: f.max_speed_rad_s[i] as f32,
+                max_jump_rad: f.max_jump_rad[i] as f32,
+            }
         }),
     }
 }
@@ -345,5 +356,9 @@ fn run_m<S: ctrl::Real, const M: usize>(
         },
         health_events,
         saturated_periods: cl.cycle.saturated_periods,
+        implausible_reports: cl
+            .cycle
+            .drives()
+            .map(|row| row.iter().map(|d| d.implausible).sum()),
     })
 }

@@ -36,6 +36,8 @@ pub struct JointSummary {
     pub final_h_hat: f64,
     /// Periods in which its command exceeded a drive's limit and the cycle clamped it.
     pub saturated_periods: u32,
+    /// Encoder reports of its drives the cycle dropped as implausible.
+    pub implausible_reports: u32,
 }
 
 /// Bus figures of the run (both directions, worst-case bit stuffing).
@@ -182,6 +184,7 @@ impl Summary {
                     final_lambda_hat: last.get(c.lambda_hat()).copied().unwrap_or(f64::NAN),
                     final_h_hat: last.get(c.h_hat()).copied().unwrap_or(f64::NAN),
                     saturated_periods: run.saturated_periods[i],
+                    implausible_reports: run.implausible_reports[i],
                 }
             })
             .collect();

@@ -28,6 +28,8 @@ fn paper_scenario_stays_inside_the_bounds_in_f64() {
         assert!(j.max_abs_e_fault_rad.expect("fault window") < 0.08);
         // Never near the drives' limits: the envelope does not touch the nominal run.
         assert_eq!(j.saturated_periods, 0, "joint {}", j.joint);
+        // And the feedback limits never reject a real report.
+        assert_eq!(j.implausible_reports, 0, "joint {}", j.joint);
     }
 }
 

@@ -14,7 +14,7 @@ use canproto::{BusMeter, DriveCommand, DriveProtocol, NodeId, RawFrame};
 use ctrl::{Fault, Real};
 use seam::{Bus, Duration, Instant};
 
-use crate::drives::{DriveHealth, DriveState};
+use crate::drives::{DriveHealth, DriveState, FeedbackLimits};
 use crate::law::{ControlLaw, LawOutput};
 
 /// Faults of the cycle. Codes travel in logs and telemetry; they are explicit and never reused
@@ -123,6 +123,8 @@ pub struct CycleConfig<const J: usize, const M: usize> {
     /// Torque limit of drive j of joint i, Nm (> 0, finite): the same number the drive is
     /// configured with. Every command is clamped to it before it is sent.
     pub torque_limit_nm: [[f32; M]; J],
+    /// What joint i's encoders can plausibly report.
+    pub feedback: [FeedbackLimits; J],
 }
 
 /// What one period did; `T` is the law's scalar.
@@ -224,8 +226,13 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             return;
         };
         self.rx.count(frame);
-        match self.drives.iter_mut().flatten().find(|d| d.node == node) {
-            Some(d) => d.apply(now, event),
+        let feedback = &self.cfg.feedback;
+        let found = self.drives.iter_mut().enumerate().find_map(|(i, row)| {
+            let d = row.iter_mut().find(|d| d.node == node)?;
+            Some((d, &feedback[i]))
+        });
+        match found {
+            Some((d, limits)) => d.apply(now, event, limits),
             None if matches!(event, canproto::DriveEvent::HostCommand) => {}
             None => self.unknown_node = self.unknown_node.wrapping_add(1),
         }

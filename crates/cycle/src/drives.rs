@@ -20,6 +20,49 @@ pub enum DriveHealth {
     Silent,
 }
 
+/// What a joint's encoder can plausibly report: a position range, a top speed, and how far the
+/// position may move from the drive's last accepted report beyond what that speed allows (the
+/// encoder's own noise and quantisation). A report outside is not feedback: it is counted and
+/// dropped, so a spoofed or corrupted frame never reaches the controller as a number, and the
+/// cycle fails over to the joint's other drives (or stops when none is left).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FeedbackLimits {
+    /// Lowest plausible position, rad.
+    pub pos_min_rad: f32,
+    /// Highest plausible position, rad.
+    pub pos_max_rad: f32,
+    /// Highest plausible speed, rad/s (also bounds the reported velocity).
+    pub max_speed_rad_s: f32,
+    /// Slack on the position step between two reports, rad.
+    pub max_jump_rad: f32,
+}
+
+impl FeedbackLimits {
+    /// Whether a report of `pos_rad`, `vel_rad_s` at `now` is plausible after the drive's last
+    /// accepted report `last` (time, position, velocity).
+    #[inline]
+    pub fn plausible(
+        &self,
+        last: Option<(Instant, f32, f32)>,
+        now: Instant,
+        pos_rad: f32,
+        vel_rad_s: f32,
+    ) -> bool {
+        // Written so that NaN fails every comparison.
+        let in_range = pos_rad >= self.pos_min_rad
+            && pos_rad <= self.pos_max_rad
+            && vel_rad_s.abs() <= self.max_speed_rad_s;
+        in_range
+            && last.is_none_or(|(at, p, _)| {
+                // Through u32: one hardware conversion on the M4F (u64 to f32 is a library
+                // call); over 71 minutes it saturates, where the top speed allows any step.
+                let dt_us = u32::try_from(now.saturating_since(at).as_micros()).unwrap_or(u32::MAX);
+                let dt_s = dt_us as f32 * 1e-6;
+                (pos_rad - p).abs() <= self.max_jump_rad + self.max_speed_rad_s * dt_s
+            })
+    }
+}
+
 /// One drive's feedback state.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DriveState {
@@ -35,6 +78,8 @@ pub struct DriveState {
     pub closed_loop: bool,
     /// Frames from this node received.
     pub frames: u32,
+    /// Encoder reports dropped as implausible (non-finite, out of range, too fast, a jump).
+    pub implausible: u32,
 }
 
 impl DriveState {
@@ -47,11 +92,12 @@ impl DriveState {
             error_bits: 0,
             closed_loop: false,
             frames: 0,
+            implausible: 0,
         }
     }
 
-    /// Applies an event received at `now`.
-    pub fn apply(&mut self, now: Instant, e: DriveEvent) {
+    /// Applies an event received at `now`; encoder reports are checked against `limits`.
+    pub fn apply(&mut self, now: Instant, e: DriveEvent, limits: &FeedbackLimits) {
         self.frames = self.frames.wrapping_add(1);
         match e {
             DriveEvent::Status {
@@ -63,9 +109,12 @@ impl DriveState {
                 self.closed_loop = closed_loop;
             }
             DriveEvent::Encoder { pos_rad, vel_rad_s } => {
-                // A non-finite report is not feedback; it must never reach the controller.
-                if pos_rad.is_finite() && vel_rad_s.is_finite() {
+                // An implausible report (NaN included) is not feedback; it must never reach
+                // the controller.
+                if limits.plausible(self.encoder, now, pos_rad, vel_rad_s) {
                     self.encoder = Some((now, pos_rad, vel_rad_s));
+                } else {
+                    self.implausible = self.implausible.wrapping_add(1);
                 }
             }
             DriveEvent::Torque { .. } | DriveEvent::HostCommand => {}
@@ -95,6 +144,13 @@ impl DriveState {
 mod tests {
     use super::*;
 
+    const WIDE: FeedbackLimits = FeedbackLimits {
+        pos_min_rad: -100.0,
+        pos_max_rad: 100.0,
+        max_speed_rad_s: 100.0,
+        max_jump_rad: 1.0,
+    };
+
     #[test]
     fn health_follows_heartbeats_errors_and_age() {
         let n = NodeId::new(1).unwrap();
@@ -109,6 +165,7 @@ mod tests {
                 error_bits: 0,
                 closed_loop: true,
             },
+            &WIDE,
         );
         assert_eq!(d.health(t(100), t(0), timeout), DriveHealth::Ok);
         assert_eq!(d.health(t(311), t(0), timeout), DriveHealth::Silent);
@@ -118,6 +175,7 @@ mod tests {
                 error_bits: 0x20,
                 closed_loop: false,
             },
+            &WIDE,
         );
         assert_eq!(d.health(t(330), t(0), timeout), DriveHealth::Errored);
         d.apply(
@@ -126,6 +184,7 @@ mod tests {
                 pos_rad: 0.5,
                 vel_rad_s: 0.1,
             },
+            &WIDE,
         );
         d.apply(
             t(332),
@@ -133,6 +192,7 @@ mod tests {
                 pos_rad: f32::NAN,
                 vel_rad_s: 0.0,
             },
+            &WIDE,
         );
         assert_eq!(
             d.encoder,
@@ -141,5 +201,45 @@ mod tests {
         );
         assert!(d.fresh_encoder(t(333), Duration::from_millis(2)).is_some());
         assert!(d.fresh_encoder(t(334), Duration::from_millis(2)).is_none());
+    }
+
+    /// Out of range, too fast, a jump beyond what the top speed allows since the last accepted
+    /// report, NaN: dropped and counted; the last good report stays.
+    #[test]
+    fn implausible_reports_are_counted_and_never_become_feedback() {
+        let limits = FeedbackLimits {
+            pos_min_rad: -3.0,
+            pos_max_rad: 3.0,
+            max_speed_rad_s: 10.0,
+            max_jump_rad: 0.01,
+        };
+        let mut d = DriveState::new(NodeId::new(1).unwrap());
+        let t = |ms: u64| Instant::from_micros(ms * 1000);
+        let enc = |p, v| DriveEvent::Encoder {
+            pos_rad: p,
+            vel_rad_s: v,
+        };
+        d.apply(t(0), enc(1.0, 0.5), &limits);
+        // 2 ms later 10 rad/s allow 0.02 rad, plus the 0.01 slack.
+        d.apply(t(2), enc(1.029, 0.5), &limits);
+        assert_eq!(d.encoder, Some((t(2), 1.029, 0.5)));
+        for bad in [
+            enc(10.0, 0.0),  // spoofed position
+            enc(1.1, 0.0),   // a jump: 0.071 rad in 2 ms
+            enc(1.03, 50.0), // too fast
+            enc(f32::NAN, 0.0),
+            enc(1.03, f32::INFINITY),
+        ] {
+            d.apply(t(4), bad, &limits);
+        }
+        assert_eq!(d.implausible, 5);
+        assert_eq!(
+            d.encoder,
+            Some((t(2), 1.029, 0.5)),
+            "the last good report stays"
+        );
+        // After a long gap the reachable set grows with the top speed: no drive is locked out.
+        d.apply(t(200), enc(2.5, 0.0), &limits);
+        assert_eq!(d.encoder, Some((t(200), 2.5, 0.0)));
     }
 }

@@ -31,6 +31,6 @@ pub mod drives;
 pub mod law;
 
 pub use control::{Cycle, CycleConfig, CycleFault, CycleReport, Phase};
-pub use drives::{DriveHealth, DriveState};
+pub use drives::{DriveHealth, DriveState, FeedbackLimits};
 pub use law::{ControlLaw, Funnel, GravityModel, LawOutput, PaperLaw, PdLaw};
 pub use seam::{Bus, Duration, Instant};

@@ -13,8 +13,8 @@ use manipulator::{Drive, FaultKind, FaultWindow, PlantError, PlantState, TwoLink
 use serde::Deserialize;
 
 use crate::{
-    BusSpec, FaultAction, FaultSpec, JOINTS, MAX_CENTRES, MAX_DRIVES, PdGains, Precision, RbfSpec,
-    Scenario, config_error_message,
+    BusSpec, FaultAction, FaultSpec, FeedbackSpec, JOINTS, MAX_CENTRES, MAX_DRIVES, PdGains,
+    Precision, RbfSpec, Scenario, config_error_message,
 };
 
 #[derive(Deserialize)]
@@ -30,6 +30,7 @@ pub(crate) struct File {
     plant: Plant,
     drives: Drives,
     bus: BusSpec,
+    feedback: FeedbackSpec,
     #[serde(default)]
     fault: Vec<Fault>,
 }
@@ -84,13 +85,16 @@ enum Kind {
 /// rest, so a third joint's value would be dropped without a word: the lengths are checked on
 /// the parsed document first.
 pub(crate) fn check_lengths(doc: &toml::Table) -> Result<(), String> {
-    let fixed: [(&str, &str, usize); 7] = [
+    let fixed: [(&str, &str, usize); 10] = [
         ("initial", "q_rad", JOINTS),
         ("initial", "q_dot_rad_s", JOINTS),
         ("controller", "joint", JOINTS),
         ("controller", "lambda_range", 2),
         ("baseline_pd", "kp_nm_rad", JOINTS),
         ("baseline_pd", "kd_nm_s_rad", JOINTS),
+        ("feedback", "position_range_rad", JOINTS),
+        ("feedback", "max_speed_rad_s", JOINTS),
+        ("feedback", "max_jump_rad", JOINTS),
         ("", "reference", JOINTS),
     ];
     let len = |table: &str, key: &str| {
@@ -254,6 +258,30 @@ fn check_bus(b: &BusSpec, drives: usize, control_period_s: f64) -> Result<(), St
     Ok(())
 }
 
+fn check_feedback(f: &FeedbackSpec) -> Result<(), String> {
+    for i in 0..JOINTS {
+        let [lo, hi] = f.position_range_rad[i];
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return Err(format!(
+                "feedback.position_range_rad[{}] = [{lo}, {hi}] must be finite with min < max",
+                i + 1
+            ));
+        }
+        positive(
+            &format!("feedback.max_speed_rad_s[{}]", i + 1),
+            f.max_speed_rad_s[i],
+        )?;
+        let j = f.max_jump_rad[i];
+        if !(j >= 0.0 && j.is_finite()) {
+            return Err(format!(
+                "feedback.max_jump_rad[{}] = {j} must be >= 0",
+                i + 1
+            ));
+        }
+    }
+    Ok(())
+}
+
 fn check_drives(d: &Drives) -> Result<usize, String> {
     if d.torque_limit_nm.len() != JOINTS {
         return Err(format!(
@@ -406,6 +434,7 @@ impl File {
             }
         }
         check_bus(&self.bus, m, controller.dt_s)?;
+        check_feedback(&self.feedback)?;
         let s = Scenario {
             name: self.name,
             source: String::new(),
@@ -423,6 +452,7 @@ impl File {
             drive_limits_nm: self.drives.torque_limit_nm,
             faults,
             bus: self.bus,
+            feedback: self.feedback,
         };
         // The same check the controller makes when it is built.
         controller

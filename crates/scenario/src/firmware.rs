@@ -152,6 +152,20 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
         "/// Torque limit of drive j of joint i, Nm: the drives' own, and the cycle's envelope.\npub const DRIVE_LIMITS_NM: [[f32; M]; 2] = {};",
         array(&s.drive_limits_nm, |r| array(r, |x| f32l(*x)))
     );
+    let fb = &s.feedback;
+    let feedback = array(&[0usize, 1], |i| {
+        format!(
+            "cycle::FeedbackLimits {{ pos_min_rad: {}, pos_max_rad: {}, max_speed_rad_s: {}, max_jump_rad: {} }}",
+            f32l(fb.position_range_rad[*i][0]),
+            f32l(fb.position_range_rad[*i][1]),
+            f32l(fb.max_speed_rad_s[*i]),
+            f32l(fb.max_jump_rad[*i])
+        )
+    });
+    let _ = writeln!(
+        w,
+        "/// What each joint's encoders can plausibly report.\npub const FEEDBACK: [cycle::FeedbackLimits; 2] = {feedback};"
+    );
     let _ = writeln!(
         w,
         "/// The cycle's timing.\npub const ENCODER_MAX_AGE_US: u64 = {};\npub const HEARTBEAT_TIMEOUT_MS: u64 = {};\npub const STARTUP_TIMEOUT_MS: u64 = {};\npub const MAX_LATENESS_US: u64 = {};\npub const HEARTBEAT_MS: u64 = {};",

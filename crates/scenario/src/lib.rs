@@ -150,6 +150,20 @@ impl FaultSpec {
     }
 }
 
+/// What each joint's encoders can plausibly report, the `[feedback]` table (one entry per
+/// joint in each list); the cycle drops and counts reports outside it.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FeedbackSpec {
+    /// `[min, max]` position of each joint, rad.
+    pub position_range_rad: [[f64; 2]; JOINTS],
+    /// Top speed of each joint, rad/s.
+    pub max_speed_rad_s: [f64; JOINTS],
+    /// Slack on the position step between two reports of a drive, beyond what the top speed
+    /// allows, rad.
+    pub max_jump_rad: [f64; JOINTS],
+}
+
 /// The drives on the bus and the cycle's timing, the `[bus]` table.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -217,6 +231,8 @@ pub struct Scenario {
     pub faults: Vec<FaultSpec>,
     /// The bus.
     pub bus: BusSpec,
+    /// Plausible feedback.
+    pub feedback: FeedbackSpec,
 }
 
 impl Scenario {

@@ -54,6 +54,12 @@ fn cfg() -> CycleConfig<1, 2> {
         max_lateness: Duration::from_micros(500),
         retry: Duration::from_millis(100),
         torque_limit_nm: [[2.0, 1.0]],
+        feedback: [FeedbackLimits {
+            pos_min_rad: -4.0,
+            pos_max_rad: 4.0,
+            max_speed_rad_s: 20.0,
+            max_jump_rad: 0.05,
+        }],
     }
 }
 
@@ -325,5 +331,28 @@ fn start_up_timeout_names_the_drive_that_did_not_answer() {
             }
         ),
         "drive nodes 2, 4 did not reach closed-loop control at start-up"
+    );
+}
+
+/// A spoofed encoder report (10 rad, outside the joint's range) is dropped and counted; the law
+/// gets the other drive's report instead, and never the spoofed number.
+#[test]
+fn a_spoofed_report_never_reaches_the_law() {
+    let (mut c, mut bus) = running();
+    let turns = 10.0 / core::f32::consts::TAU;
+    bus.rx.extend([encoder(2, 0.26), encoder(1, turns)]);
+    let rep = c.poll(ms(2), Duration::ZERO, &mut bus, &mut Echo);
+    let (drive, q, _) = rep.feedback[0].expect("feedback");
+    assert_eq!(drive, 1, "failed over to drive 2");
+    assert!((q - 0.26 * core::f32::consts::TAU).abs() < 1e-6);
+    assert_eq!(c.drives()[0][0].implausible, 1);
+    // With no plausible report left, the joint has no feedback: the safe stop.
+    for t in 3..=6 {
+        bus.rx.push_back(encoder(1, turns));
+        c.poll(ms(t), Duration::ZERO, &mut bus, &mut Echo);
+    }
+    assert_eq!(
+        c.phase(),
+        Phase::Stopped(CycleFault::NoFeedback { joint: 0 })
     );
 }
