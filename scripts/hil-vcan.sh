@@ -35,6 +35,25 @@ sleep 0.5
 kill $dump
 cp /tmp/hil/candump.log out/hil/candump.log
 echo "drives exit $d, controller exit $c"
+# The stop on a signal: a second lockstep run, the controller sent SIGTERM after 3 s; it must
+# send zero torque and Estop to every drive, see them on the bus, and exit 130.
+candump -L -r 268435456 vcan0 > /tmp/hil/sigterm.log &
+dump=$!
+target/release/host-sim controller --can vcan0 --mode lockstep > out/hil/sigterm-controller.log 2>&1 &
+ctl=$!
+sleep 0.5
+target/release/host-sim drives --can vcan0 --mode lockstep --out /tmp/hil/sigterm-drives --no-plots > /dev/null 2>&1 &
+drv=$!
+sleep 3
+kill -TERM $ctl
+wait $ctl
+echo $? > out/hil/sigterm-exit
+kill $drv 2>/dev/null
+wait $drv 2>/dev/null
+sleep 0.5
+kill $dump
+cp /tmp/hil/sigterm.log out/hil/sigterm.log
+echo "controller exit on SIGTERM: $(cat out/hil/sigterm-exit)"
 exit $(( d | c ))'
 
 start=$(date +%s)
@@ -95,5 +114,35 @@ for n in hb:
 print(f"capture: {frames} frames; stuck drives 2 and 4: {len(hb[2])} and {len(hb[4])} heartbeats, all CLOSED_LOOP "
       f"without error; {torque_to[2]} and {torque_to[4]} torque commands")
 PY
+python3 - <<'PY'
+import struct
+# Every run ends with the safe stop reaching the bus: after the last torque command to each
+# node, a zero torque and then an Estop from the controller, at the end of the scenario and on
+# SIGTERM (which also exits 130).
+def stops(path):
+    last = {}
+    for line in open(path):
+        parts = line.split()
+        if len(parts) < 3:
+            continue
+        ident, _, data = parts[2].partition("#")
+        fid = int(ident, 16)
+        node, cmd = fid >> 5, fid & 0x1F
+        if node in (1, 2, 3, 4) and cmd in (0x0E, 0x02):
+            b = bytes.fromhex(data)
+            last.setdefault(node, []).append("estop" if cmd == 0x02 else struct.unpack("<f", b[:4])[0])
+    return last
+for path in ["out/hil/candump.log", "out/hil/sigterm.log"]:
+    last = stops(path)
+    assert sorted(last) == [1, 2, 3, 4], (path, sorted(last))
+    for node, seq in last.items():
+        torques = [x for x in seq if x != "estop"]
+        assert torques and torques[-1] == 0.0, f"{path}: node {node}: last torque {torques[-1:]}"
+        assert seq[-1] == "estop", f"{path}: node {node}: no Estop after the last torque"
+code = open("out/hil/sigterm-exit").read().strip()
+assert code == "130", f"controller exit code on SIGTERM {code}"
+print("stops: zero torque then Estop to all four drives at the end of the run and on SIGTERM (exit 130)")
+PY
+grep -h "stop sent" out/hil/controller.log out/hil/sigterm-controller.log
 python3 scripts/dbc_check.py crates/canproto/odrive-cansimple-0.6.dbc candump out/hil/candump.log
 echo "HIL over vcan0: passed"

@@ -140,6 +140,16 @@ impl SocketBus {
         }
     }
 
+    /// Whether the socket receives its own frames once they were sent on the bus
+    /// (CAN_RAW_RECV_OWN_MSGS; off by default).
+    ///
+    /// # Errors
+    /// The socket option could not be set.
+    pub fn receive_own_frames(&mut self, on: bool) -> std::io::Result<()> {
+        use socketcan::SocketOptions;
+        self.inner.can.set_recv_own_msgs(on)
+    }
+
     /// Receive errors seen (error frames, overruns).
     pub fn rx_errors(&self) -> u32 {
         self.inner.rx_errors

@@ -9,7 +9,11 @@
 //!   physics once the ack is in; deterministic on a slow or emulated machine (see [`crate::can`]).
 
 use std::collections::VecDeque;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration as StdDuration;
+
+use signal_hook::consts::{SIGINT, SIGTERM};
 
 use canproto::{BusMeter, OdriveCanSimple, RawFrame};
 use cycle::{Cycle, CycleFault, DriveHealth, Phase};
@@ -194,8 +198,12 @@ pub struct ControllerRun {
     pub periods: u64,
     /// The cycle's final phase.
     pub phase: Phase,
-    /// The latched fault, if any.
+    /// The latched fault, if any (a requested stop is none).
     pub fault: Option<CycleFault>,
+    /// SIGINT or SIGTERM ended the run.
+    pub interrupted: bool,
+    /// The final stop: (frames queued, frames seen on the bus).
+    pub stop_frames: (usize, usize),
     /// Frames sent by the cycle.
     pub tx_frames: u64,
     /// Frames received and decoded.
@@ -256,9 +264,16 @@ fn controller_m<S: ctrl::Real, const M: usize>(
         OdriveCanSimple::default(),
         Instant::ZERO,
     );
+    // SIGINT and SIGTERM only set a flag; the loop looks at it once a period.
+    let interrupted = Arc::new(AtomicBool::new(false));
+    for sig in [SIGINT, SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&interrupted))
+            .map_err(|e| format!("cannot handle signal {sig}: {e}"))?;
+    }
     let mut health = [[DriveHealth::Unknown; M]; JOINTS];
     let mut events = Vec::new();
     let mut periods = 0u64;
+    let mut last_now = Instant::ZERO;
     let run_for = Duration::from_micros((s.duration_s * 1e6).round() as u64);
     let mut note = |now: Instant, rep: &cycle::CycleReport<S, JOINTS, M>, periods: &mut u64| {
         *periods += 1;
@@ -274,22 +289,34 @@ fn controller_m<S: ctrl::Real, const M: usize>(
         Phase::Stopped(_) => true,
         Phase::Starting { .. } => false,
     };
-    let timing = match mode {
-        Mode::Lockstep => {
+    let stop_now = || interrupted.load(Ordering::Relaxed);
+    let outcome: Result<Option<Timing>, String> = match mode {
+        Mode::Lockstep => (|| {
             let mut pending = VecDeque::new();
             let mut last: Option<u32> = None;
+            let mut waited = StdDuration::ZERO;
             loop {
+                if stop_now() {
+                    return Ok(None);
+                }
                 // The drives may start after the controller: wait longer for the first sync.
                 let wait = if last.is_none() {
                     6 * LOCKSTEP_TIMEOUT
                 } else {
                     LOCKSTEP_TIMEOUT
                 };
-                let f = bus.recv_timeout(wait).ok_or(
-                    "lockstep: no Sim_Sync in time; is `host-sim drives --mode lockstep` running on this interface?",
-                )?;
+                // In slices, so that a signal is seen while waiting.
+                let slice = StdDuration::from_millis(100);
+                let Some(f) = bus.recv_timeout(slice) else {
+                    waited += slice;
+                    if waited >= wait {
+                        return Err("lockstep: no Sim_Sync in time; is `host-sim drives --mode lockstep` running on this interface?".to_string());
+                    }
+                    continue;
+                };
+                waited = StdDuration::ZERO;
                 match lockstep(&f) {
-                    Some((true, SIM_DONE)) => break,
+                    Some((true, SIM_DONE)) => return Ok(None),
                     // A repeated sync (the drives resend when unsure we heard): answer, don't rerun.
                     Some((true, k)) if last.is_some_and(|l| k <= l) => {
                         bus.try_send(&lockstep_frame(false, k))
@@ -299,6 +326,7 @@ fn controller_m<S: ctrl::Real, const M: usize>(
                         last = Some(k);
                         let now = Instant::ZERO
                             + Duration::from_micros(u64::from(k) * period.as_micros());
+                        last_now = now;
                         let rep = cycle.poll(
                             now,
                             Duration::ZERO,
@@ -316,27 +344,38 @@ fn controller_m<S: ctrl::Real, const M: usize>(
                     None => pending.push_back(f),
                 }
             }
-            None
-        }
+        })(),
         Mode::Realtime => {
             let start = rt::now();
             let t = rt::periodic(period, |wall_now, late| {
                 let now = Instant::ZERO + wall_now.saturating_since(start);
+                last_now = now;
+                if stop_now() {
+                    return false;
+                }
                 let rep = cycle.poll(now, late, &mut bus, &mut law);
                 note(now, &rep, &mut periods);
                 !done(now, rep.phase)
             });
-            Some(t)
+            Ok(Some(t))
         }
     };
+    // Whatever ended the run (its end, a signal, an error above), the drives get zero torque and
+    // Estop before the process goes, and we wait to see those frames on the bus: a real ODrive
+    // ships with its watchdog off and would hold the last torque it was given.
+    let (stop_sent, stop_seen) = stop_drives(&mut cycle, &mut bus, last_now);
+    let timing = outcome?;
     let phase = cycle.phase();
     Ok(ControllerRun {
         periods,
         phase,
         fault: match phase {
+            Phase::Stopped(CycleFault::StopRequested) | Phase::Running { .. } => None,
             Phase::Stopped(f) => Some(f),
-            _ => None,
+            Phase::Starting { .. } => None,
         },
+        interrupted: interrupted.load(Ordering::Relaxed),
+        stop_frames: (stop_sent, stop_seen),
         tx_frames: cycle.tx.frames(),
         rx_frames: cycle.rx.frames(),
         rejected: cycle.rejected,
@@ -345,6 +384,60 @@ fn controller_m<S: ctrl::Real, const M: usize>(
         health_events: events,
         timing,
     })
+}
+
+/// A bus end that records what it sends.
+struct Recording<'a> {
+    sock: &'a mut SocketBus,
+    sent: Vec<RawFrame>,
+}
+
+impl Bus for Recording<'_> {
+    fn try_recv(&mut self) -> Option<RawFrame> {
+        self.sock.try_recv()
+    }
+    fn try_send(&mut self, f: &RawFrame) -> Result<(), BusError> {
+        self.sock.try_send(f)?;
+        self.sent.push(*f);
+        Ok(())
+    }
+}
+
+/// The cycle's safe stop on the shell's request, confirmed on the bus: the socket is asked for
+/// its own frames back (CAN_RAW_RECV_OWN_MSGS), which SocketCAN delivers once they were sent.
+/// Returns (frames queued, frames seen on the bus within 500 ms); nothing is sent when the
+/// cycle had already stopped (it sent its stop then).
+fn stop_drives<const M: usize>(
+    cycle: &mut Cycle<OdriveCanSimple, JOINTS, M>,
+    bus: &mut SocketBus,
+    now: Instant,
+) -> (usize, usize) {
+    if matches!(cycle.phase(), Phase::Stopped(_)) {
+        return (0, 0);
+    }
+    let echo = bus.receive_own_frames(true).is_ok();
+    let mut rec = Recording {
+        sock: bus,
+        sent: Vec::new(),
+    };
+    cycle.shutdown(&mut rec, now);
+    let mut left = rec.sent;
+    let queued = left.len();
+    let deadline = std::time::Instant::now() + StdDuration::from_millis(500);
+    while echo && !left.is_empty() {
+        let wait = deadline.saturating_duration_since(std::time::Instant::now());
+        let Some(f) = bus.recv_timeout(wait) else {
+            break;
+        };
+        if let Some(k) = left.iter().position(|x| *x == f) {
+            left.remove(k);
+        }
+    }
+    let seen = queued - left.len();
+    eprintln!(
+        "controller: stop sent: zero torque and Estop to every drive, {seen} of {queued} frames seen on the bus"
+    );
+    (queued, seen)
 }
 
 impl ControllerRun {
@@ -374,6 +467,18 @@ impl ControllerRun {
         }
         for (t, i, j, h) in &self.health_events {
             out += &format!("drive: {t:.3} s: joint {} drive {}: {h:?}\n", i + 1, j + 1);
+        }
+        if self.stop_frames.0 > 0 {
+            out += &format!(
+                "stop: zero torque and Estop to every drive, {} of {} frames seen on the bus{}\n",
+                self.stop_frames.1,
+                self.stop_frames.0,
+                if self.interrupted {
+                    " (on a signal)"
+                } else {
+                    ""
+                }
+            );
         }
         if let Some(f) = self.fault {
             out += &format!("fault: {f}\n");

@@ -183,9 +183,11 @@ fn main() -> ExitCode {
     }
 }
 
-/// What a command ends with when nothing went wrong: 0, or 1 when a fault latched.
-fn outcome(fault: bool) -> ExitCode {
-    if fault {
+/// How the control cycle's run ends: 130 when a signal stopped it, 1 when a fault latched, else 0.
+fn outcome(r: &hil::ControllerRun) -> ExitCode {
+    if r.interrupted {
+        ExitCode::from(130)
+    } else if r.fault.is_some() {
         ExitCode::FAILURE
     } else {
         ExitCode::SUCCESS
@@ -243,7 +245,7 @@ fn controller_cmd(
     }
     let r = hil::run_controller(&s, bus, mode, law).map_err(Error::Run)?;
     out!("{}", r.report());
-    Ok(outcome(r.fault.is_some()))
+    Ok(outcome(&r))
 }
 
 fn run_can(
@@ -268,7 +270,7 @@ fn run_can(
     let (c, run) = (ctl.map_err(Error::Run)?, run.map_err(Error::Run)?);
     out!("{}", c.report());
     finish(&dir, &s, &run, !no_plots)?;
-    Ok(outcome(c.fault.is_some()))
+    Ok(outcome(&c))
 }
 
 fn jitter(seconds: u64, period_us: u64, priority: i32, check: bool) -> Result<ExitCode, Error> {

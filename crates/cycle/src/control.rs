@@ -44,6 +44,9 @@ pub enum CycleFault {
     },
     /// The controller latched a fault.
     Controller(Fault),
+    /// The shell asked for the stop ([`Cycle::shutdown`]: a signal, the end of a run, an error
+    /// in the shell). Not a fault of the arm or the drives.
+    StopRequested,
 }
 
 impl CycleFault {
@@ -54,6 +57,7 @@ impl CycleFault {
             Self::NoFeedback { .. } => 49,
             Self::StartupTimeout { .. } => 50,
             Self::NonFiniteCommand { .. } => 51,
+            Self::StopRequested => 52,
             Self::Controller(f) => f.code(),
         }
     }
@@ -84,6 +88,7 @@ impl core::fmt::Display for CycleFault {
                 joint + 1
             ),
             Self::Controller(c) => write!(f, "controller fault: {c}"),
+            Self::StopRequested => f.write_str("stop requested by the shell"),
         }
     }
 }
@@ -239,11 +244,27 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
     }
 
     fn stop(&mut self, bus: &mut impl Bus, now: Instant, fault: CycleFault) {
-        log::error!("cycle stopped: {fault}; zero torque and Estop to every drive");
+        if fault == CycleFault::StopRequested {
+            log::info!("cycle stopped: {fault}; zero torque and Estop to every drive");
+        } else {
+            log::error!("cycle stopped: {fault}; zero torque and Estop to every drive");
+        }
         self.phase = Phase::Stopped(fault);
         self.send_all(bus, |_, _| DriveCommand::Torque(0.0));
         self.send_all(bus, |_, _| DriveCommand::Estop);
         self.last_retry = Some(now);
+    }
+
+    /// The safe stop on the shell's request (a signal, the end of a run, an error): zero torque
+    /// and Estop to every drive, as for a fault, unless the cycle has stopped already (then
+    /// it has sent them). Returns how many frames it queued.
+    pub fn shutdown(&mut self, bus: &mut impl Bus, now: Instant) -> u64 {
+        if matches!(self.phase, Phase::Stopped(_)) {
+            return 0;
+        }
+        let before = self.tx.frames();
+        self.stop(bus, now, CycleFault::StopRequested);
+        self.tx.frames() - before
     }
 
     fn retry_due(&self, now: Instant) -> bool {

@@ -93,14 +93,6 @@ pub struct BusFaults {
 }
 
 impl BusFaults {
-    /// No bus faults.
-    pub const NONE: Self = Self {
-        drop_rate: 0.0,
-        delay_rate: 0.0,
-        delay: Duration::ZERO,
-        rng: XorShift::new(1),
-    };
-
     /// Decides the fate of one frame: None = dropped, Some(d) = delivered after d.
     pub fn fate(&mut self) -> Option<Duration> {
         if self.drop_rate > 0.0 && self.rng.next_unit() < self.drop_rate {

@@ -356,3 +356,31 @@ fn a_spoofed_report_never_reaches_the_law() {
         Phase::Stopped(CycleFault::NoFeedback { joint: 0 })
     );
 }
+
+#[test]
+fn a_requested_stop_sends_zero_torque_and_estop_once() {
+    let (mut c, mut bus) = running();
+    bus.tx.clear();
+    assert_eq!(c.shutdown(&mut bus, ms(2)), 4);
+    let sent: Vec<_> = bus
+        .tx
+        .drain(..)
+        .map(|f| Message::parse(&f).unwrap().1)
+        .collect();
+    assert_eq!(
+        sent,
+        vec![
+            Message::SetInputTorque { torque_nm: 0.0 },
+            Message::SetInputTorque { torque_nm: 0.0 },
+            Message::Estop,
+            Message::Estop
+        ]
+    );
+    assert_eq!(c.phase(), Phase::Stopped(CycleFault::StopRequested));
+    assert_eq!(
+        c.shutdown(&mut bus, ms(3)),
+        0,
+        "already stopped: nothing more"
+    );
+    assert_eq!(CycleFault::StopRequested.code(), 52);
+}
