@@ -201,12 +201,39 @@ fn load(scenario: &Option<PathBuf>) -> Result<Scenario, Error> {
     })
 }
 
-fn finish(dir: &Path, s: &Scenario, run: &host_sim::RunResult, plots: bool) -> Result<(), Error> {
+fn finish(
+    dir: &Path,
+    s: &Scenario,
+    run: &host_sim::RunResult,
+    plots: bool,
+) -> Result<ExitCode, Error> {
     let summary = Summary::new(s, run);
     host_sim::write_outputs(dir, s, run, &summary, plots)?;
     out!("{}", summary.table());
     outln!("outputs in {}", dir.display());
-    Ok(())
+    Ok(held(&summary))
+}
+
+/// 0 when every joint stayed inside its bounds and no fault latched; else 1, saying why on
+/// stderr (the outputs are written either way).
+fn held(summary: &Summary) -> ExitCode {
+    let mut ok = true;
+    for j in summary.joints.iter().filter(|j| !j.inside_bounds) {
+        eprintln!(
+            "joint {} left its bounds (min margin {:.4} rad)",
+            j.joint, j.min_margin_rad
+        );
+        ok = false;
+    }
+    if let Some(f) = &summary.fault {
+        eprintln!("the control cycle latched a fault: {f}");
+        ok = false;
+    }
+    if ok {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    }
 }
 
 fn drives(
@@ -225,8 +252,7 @@ fn drives(
         s.drives_per_joint()
     );
     let run = hil::run_drives(&s, bus, mode).map_err(Error::Run)?;
-    finish(&dir, &s, &run, !no_plots)?;
-    Ok(ExitCode::SUCCESS)
+    finish(&dir, &s, &run, !no_plots)
 }
 
 fn controller_cmd(
@@ -269,8 +295,12 @@ fn run_can(
         .unwrap_or_else(|_| Err("the drives thread panicked".into()));
     let (c, run) = (ctl.map_err(Error::Run)?, run.map_err(Error::Run)?);
     out!("{}", c.report());
-    finish(&dir, &s, &run, !no_plots)?;
-    Ok(outcome(&c))
+    let held = finish(&dir, &s, &run, !no_plots)?;
+    Ok(if held == ExitCode::SUCCESS {
+        outcome(&c)
+    } else {
+        held
+    })
 }
 
 fn jitter(seconds: u64, period_us: u64, priority: i32, check: bool) -> Result<ExitCode, Error> {
@@ -324,5 +354,5 @@ fn run(
         dir.display(),
         started.elapsed().as_secs_f64()
     );
-    Ok(ExitCode::SUCCESS)
+    Ok(held(&summary))
 }

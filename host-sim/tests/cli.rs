@@ -73,20 +73,22 @@ fn paper_run_writes_trace_summary_and_figures() {
     }
 }
 
+/// The baselines run; `frozen` leaves the funnel on the paper's fault, so its run exits 1 (and
+/// says which joint), with its outputs written all the same; `pd` holds it and exits 0.
 #[test]
 fn baselines_run_from_the_command_line() {
-    for c in ["frozen", "pd"] {
+    for (c, code) in [("frozen", 1), ("pd", 0)] {
         let dir = tmp(c);
         let o = bin()
             .args(["run", "--no-plots", "--controller", c, "--out"])
             .arg(dir.join("o"))
             .output()
             .unwrap();
-        assert!(
-            o.status.success(),
-            "{c}: {}",
-            String::from_utf8_lossy(&o.stderr)
-        );
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(code), "{c}: {err}");
+        if code == 1 {
+            assert!(err.contains("joint 1 left its bounds"), "{err}");
+        }
         assert!(dir.join("o/summary.json").exists());
     }
 }
