@@ -67,6 +67,16 @@ fn ms(t: u64) -> Instant {
     Instant::from_micros(t * 1000)
 }
 
+/// What the safe stop sends to the two drives: zero torque to each, then Estop to each.
+fn safe_stop() -> Vec<Message> {
+    vec![
+        Message::SetInputTorque { torque_nm: 0.0 },
+        Message::SetInputTorque { torque_nm: 0.0 },
+        Message::Estop,
+        Message::Estop,
+    ]
+}
+
 fn heartbeat(node: u8) -> RawFrame {
     Message::Heartbeat {
         axis_error: 0,
@@ -180,16 +190,7 @@ fn a_command_that_is_not_a_finite_f32_stops_and_sends_only_the_stop() {
                 Message::SetInputTorque { torque_nm: 0.5 }
             ]
         );
-        assert_eq!(
-            periods[1],
-            vec![
-                Message::SetInputTorque { torque_nm: 0.0 },
-                Message::SetInputTorque { torque_nm: 0.0 },
-                Message::Estop,
-                Message::Estop
-            ],
-            "{bad}"
-        );
+        assert_eq!(periods[1], safe_stop(), "{bad}");
         assert!(periods[2].iter().all(|m| *m == Message::Estop), "{bad}");
         assert_eq!(
             phase,
@@ -249,15 +250,7 @@ fn a_late_period_latches_the_timing_fault_in_that_period() {
         .iter()
         .map(|f| Message::parse(f).unwrap().1)
         .collect();
-    assert_eq!(
-        sent,
-        vec![
-            Message::SetInputTorque { torque_nm: 0.0 },
-            Message::SetInputTorque { torque_nm: 0.0 },
-            Message::Estop,
-            Message::Estop
-        ]
-    );
+    assert_eq!(sent, safe_stop());
     // Latched: good periods do not restart it.
     bus.rx.extend([heartbeat(1), encoder(1, 0.1)]);
     assert!(matches!(
@@ -367,15 +360,7 @@ fn a_requested_stop_sends_zero_torque_and_estop_once() {
         .drain(..)
         .map(|f| Message::parse(&f).unwrap().1)
         .collect();
-    assert_eq!(
-        sent,
-        vec![
-            Message::SetInputTorque { torque_nm: 0.0 },
-            Message::SetInputTorque { torque_nm: 0.0 },
-            Message::Estop,
-            Message::Estop
-        ]
-    );
+    assert_eq!(sent, safe_stop());
     assert_eq!(c.phase(), Phase::Stopped(CycleFault::StopRequested));
     assert_eq!(
         c.shutdown(&mut bus, ms(3)),
