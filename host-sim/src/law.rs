@@ -47,6 +47,10 @@ impl<S: Real> ControlLaw<JOINTS> for Boxed<S> {
     fn w_norm(&self) -> [S; JOINTS] {
         self.0.w_norm()
     }
+
+    fn set_command_limits(&mut self, limits_nm: [f32; JOINTS]) {
+        self.0.set_command_limits(limits_nm);
+    }
 }
 
 /// The law of a run, in the precision it computes in.

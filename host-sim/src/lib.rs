@@ -6,6 +6,7 @@
 //! | [`scenario`] | the `scenario` crate (re-exported): TOML scenario files, validated before anything runs |
 //! | [`law`] | the paper's controller (f64/f32), frozen-compensation and PD baselines |
 //! | [`sim`] | the closed loop through the protocol: emulated drives -> in-process bus -> control cycle -> drives -> RK4 plant |
+//! | [`soak`] | long runs with bounded memory: running figures and one CSV row per window |
 //! | [`trace`] | the per-period table and its CSV |
 //! | [`summary`] | figures of merit per joint, `summary.json`, the terminal table |
 //! | [`plot`] | PNG figures like the paper's Figures 3-7 |
@@ -26,6 +27,7 @@ pub mod law;
 pub mod plot;
 pub mod rt;
 pub mod sim;
+pub mod soak;
 pub mod summary;
 pub mod trace;
 

@@ -119,6 +119,27 @@ enum Cmd {
         #[arg(long, default_value_t = 80)]
         priority: i32,
     },
+    /// Run a scenario for hours with bounded memory: running figures, one CSV row per window, and
+    /// the soak's acceptance check (exit 1 when it fails).
+    Soak {
+        /// Scenario file (default: the paper's).
+        scenario: Option<PathBuf>,
+        /// Simulated duration, s (default: the scenario's).
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// Replace the scenario's RBF grid levels (e.g. `-1,0,1` for the 6561-node network).
+        #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+        grid_levels: Option<Vec<f64>>,
+        /// Override the scenario's controller precision.
+        #[arg(long, value_enum)]
+        precision: Option<PrecisionArg>,
+        /// One row of soak.csv per this much physics time, s.
+        #[arg(long, default_value_t = 60.0)]
+        window_s: f64,
+        /// Output directory for soak.csv and soak.json (default: out/<name>-soak).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Measure the control loop's timing jitter against cyclictest in the same run.
     Jitter {
         /// How long, s.
@@ -167,6 +188,14 @@ fn main() -> ExitCode {
             precision,
             priority,
         } => controller_cmd(scenario, &can, mode, controller, precision, priority),
+        Cmd::Soak {
+            scenario,
+            duration_s,
+            grid_levels,
+            precision,
+            window_s,
+            out,
+        } => soak(scenario, duration_s, grid_levels, precision, window_s, out),
         Cmd::Jitter {
             seconds,
             period_us,
@@ -300,6 +329,80 @@ fn run_can(
         outcome(&c)
     } else {
         held
+    })
+}
+
+fn soak(
+    scenario: Option<PathBuf>,
+    duration_s: Option<f64>,
+    grid_levels: Option<Vec<f64>>,
+    precision: Option<PrecisionArg>,
+    window_s: f64,
+    out: Option<PathBuf>,
+) -> Result<ExitCode, Error> {
+    let mut s = load(&scenario)?;
+    let bad = |message: String| Error::Config {
+        file: s.source.clone(),
+        message,
+    };
+    if let Some(d) = duration_s {
+        if !(d.is_finite() && d > 0.0 && d <= 86_400.0) {
+            return Err(bad(format!("--duration-s {d} must be in (0, 86400]")));
+        }
+        s.duration_s = d;
+    }
+    if !(window_s.is_finite() && window_s >= s.dt_s()) {
+        return Err(bad(format!(
+            "--window-s {window_s} must be at least one period"
+        )));
+    }
+    if let Some(levels) = grid_levels {
+        match &mut s.rbf {
+            host_sim::scenario::RbfSpec::Grid { levels: l, .. } => *l = levels,
+            host_sim::scenario::RbfSpec::Centres { .. } => {
+                return Err(bad("--grid-levels needs an [rbf] grid layout".into()));
+            }
+        }
+    }
+    let nodes = match &s.rbf {
+        host_sim::scenario::RbfSpec::Grid { levels, .. } => levels.len().pow(8),
+        host_sim::scenario::RbfSpec::Centres { centres, .. } => centres.len(),
+    };
+    let precision = precision.map_or(s.precision, Precision::from);
+    let law = host_sim::build_law(&s, ControllerKind::Paper, precision)?;
+    let dir = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-soak", s.name)));
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    let csv_path = dir.join("soak.csv");
+    let f = std::fs::File::create(&csv_path).map_err(|e| Error::io(&csv_path, e))?;
+    let mut csv = std::io::BufWriter::new(f);
+    let tty = std::io::stderr().is_terminal();
+    let mut progress = |frac: f64| {
+        if tty {
+            eprint!("\r{:>5.1}%", frac * 100.0);
+            let _ = std::io::stderr().flush();
+        }
+    };
+    let window = seam::Duration::from_micros((window_s * 1e6).round() as u64);
+    let r =
+        host_sim::soak::run(&s, law, nodes, window, &mut csv, &mut progress).map_err(Error::Run)?;
+    if tty {
+        eprintln!();
+    }
+    csv.flush().map_err(|e| Error::io(&csv_path, e))?;
+    let js = dir.join("soak.json");
+    let text = serde_json::to_string_pretty(&r).map_err(|e| Error::io(&js, e.into()))?;
+    std::fs::write(&js, text + "\n").map_err(|e| Error::io(&js, e))?;
+    out!("{}", r.table());
+    outln!("outputs in {}", dir.display());
+    Ok(match r.check() {
+        Ok(()) => {
+            outln!("soak check passed");
+            ExitCode::SUCCESS
+        }
+        Err(why) => {
+            eprintln!("soak check FAILED:\n{why}");
+            ExitCode::FAILURE
+        }
     })
 }
 

@@ -161,6 +161,7 @@ pub fn emulated_arm<const M: usize>(s: &Scenario) -> EmulatedArm<f64, TwoLinkArm
             delay: Duration::from_micros(b.delay_us),
             rng: XorShift::new(b.seed),
         },
+        sensing: s.sensing,
         period: period_of(s),
     }
     .build()

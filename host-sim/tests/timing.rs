@@ -33,6 +33,10 @@ impl ControlLaw<2> for SlowOnce {
     fn diagnostics(&self) -> [ctrl::JointDiag<f32>; 2] {
         self.inner.diagnostics()
     }
+
+    fn set_command_limits(&mut self, limits_nm: [f32; 2]) {
+        self.inner.set_command_limits(limits_nm);
+    }
 }
 
 #[test]

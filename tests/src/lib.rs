@@ -64,3 +64,31 @@ pub fn paper_with_faults(faults: &[Fault]) -> Scenario {
         .collect();
     s
 }
+
+/// Runs `s` (the paper's controller, in its precision) through the soak runner: running
+/// figures only, no trace, so long runs take no memory.
+///
+/// # Panics
+/// If the scenario cannot be run (a test set-up error).
+pub fn soak(s: &Scenario) -> host_sim::soak::SoakResult {
+    let law = host_sim::build_law(s, ControllerKind::Paper, s.precision).expect("law builds");
+    let nodes = match &s.rbf {
+        host_sim::scenario::RbfSpec::Grid { levels, .. } => levels.len().pow(8),
+        host_sim::scenario::RbfSpec::Centres { centres, .. } => centres.len(),
+    };
+    let window = seam::Duration::from_micros(60_000_000);
+    host_sim::soak::run(s, law, nodes, window, &mut std::io::sink(), &mut |_| {})
+        .expect("scenario runs")
+}
+
+/// The soak scenario (`scenarios/soak.toml`: the paper's with real drives' sensing) for
+/// `duration_s`.
+///
+/// # Panics
+/// If the shipped file does not load.
+pub fn soak_scenario(duration_s: f64) -> Scenario {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/soak.toml");
+    let mut s = Scenario::load(std::path::Path::new(path)).expect("scenarios/soak.toml loads");
+    s.duration_s = duration_s;
+    s
+}

@@ -26,7 +26,7 @@
 use canproto::{DriveProtocol, NodeId};
 use ctrl::BoundSample;
 use cycle::{ControlLaw, Cycle, CycleReport, Funnel};
-use drive_emu::{ArmConfig, BusFaults, CanFaultWindow, EmulatedArm, OdriveConfig};
+use drive_emu::{ArmConfig, BusFaults, CanFaultWindow, EmulatedArm, OdriveConfig, Sensing};
 use manipulator::{Drive, Dynamics, FaultWindow, Plant, PlantState, Real, StepTorques};
 use seam::{Bus, Duration, Instant, RawFrame, Wire};
 
@@ -58,6 +58,8 @@ pub struct WorldSpec<'a, T, A, const J: usize, const M: usize> {
     pub watchdog: Duration,
     /// Dropped and delayed frames.
     pub bus_faults: BusFaults,
+    /// What the reports carry (quantised, noisy, late) and the drives' torque response.
+    pub sensing: Sensing,
     /// The control period.
     pub period: Duration,
 }
@@ -98,6 +100,7 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> WorldSpec<'_, T
                     rad_per_turn: core::f32::consts::TAU,
                 })
             }),
+            sensing: self.sensing,
             can_faults: core::array::from_fn(|i| {
                 core::array::from_fn(|j| {
                     let mut v = heapless::Vec::new();

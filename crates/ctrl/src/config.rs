@@ -92,9 +92,30 @@ pub struct Config<T, const J: usize> {
     /// clamp).
     #[cfg_attr(feature = "serde", serde(default))]
     pub lambda_step_frac: Option<T>,
-    /// Optional projection of lambda_hat onto \[min, max\] (the paper has none, E12).
+    /// F4: boundary layer on the robust term of \[49\]: epsilon is widened to at least
+    /// `beta_r * dt * lambda_hat * f_hat^2`, so that term's gain at z = 0 stays below
+    /// 1 / (beta_r dt) (None: the paper's epsilon alone).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub robust_layer_beta: Option<T>,
+    /// R1: projection of lambda_hat onto \[min, max\] (the paper has none, E12).
     #[cfg_attr(feature = "serde", serde(default))]
     pub lambda_range: Option<(T, T)>,
+    /// R1: projection of h_hat onto \[min, max\], Nm.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub h_hat_range_nm: Option<(T, T)>,
+    /// R2: leakage (sigma-modification) of lambda_hat and h_hat towards their initial values,
+    /// 1/s (None: none).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub leakage_per_s: Option<T>,
+    /// R3: dead-zone on z, rad/s: lambda_hat, h_hat and W_hat adapt on z less it (0 while
+    /// |z| <= dead-zone; None: none).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub dead_zone_rad_s: Option<T>,
+    /// R4: conditional integration: while the command is at a drive's limit
+    /// ([`crate::Controller::set_command_limits`]), no estimate integrates in the direction that
+    /// deepens the saturation.
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub anti_windup: bool,
 }
 
 impl<T: Real> JointConfig<T> {
@@ -132,7 +153,8 @@ impl<T: Real> JointConfig<T> {
 }
 
 impl<T: Real> Config<T, 2> {
-    /// The paper's two-joint controller at period `dt_s`, with the sampled-data options F1-F3 on.
+    /// The paper's two-joint controller at period `dt_s`, with the sampled-data options F1-F4 and
+    /// the guards R1, R2 and R4 on as in `scenarios/paper.toml` (R3 needs a noise figure: off).
     pub fn paper(dt_s: f64) -> Self {
         Self {
             dt_s: T::lit(dt_s),
@@ -141,7 +163,12 @@ impl<T: Real> Config<T, 2> {
             boundary_layer_beta: Some(T::lit(80.0)),
             alpha_dot_e_floor_rad: T::lit(1e-4),
             lambda_step_frac: Some(T::lit(0.1)),
-            lambda_range: None,
+            robust_layer_beta: Some(T::lit(80.0)),
+            lambda_range: Some((T::lit(0.1), T::lit(6.0))),
+            h_hat_range_nm: Some((T::lit(-10.0), T::lit(10.0))),
+            leakage_per_s: Some(T::lit(1e-3)),
+            dead_zone_rad_s: None,
+            anti_windup: true,
         }
     }
 }
@@ -190,7 +217,12 @@ impl<T: Real, const J: usize> Config<T, J> {
             boundary_layer_beta: self.boundary_layer_beta.map(c),
             alpha_dot_e_floor_rad: c(self.alpha_dot_e_floor_rad),
             lambda_step_frac: self.lambda_step_frac.map(c),
+            robust_layer_beta: self.robust_layer_beta.map(c),
             lambda_range: self.lambda_range.map(|(a, b)| (c(a), c(b))),
+            h_hat_range_nm: self.h_hat_range_nm.map(|(a, b)| (c(a), c(b))),
+            leakage_per_s: self.leakage_per_s.map(c),
+            dead_zone_rad_s: self.dead_zone_rad_s.map(c),
+            anti_windup: self.anti_windup,
         }
     }
 }
@@ -311,6 +343,9 @@ impl<T: Real, const J: usize> Config<T, J> {
         if let Some(b) = self.boundary_layer_beta {
             check(None, "boundary_layer_beta", b, b > zero, "must be > 0")?;
         }
+        if let Some(b) = self.robust_layer_beta {
+            check(None, "robust_layer_beta", b, b > zero, "must be > 0")?;
+        }
         if let Some(fr) = self.lambda_step_frac {
             check(None, "lambda_step_frac", fr, fr > zero, "must be > 0")?;
         }
@@ -324,7 +359,50 @@ impl<T: Real, const J: usize> Config<T, J> {
                 "must be > lambda_range[1]",
             )?;
         }
+        if let Some((lo, hi)) = self.h_hat_range_nm {
+            check(None, "h_hat_range_nm[1]", lo, true, "must be finite")?;
+            check(
+                None,
+                "h_hat_range_nm[2]",
+                hi,
+                hi > lo,
+                "must be > h_hat_range_nm[1]",
+            )?;
+        }
+        if let Some(l) = self.leakage_per_s {
+            check(None, "leakage_per_s", l, l >= zero, "must be >= 0")?;
+            // Euler with a decay rate beyond 1/dt would overshoot home every period.
+            check(
+                None,
+                "leakage_per_s",
+                l,
+                l * self.dt_s < T::one(),
+                "must be < the control rate",
+            )?;
+        }
+        if let Some(d) = self.dead_zone_rad_s {
+            check(None, "dead_zone_rad_s", d, d >= zero, "must be >= 0")?;
+        }
         for (i, j) in self.joints.iter().enumerate() {
+            let inside = |x: T, r: Option<(T, T)>| r.is_none_or(|(lo, hi)| lo <= x && x <= hi);
+            if !inside(j.lambda_hat0, self.lambda_range) {
+                check(
+                    Some(i),
+                    "lambda_hat0",
+                    j.lambda_hat0,
+                    false,
+                    "must lie inside lambda_range",
+                )?;
+            }
+            if !inside(j.h_hat0, self.h_hat_range_nm) {
+                check(
+                    Some(i),
+                    "h_hat0",
+                    j.h_hat0,
+                    false,
+                    "must lie inside h_hat_range_nm",
+                )?;
+            }
             let i = Some(i);
             check(i, "k1", j.k1, j.k1 > zero, "must be > 0")?;
             check(i, "k2", j.k2, j.k2 > zero, "must be > 0")?;

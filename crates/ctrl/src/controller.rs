@@ -6,7 +6,7 @@
 //! diagnostics out. The adaptive states are integrated with the configured nominal period, never
 //! with a measured interval, so timing jitter never reaches the integrators.
 
-use crate::adapt::{NnStep, h_step, lambda_step};
+use crate::adapt::{Guard, NnStep, deepens, h_step, lambda_step};
 use crate::law::{LawGains, command, tau_hat};
 use crate::virtual_control::virtual_control;
 use crate::{Basis, Config, ConfigError, Fault, GridBasis, Real, RefSample};
@@ -94,6 +94,17 @@ pub struct Controller<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>
     s: CacheLines<[T; N]>,
     fault: Option<Fault>,
     last: [JointDiag<T>; J],
+    /// R1-R3 resolved once from the configuration, per joint (`Guard::saturated` is set each
+    /// period).
+    guards: [Guard<T>; J],
+    /// R3: the dead-zone on z, rad/s (0: none).
+    dead_zone_rad_s: T,
+    /// F4: beta_r * T (0: none).
+    robust_layer: T,
+    /// R4: the smallest drive limit of each joint, Nm (infinite: not known or R4 off).
+    command_limit_nm: [T; J],
+    /// R4: the direction joint i's command was clamped in last period (+1, -1, 0).
+    saturated: [T; J],
 }
 
 impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J, N, B> {
@@ -117,7 +128,24 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             s: CacheLines([T::zero(); N]),
             fault: None,
             last: [zero; J],
+            guards: [Guard::none(); J],
+            dead_zone_rad_s: cfg.dead_zone_rad_s.unwrap_or(T::zero()),
+            robust_layer: cfg.robust_layer_beta.map_or(T::zero(), |b| b * cfg.dt_s),
+            command_limit_nm: [T::lit(f64::INFINITY); J],
+            saturated: [T::zero(); J],
         };
+        let none = Guard::none();
+        for (g, j) in c.guards.iter_mut().zip(&c.cfg.joints) {
+            *g = Guard {
+                step_frac: c.cfg.lambda_step_frac,
+                lambda_range: c.cfg.lambda_range.unwrap_or(none.lambda_range),
+                h_range_nm: c.cfg.h_hat_range_nm.unwrap_or(none.h_range_nm),
+                leak_per_s: c.cfg.leakage_per_s.unwrap_or(T::zero()),
+                lambda_home: j.lambda_hat0,
+                h_home_nm: j.h_hat0,
+                saturated: T::zero(),
+            };
+        }
         c.reset();
         Ok(c)
     }
@@ -132,7 +160,35 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         }
         self.w.0 = [[T::zero(); N]; J];
         self.w_scale = [T::one(); J];
+        self.saturated = [T::zero(); J];
         self.fault = None;
+    }
+
+    /// Tells R4 (`Config::anti_windup`) the command limit of each joint, Nm: the smallest limit
+    /// of its drives, since every drive gets the same command and the first to clamp changes what
+    /// the joint receives. Non-finite or non-positive limits switch R4 off for that joint.
+    pub fn set_command_limits(&mut self, limits_nm: [T; J]) {
+        if self.cfg.anti_windup {
+            self.command_limit_nm = limits_nm.map(|l| {
+                if l > T::zero() && l.is_finite() {
+                    l
+                } else {
+                    T::lit(f64::INFINITY)
+                }
+            });
+        }
+    }
+
+    /// The direction R4 sees `cmd` clamped in for joint `i`: +1, -1, or 0.
+    #[inline]
+    fn saturation(&self, i: usize, cmd: T) -> T {
+        if cmd.abs() < self.command_limit_nm[i] {
+            T::zero()
+        } else if cmd > T::zero() {
+            T::one()
+        } else {
+            -T::one()
+        }
     }
 
     /// The configuration.
@@ -247,9 +303,22 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
 
         // One sweep reads the weights for f_hat and applies [50] to them (z does not depend on
         // f_hat). With z and S finite the new weights are finite too.
+        // R3: the adaptive laws see z less its dead-zone (a continuous soft threshold: 0 inside,
+        // z -+ dz outside, so adaptation does not switch on and off at the edge); the control law
+        // keeps z.
+        let dz = self.dead_zone_rad_s;
+        let za: [T; J] = core::array::from_fn(|i| z[i] - z[i].max(-dz).min(dz));
         let steps: [NnStep<T>; J] = core::array::from_fn(|i| {
             let j = &cfg.joints[i];
-            NnStep::new(self.w_scale[i], z[i], j.nn_gain, j.sigma_mod, dt)
+            let mut st = NnStep::new(self.w_scale[i], za[i], j.nn_gain, j.sigma_mod, dt);
+            // R4 on [50]: the update adds `add * S` (S >= 0), so |f_hat| grows when `add` has
+            // f_hat's sign; the robust term -f_hat^2 z / .. pushes v towards -sign(z). v is not
+            // known before the pass computes f_hat, so this uses last period's clamp and f_hat.
+            let grows = st.add * self.last[i].f_hat_nm >= T::zero();
+            if grows && deepens(-za[i], self.saturated[i]) {
+                st.add = T::zero();
+            }
+            st
         });
         let raw =
             self.basis
@@ -263,15 +332,21 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         let mut cmd = [T::zero(); J];
         let mut lam = self.lambda_hat;
         let mut h = self.h_hat;
+        let mut sat = [T::zero(); J];
         for (i, j) in cfg.joints.iter().enumerate() {
             let layer_w = cfg
                 .boundary_layer_beta
                 .map_or(T::zero(), |beta| beta * dt * self.lambda_hat[i]);
+            // F4: the robust term's slope at z = 0, lambda_hat f_hat^2 / epsilon, bounded by
+            // 1 / (beta_r T) through a wider epsilon.
+            let epsilon = j
+                .epsilon
+                .max(self.robust_layer * self.lambda_hat[i] * f_hat[i] * f_hat[i]);
             let g = LawGains {
                 k4: j.k4,
                 k5: j.k5,
                 k6: j.k6,
-                epsilon: j.epsilon,
+                epsilon,
             };
             let th = tau_hat(
                 &g,
@@ -285,17 +360,14 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             cmd[i] = command(self.lambda_hat[i], th);
             d[i].tau_hat_nm = th;
             d[i].f_hat_nm = f_hat[i];
+            let guard = Guard {
+                saturated: self.saturation(i, cmd[i]),
+                ..self.guards[i]
+            };
             // Adaptive laws with this period's z and tau_hat (Euler).
-            lam[i] = lambda_step(
-                lam[i],
-                j.c,
-                z[i],
-                th,
-                dt,
-                cfg.lambda_step_frac,
-                cfg.lambda_range,
-            );
-            h[i] = h_step(h[i], j.h_gain, z[i], dt);
+            lam[i] = lambda_step(lam[i], j.c, za[i], th, dt, &guard);
+            h[i] = h_step(h[i], j.h_gain, za[i], dt, self.lambda_hat[i], &guard);
+            sat[i] = guard.saturated;
         }
         if !(cmd
             .iter()
@@ -309,6 +381,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         }
         self.lambda_hat = lam;
         self.h_hat = h;
+        self.saturated = sat;
         for i in 0..J {
             d[i].lambda_hat = lam[i];
             d[i].h_hat_nm = h[i];

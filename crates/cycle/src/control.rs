@@ -158,6 +158,8 @@ pub struct Cycle<P, const J: usize, const M: usize> {
     drives: [[DriveState; M]; J],
     phase: Phase,
     last_retry: Option<Instant>,
+    /// The law has been given the command limits (`ControlLaw::set_command_limits`).
+    limits_given: bool,
     /// Frames sent by the cycle.
     pub tx: BusMeter,
     /// Frames received and decoded.
@@ -181,6 +183,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             proto,
             phase: Phase::Starting { since: now },
             last_retry: None,
+            limits_given: false,
             tx: BusMeter::default(),
             rx: BusMeter::default(),
             rejected: 0,
@@ -313,6 +316,16 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                     .iter()
                     .flatten()
                     .all(|d| d.closed_loop && d.error_bits == 0);
+                // The law learns its limits in a start-up period, which runs no law: the period
+                // in which control starts is the longest on the MCU already.
+                if !self.limits_given {
+                    self.limits_given = true;
+                    law.set_command_limits(
+                        self.cfg
+                            .torque_limit_nm
+                            .map(|d| d.iter().fold(f32::INFINITY, |m, l| m.min(*l))),
+                    );
+                }
                 if ready {
                     // No arguments: this runs inside the control period, and formatting one
                     // costs a few hundred instructions on the MCU.

@@ -53,6 +53,13 @@ pub trait ControlLaw<const J: usize> {
     fn w_norm(&self) -> [Self::Scalar; J] {
         [Self::Scalar::lit(f64::NAN); J]
     }
+
+    /// The command limit of each joint, Nm (the smallest of its drives' limits), which the cycle
+    /// gives the law once, when control starts: a law with integrators uses it against windup
+    /// (R4 of docs/EQUATIONS.md). The default ignores it.
+    fn set_command_limits(&mut self, limits_nm: [f32; J]) {
+        let _ = limits_nm;
+    }
 }
 
 /// The reference and the prescribed bounds, sampled on the tick clock.
@@ -113,6 +120,11 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> ControlLaw<J>
     type Scalar = T;
 
     #[inline]
+    fn set_command_limits(&mut self, limits_nm: [f32; J]) {
+        self.controller
+            .set_command_limits(limits_nm.map(T::exact_from_f32));
+    }
+
     fn step(&mut self, t: Duration, q: &[f32; J], q_dot: &[f32; J]) -> LawOutput<T, J> {
         let t_us = t.as_micros();
         let r = self.reference.sample_us(t_us);

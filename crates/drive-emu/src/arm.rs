@@ -1,7 +1,7 @@
 //! The emulated arm as the bus sees it: M emulated ODrives on each of J joints around the plant.
 //!
 //! Per period the shell calls, in this order: [`EmulatedArm::emit`] (frames due now: heartbeats,
-//! encoder reports of the current state, delayed frames that came due), then delivers the host's
+//! encoder reports of the state as the sensors give it ([`crate::sensing`]), delayed frames that came due), then delivers the host's
 //! frames with [`EmulatedArm::receive`], then [`EmulatedArm::advance`] (each drive's motor torque
 //! through its physical fault model, RK4 over the period). The physics starts, like a brake
 //! releasing, at the first torque setpoint; physics time, which the fault schedules use, counts
@@ -12,7 +12,7 @@ use heapless::Vec;
 use manipulator::{Dynamics, Plant, Real, StepTorques};
 use seam::{Bus, Duration, Instant};
 
-use crate::{BusFaults, CanFault, CanFaultWindow, OdriveConfig, OdriveEmu};
+use crate::{BusFaults, CanFault, CanFaultWindow, OdriveConfig, OdriveEmu, Sensing, Sensors};
 
 /// Bus-visible faults one drive can carry.
 pub const MAX_CAN_FAULTS: usize = 4;
@@ -28,6 +28,8 @@ pub struct ArmConfig<const J: usize, const M: usize> {
     pub can_faults: [[Vec<CanFaultWindow, MAX_CAN_FAULTS>; M]; J],
     /// Dropped and delayed frames.
     pub bus_faults: BusFaults,
+    /// Quantisation, noise and latency of the reports; the drives' torque response.
+    pub sensing: Sensing,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -45,6 +47,7 @@ pub struct EmulatedArm<T, A, const J: usize, const M: usize> {
     bus_faults: BusFaults,
     delayed: Vec<(Instant, Dir, RawFrame), MAX_DELAYED>,
     released_at: Option<Instant>,
+    sensors: Sensors<T, J, M>,
     /// Frames the drives put on the bus.
     pub tx: BusMeter,
     /// Frames lost to the drop fault (both directions).
@@ -63,6 +66,7 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
             bus_faults: cfg.bus_faults,
             delayed: Vec::new(),
             released_at: None,
+            sensors: Sensors::new(cfg.sensing),
             tx: BusMeter::default(),
             dropped: 0,
             delayed_count: 0,
@@ -161,14 +165,13 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
             }
         }
         let t = self.physics_s(now);
-        let state = *self.plant.state();
+        let state = self.sensors.measure(self.plant.state());
         let mut out: Vec<RawFrame, { 2 * MAX_DELAYED }> = Vec::new();
         for i in 0..J {
-            let (q, qd) = (
-                state.q_rad[i].to_f64() as f32,
-                state.q_dot_rad_s[i].to_f64() as f32,
-            );
             for j in 0..M {
+                // Each drive its own encoder: its own noise.
+                let (q, qd) = self.sensors.report(&state, i);
+                let (q, qd) = (q as f32, qd as f32);
                 let fault = self.can_fault(i, j, t);
                 let bits = match fault {
                     Some(CanFault::Reported { error_bits }) => error_bits,
@@ -201,6 +204,7 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
         let cmd = self
             .emus
             .map(|row| row.map(|d| T::lit(f64::from(d.commanded_nm()))));
-        Some(self.plant.step(t, &cmd, dt_s))
+        let held = self.sensors.actuate(&cmd, dt_s);
+        Some(self.plant.step(t, &held, dt_s))
     }
 }

@@ -8,7 +8,7 @@
 //! spelled in the file.
 
 use ctrl::{CentresBasis, Config, GridBasis, Reference};
-use drive_emu::{CanFault, CanFaultWindow};
+use drive_emu::{CanFault, CanFaultWindow, Sensing};
 use manipulator::{Drive, FaultKind, FaultWindow, PlantError, PlantState, TwoLinkArm};
 use serde::Deserialize;
 
@@ -32,7 +32,29 @@ pub(crate) struct File {
     bus: BusSpec,
     feedback: FeedbackSpec,
     #[serde(default)]
+    sensing: Option<SensingFile>,
+    #[serde(default)]
     fault: Vec<Fault>,
+}
+
+/// `[sensing]`: every key optional, the paper's exact sensing where absent.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SensingFile {
+    counts_per_turn: Option<u32>,
+    #[serde(default)]
+    position_noise_rad: f64,
+    #[serde(default)]
+    velocity_noise_rad_s: f64,
+    #[serde(default)]
+    latency_periods: usize,
+    torque_bandwidth_hz: Option<f64>,
+    #[serde(default = "one")]
+    seed: u64,
+}
+
+fn one() -> u64 {
+    1
 }
 
 #[derive(Deserialize)]
@@ -85,11 +107,12 @@ enum Kind {
 /// rest, so a third joint's value would be dropped without a word: the lengths are checked on
 /// the parsed document first.
 pub(crate) fn check_lengths(doc: &toml::Table) -> Result<(), String> {
-    let fixed: [(&str, &str, usize); 10] = [
+    let fixed: [(&str, &str, usize); 11] = [
         ("initial", "q_rad", JOINTS),
         ("initial", "q_dot_rad_s", JOINTS),
         ("controller", "joint", JOINTS),
         ("controller", "lambda_range", 2),
+        ("controller", "h_hat_range_nm", 2),
         ("baseline_pd", "kp_nm_rad", JOINTS),
         ("baseline_pd", "kd_nm_s_rad", JOINTS),
         ("feedback", "position_range_rad", JOINTS),
@@ -435,6 +458,17 @@ impl File {
         }
         check_bus(&self.bus, m, controller.dt_s)?;
         check_feedback(&self.feedback)?;
+        let sensing = self.sensing.map_or(Sensing::IDEAL, |f| Sensing {
+            counts_per_turn: f.counts_per_turn,
+            position_noise_rad: f.position_noise_rad,
+            velocity_noise_rad_s: f.velocity_noise_rad_s,
+            latency_periods: f.latency_periods,
+            torque_bandwidth_hz: f.torque_bandwidth_hz,
+            seed: f.seed,
+        });
+        sensing
+            .validate()
+            .map_err(|(field, rule)| format!("sensing.{field} {rule}"))?;
         let s = Scenario {
             name: self.name,
             source: String::new(),
@@ -453,6 +487,7 @@ impl File {
             faults,
             bus: self.bus,
             feedback: self.feedback,
+            sensing,
         };
         // The same check the controller makes when it is built.
         controller

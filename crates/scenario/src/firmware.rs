@@ -33,6 +33,12 @@ fn opt(x: Option<f64>) -> String {
     x.map_or("None".into(), |v| format!("Some({})", f(v)))
 }
 
+fn pair(x: Option<(f64, f64)>) -> String {
+    x.map_or("None".into(), |(a, b)| {
+        format!("Some(({}, {}))", f(a), f(b))
+    })
+}
+
 fn array<T>(xs: &[T], item: impl Fn(&T) -> String) -> String {
     let items: Vec<String> = xs.iter().map(item).collect();
     format!("[{}]", items.join(", "))
@@ -110,17 +116,18 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
     });
     let _ = writeln!(
         w,
-        "/// The controller's configuration (cast to f32 at start-up).\npub const CONTROLLER: ctrl::Config<f64, 2> = ctrl::Config {{ dt_s: {}, k3_form: ctrl::K3Form::{:?}, joints: {joints}, boundary_layer_beta: {}, alpha_dot_e_floor_rad: {}, lambda_step_frac: {}, lambda_range: {} }};",
+        "/// The controller's configuration (cast to f32 at start-up).\npub const CONTROLLER: ctrl::Config<f64, 2> = ctrl::Config {{ dt_s: {}, k3_form: ctrl::K3Form::{:?}, joints: {joints}, boundary_layer_beta: {}, alpha_dot_e_floor_rad: {}, lambda_step_frac: {}, robust_layer_beta: {}, lambda_range: {}, h_hat_range_nm: {}, leakage_per_s: {}, dead_zone_rad_s: {}, anti_windup: {} }};",
         f(c.dt_s),
         c.k3_form,
         opt(c.boundary_layer_beta),
         f(c.alpha_dot_e_floor_rad),
         opt(c.lambda_step_frac),
-        c.lambda_range.map_or("None".into(), |(a, z)| format!(
-            "Some(({}, {}))",
-            f(a),
-            f(z)
-        ))
+        opt(c.robust_layer_beta),
+        pair(c.lambda_range),
+        pair(c.h_hat_range_nm),
+        opt(c.leakage_per_s),
+        opt(c.dead_zone_rad_s),
+        c.anti_windup
     );
     let _ = writeln!(
         w,
@@ -280,6 +287,18 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
         f(b.delay_rate),
         b.delay_us,
         b.seed
+    );
+    let se = &s.sensing;
+    let _ = writeln!(
+        w,
+        "/// What the emulated drives report and how their torque follows (QEMU board).\npub const SENSING: drive_emu::Sensing = drive_emu::Sensing {{ counts_per_turn: {}, position_noise_rad: {}, velocity_noise_rad_s: {}, latency_periods: {}, torque_bandwidth_hz: {}, seed: {} }};",
+        se.counts_per_turn
+            .map_or("None".into(), |c| format!("Some({c})")),
+        f(se.position_noise_rad),
+        f(se.velocity_noise_rad_s),
+        se.latency_periods,
+        opt(se.torque_bandwidth_hz),
+        se.seed
     );
     let _ = writeln!(w, "}}");
     Ok(o)

@@ -233,6 +233,9 @@ pub struct Scenario {
     pub bus: BusSpec,
     /// Plausible feedback.
     pub feedback: FeedbackSpec,
+    /// What the drives' reports carry and how their torque follows the setpoint (`[sensing]`;
+    /// exact and instantaneous when absent).
+    pub sensing: drive_emu::Sensing,
 }
 
 impl Scenario {

@@ -116,6 +116,7 @@ fn arm() -> Arm {
             delay: Duration::from_micros(c::DELAY_US),
             rng: XorShift::new(c::SEED),
         },
+        sensing: c::SENSING,
         period: app::PERIOD,
     }
     .build()

@@ -210,3 +210,62 @@ proptest! {
         prop_assert!(out32.command_nm.iter().all(|v| v.is_finite()));
     }
 }
+
+/// R4: the first step of the paper's start asks for a large negative command, and [45], [46]
+/// would both push it further (lambda_hat up, h_hat up). At a limit below that command neither
+/// integrates; above it, both do, exactly as without the limit.
+#[test]
+fn at_the_command_limit_no_estimate_integrates_deeper() {
+    let r = Reference::paper().sample::<f64>(0.0);
+    let (q, qd) = ([0.2, 1.8], [0.0, 0.0]);
+    let free = paper::<f64>().step(0.0, &q, &qd, &r);
+    let v = free.command_nm[0];
+    assert!(v < -1.0, "{v}");
+    assert!(free.joints[0].lambda_hat > 0.5 && free.joints[0].h_hat_nm > 0.0);
+
+    let mut held = paper::<f64>();
+    held.set_command_limits([v.abs() * 0.5, 1e6]);
+    let out = held.step(0.0, &q, &qd, &r);
+    assert_eq!(
+        out.command_nm, free.command_nm,
+        "R4 never changes the command itself"
+    );
+    assert_eq!(out.joints[0].lambda_hat, 0.5);
+    assert_eq!(out.joints[0].h_hat_nm, 0.0);
+    // Joint 2 is far from its limit: untouched.
+    assert_eq!(out.joints[1], free.joints[1]);
+
+    let mut roomy = paper::<f64>();
+    roomy.set_command_limits([v.abs() * 2.0, 1e6]);
+    assert_eq!(roomy.step(0.0, &q, &qd, &r).joints, free.joints);
+
+    // And with R4 off the limit is ignored.
+    let mut cfg = Config::paper(1e-3);
+    cfg.anti_windup = false;
+    let mut off = Paper::<f64>::new(cfg, GridBasis::paper(), [0.2, -0.2]).unwrap();
+    off.set_command_limits([v.abs() * 0.5, 1e6]);
+    assert_eq!(off.step(0.0, &q, &qd, &r).joints, free.joints);
+}
+
+/// R3: with a dead-zone wider than |z| the estimates move only by the leakage (R2), which is
+/// zero at their initial values; the command is the same as without it.
+#[test]
+fn inside_the_dead_zone_nothing_adapts() {
+    let r = Reference::paper().sample::<f64>(0.0);
+    let (q, qd) = ([0.2, 1.8], [0.0, 0.0]);
+    let free = paper::<f64>().step(0.0, &q, &qd, &r);
+    let z_max = free
+        .joints
+        .iter()
+        .map(|j| j.z_rad_s.abs())
+        .fold(0.0, f64::max);
+    let mut cfg = Config::paper(1e-3);
+    cfg.dead_zone_rad_s = Some(z_max * 1.01);
+    let mut dz = Paper::<f64>::new(cfg, GridBasis::paper(), [0.2, -0.2]).unwrap();
+    let out = dz.step(0.0, &q, &qd, &r);
+    assert_eq!(out.command_nm, free.command_nm);
+    for j in &out.joints {
+        assert_eq!((j.lambda_hat, j.h_hat_nm), (0.5, 0.0));
+    }
+    assert_eq!(dz.w_norm(), [0.0; 2], "W_hat did not learn either");
+}
