@@ -64,7 +64,7 @@ pub fn deepens<T: Real>(dv: T, saturated: T) -> bool {
 /// Clamps `x` into `range` (R1).
 #[inline]
 pub fn project<T: Real>(x: T, range: (T, T)) -> T {
-    x.max(range.0).min(range.1)
+    x.clamp_cmp(range.0, range.1)
 }
 
 /// One Euler step of \[45\] with z the adaptation signal (after the R3 dead-zone), then R2
@@ -74,7 +74,7 @@ pub fn lambda_step<T: Real>(lambda_hat: T, c: T, z: T, tau_hat: T, dt_s: T, g: &
     let mut d = (-c * z * tau_hat - g.leak_per_s * (lambda_hat - g.lambda_home)) * dt_s;
     if let Some(fr) = g.step_frac {
         let lim = fr * lambda_hat.abs();
-        d = d.max(-lim).min(lim);
+        d = d.clamp_cmp(-lim, lim);
     }
     // v = lambda_hat tau_hat: the change d moves v by d tau_hat.
     if deepens(d * tau_hat, g.saturated) {

@@ -65,7 +65,7 @@ impl<T: Real> BoundParams<T> {
     /// safe.
     #[inline]
     pub fn sample(&self, t_s: T) -> BoundSample<T> {
-        let t = t_s.max(T::zero());
+        let t = t_s.max_cmp(T::zero());
         let a_lo = (self.rho0_lo_rad - self.rho_inf_lo_rad) * (-self.kb_lo * t).exp_nonpos();
         let a_hi = if self.kb_hi == self.kb_lo {
             (self.rho0_hi_rad - self.rho_inf_hi_rad) / (self.rho0_lo_rad - self.rho_inf_lo_rad)
@@ -104,7 +104,7 @@ impl<T: Real> BoundSample<T> {
     /// Signed distance from `e` to the nearer bound, rad (negative when outside).
     #[inline]
     pub fn margin(&self, e: T) -> T {
-        (self.hi - e).min(e - self.lo)
+        (self.hi - e).min_cmp(e - self.lo)
     }
 }
 

@@ -307,7 +307,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         // z -+ dz outside, so adaptation does not switch on and off at the edge); the control law
         // keeps z.
         let dz = self.dead_zone_rad_s;
-        let za: [T; J] = core::array::from_fn(|i| z[i] - z[i].max(-dz).min(dz));
+        let za: [T; J] = core::array::from_fn(|i| z[i] - z[i].clamp_cmp(-dz, dz));
         let steps: [NnStep<T>; J] = core::array::from_fn(|i| {
             let j = &cfg.joints[i];
             let mut st = NnStep::new(self.w_scale[i], za[i], j.nn_gain, j.sigma_mod, dt);
@@ -341,7 +341,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             // 1 / (beta_r T) through a wider epsilon.
             let epsilon = j
                 .epsilon
-                .max(self.robust_layer * self.lambda_hat[i] * f_hat[i] * f_hat[i]);
+                .max_cmp(self.robust_layer * self.lambda_hat[i] * f_hat[i] * f_hat[i]);
             let g = LawGains {
                 k4: j.k4,
                 k5: j.k5,

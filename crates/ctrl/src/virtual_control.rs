@@ -90,7 +90,7 @@ pub fn virtual_control<T: Real>(
             };
             let sqrt_xi = abs_xi.root();
             let sig = sig_half(e);
-            let sqrt_abs_e = e.abs().max(e_floor).root();
+            let sqrt_abs_e = e.abs().max_cmp(e_floor).root();
             (
                 -g.k3 * sqrt_xi * sig,
                 -g.k3 * (sqrt_xi * e_dot / (two * sqrt_abs_e) + sig * abs_xi_dot / (two * sqrt_xi)),

@@ -425,7 +425,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         }
         self.send_all(bus, |i, j| {
             let lim = limits[i][j];
-            DriveCommand::Torque(command_nm[i].max(-lim).min(lim))
+            DriveCommand::Torque(command_nm[i].clamp_cmp(-lim, lim))
         });
         report.command_nm = Some(command_nm);
         log::trace!(

@@ -28,6 +28,27 @@ pub trait Real: nalgebra::RealField + Copy {
         nalgebra::convert(x)
     }
 
+    /// The larger of `self` and `other` by one comparison. `max`/`min` of `f32` follow IEEE
+    /// 754's NaN rules, which cost about 20 instructions each on the Cortex-M4F (measured under
+    /// QEMU: 12 of them in one controller step cost 280); this is a compare and a select. A NaN
+    /// `self` passes through, so the controller's finiteness checks still see it.
+    #[inline(always)]
+    fn max_cmp(self, other: Self) -> Self {
+        if self < other { other } else { self }
+    }
+
+    /// The smaller of `self` and `other` by one comparison (see [`Real::max_cmp`]).
+    #[inline(always)]
+    fn min_cmp(self, other: Self) -> Self {
+        if self > other { other } else { self }
+    }
+
+    /// `self` clamped into `[lo, hi]` by two comparisons (see [`Real::max_cmp`]).
+    #[inline(always)]
+    fn clamp_cmp(self, lo: Self, hi: Self) -> Self {
+        self.max_cmp(lo).min_cmp(hi)
+    }
+
     /// This value as `f64`, for diagnostics and error messages.
     #[inline(always)]
     fn to_f64(self) -> f64 {
