@@ -70,5 +70,6 @@ pub fn cycle_config() -> CycleConfig<J, M> {
         retry: Duration::from_millis(config::HEARTBEAT_MS),
         torque_limit_nm: config::DRIVE_LIMITS_NM,
         feedback: config::FEEDBACK,
+        funnel: config::FUNNEL,
     }
 }

@@ -188,6 +188,7 @@ fn drives_m<const M: usize>(
         health_events: Vec::new(),
         saturated_periods: [0; JOINTS],
         implausible_reports: [0; JOINTS],
+        funnel_reinits: [0; JOINTS],
     })
 }
 
@@ -287,7 +288,7 @@ fn controller_m<S: ctrl::Real, const M: usize>(
     let done = |now: Instant, phase: Phase| match phase {
         Phase::Running { t0 } => now.saturating_since(t0) >= run_for,
         Phase::Stopped(_) => true,
-        Phase::Starting { .. } => false,
+        Phase::Starting { .. } | Phase::Holding { .. } => false,
     };
     let stop_now = || interrupted.load(Ordering::Relaxed);
     let outcome: Result<Option<Timing>, String> = match mode {
@@ -371,7 +372,7 @@ fn controller_m<S: ctrl::Real, const M: usize>(
         phase,
         fault: match phase {
             Phase::Stopped(CycleFault::StopRequested) | Phase::Running { .. } => None,
-            Phase::Stopped(f) => Some(f),
+            Phase::Stopped(fault) | Phase::Holding { fault, .. } => Some(fault),
             Phase::Starting { .. } => None,
         },
         interrupted: interrupted.load(Ordering::Relaxed),

@@ -51,6 +51,10 @@ impl<S: Real> ControlLaw<JOINTS> for Boxed<S> {
     fn set_command_limits(&mut self, limits_nm: [f32; JOINTS]) {
         self.0.set_command_limits(limits_nm);
     }
+
+    fn reinit_funnel(&mut self, joint: usize) -> bool {
+        self.0.reinit_funnel(joint)
+    }
 }
 
 /// The law of a run, in the precision it computes in.

@@ -10,13 +10,16 @@ use std::time::Instant as WallInstant;
 use canproto::{BusMeter, NodeId, OdriveCanSimple};
 use closed_loop::{ClosedLoop, DriveSide, Period, Row, WorldSpec};
 use ctrl::JointDiag;
-use cycle::{ControlLaw, Cycle, CycleConfig, CycleFault, DriveHealth, FeedbackLimits, Phase};
+use cycle::{
+    ControlLaw, Cycle, CycleConfig, CycleFault, DriveHealth, FeedbackLimits, FunnelPolicy,
+    OnOutside,
+};
 use drive_emu::{BusFaults, EmulatedArm, XorShift};
 use manipulator::{PlantState, TwoLinkArm};
 use seam::{Duration, Instant};
 
 use crate::law::{AnyLaw, Boxed, ControllerKind};
-use crate::scenario::{JOINTS, Precision, Scenario};
+use crate::scenario::{JOINTS, OnOutsideSpec, Precision, Scenario};
 use crate::trace::Trace;
 
 /// Frames each way on the in-memory wire: a period's frames are at most 2 per drive from the
@@ -83,6 +86,8 @@ pub struct RunResult {
     pub saturated_periods: [u32; JOINTS],
     /// Encoder reports of joint i's drives the cycle dropped as implausible.
     pub implausible_reports: [u32; JOINTS],
+    /// Re-initialisations of joint i's funnel (`[funnel] on_outside = "reinit"`).
+    pub funnel_reinits: [u32; JOINTS],
 }
 
 /// The control period of scenario `s`.
@@ -116,6 +121,22 @@ pub fn cycle_config<const M: usize>(s: &Scenario) -> CycleConfig<JOINTS, M> {
                 max_jump_rad: f.max_jump_rad[i] as f32,
             }
         }),
+        funnel: funnel_policy(s),
+    }
+}
+
+/// The cycle's policy for an error outside the bounds, from `[funnel]`.
+pub fn funnel_policy(s: &Scenario) -> FunnelPolicy<JOINTS> {
+    let f = &s.funnel;
+    FunnelPolicy {
+        on_outside: match f.on_outside {
+            OnOutsideSpec::Stop => OnOutside::Stop,
+            OnOutsideSpec::Reinit => OnOutside::Reinit,
+            OnOutsideSpec::Continue => OnOutside::Continue,
+        },
+        hold: Duration::from_millis(f.hold_ms),
+        hold_kp_nm_rad: f.hold_kp_nm_rad.map(|x| x as f32),
+        hold_kd_nm_s_rad: f.hold_kd_nm_s_rad.map(|x| x as f32),
     }
 }
 
@@ -307,7 +328,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
         let t_s = cl.drives.arm().physics_s(now);
         controlled |= report.law.is_some();
         if fault.is_none()
-            && let Phase::Stopped(f) = report.phase
+            && let Some(f) = report.phase.fault()
         {
             if !controlled {
                 return Err(format!("start-up over the bus failed: {f}"));
@@ -357,6 +378,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
         },
         health_events,
         saturated_periods: cl.cycle.saturated_periods,
+        funnel_reinits: cl.cycle.funnel_reinits,
         implausible_reports: cl
             .cycle
             .drives()

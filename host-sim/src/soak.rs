@@ -11,7 +11,7 @@
 use std::io::Write;
 
 use closed_loop::Period;
-use cycle::{ControlLaw, Phase};
+use cycle::ControlLaw;
 use seam::{Duration, Instant};
 use serde::Serialize;
 
@@ -295,7 +295,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
         let Period { report, row } = cl.step(now, Duration::ZERO, &mut ());
         let t_s = cl.drives.arm().physics_s(now);
         if fault.is_none()
-            && let Phase::Stopped(f) = report.phase
+            && let Some(f) = report.phase.fault()
         {
             if rows == 0 {
                 return Err(format!("start-up over the bus failed: {f}"));

@@ -38,6 +38,8 @@ pub struct JointSummary {
     pub saturated_periods: u32,
     /// Encoder reports of its drives the cycle dropped as implausible.
     pub implausible_reports: u32,
+    /// Re-initialisations of its funnel by the cycle (`[funnel] on_outside = "reinit"`).
+    pub funnel_reinits: u32,
 }
 
 /// Bus figures of the run (both directions, worst-case bit stuffing).
@@ -185,6 +187,7 @@ impl Summary {
                     final_h_hat: last.get(c.h_hat()).copied().unwrap_or(f64::NAN),
                     saturated_periods: run.saturated_periods[i],
                     implausible_reports: run.implausible_reports[i],
+                    funnel_reinits: run.funnel_reinits[i],
                 }
             })
             .collect();

@@ -3,7 +3,7 @@
 //! they leave the paper's run as it was.
 
 use closed_loop_tests::{Fault, drive, paper_with_faults, run, soak, soak_scenario};
-use host_sim::scenario::RbfSpec;
+use host_sim::scenario::{OnOutsideSpec, RbfSpec};
 use host_sim::{ControllerKind, Precision, Scenario};
 use manipulator::FaultKind;
 
@@ -93,6 +93,9 @@ fn anti_windup_keeps_the_estimates_from_winding_up_at_the_limit() {
     );
     let mut with = paper_with_faults(&[fault]);
     with.controller.anti_windup = true;
+    // The error leaves its bounds for a moment at the fault's start; here the run goes on, to
+    // see what the estimates do (the default stops: tests/tests/funnel.rs).
+    with.funnel.on_outside = OnOutsideSpec::Continue;
     let mut without = with.clone();
     without.controller.anti_windup = false;
     let after = |s: &Scenario| {

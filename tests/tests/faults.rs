@@ -57,11 +57,11 @@ fn stuck_torque_sweep_stays_inside() {
 /// that this is the cause (saturation), not a controller failure at smaller faults.
 #[test]
 fn a_stuck_torque_beyond_the_healthy_drives_limit_cannot_be_compensated() {
-    let o = run(
-        &stuck(-40.0, -16.0, 5.0, Some(10.0)),
-        ControllerKind::Paper,
-        Precision::F64,
-    );
+    // The run goes on after the error leaves, to see the saturation (the default stops:
+    // tests/tests/funnel.rs).
+    let mut s = stuck(-40.0, -16.0, 5.0, Some(10.0));
+    s.funnel.on_outside = host_sim::scenario::OnOutsideSpec::Continue;
+    let o = run(&s, ControllerKind::Paper, Precision::F64);
     assert!(!o.summary.joints[0].inside_bounds);
     let tr = &o.run.trace;
     let healthy = tr.drive_col(0, 0);

@@ -9,7 +9,7 @@
 use crate::adapt::{Guard, NnStep, deepens, h_step, lambda_step};
 use crate::law::{LawGains, command, tau_hat};
 use crate::virtual_control::virtual_control;
-use crate::{Basis, Config, ConfigError, Fault, GridBasis, Real, RefSample};
+use crate::{Basis, BoundParams, Config, ConfigError, Fault, GridBasis, Real, RefSample};
 
 /// Per-joint diagnostics of one period.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -69,6 +69,10 @@ pub struct Output<T, const J: usize> {
     pub joints: [JointDiag<T>; J],
 }
 
+/// A re-initialised funnel starts at this many times the present |error|: the error then sits
+/// at theta = 1/2 of it.
+pub const REINIT_SPAN: f64 = 2.0;
+
 /// An array starting on a 64-byte cache line on the host, whose NN pass streams through the
 /// weights and S(Z) with vector loads: without it an f32 step took 1.2 times as long, depending
 /// on where the controller happened to live (criterion, alternating runs). Not on the MCU: it
@@ -94,6 +98,12 @@ pub struct Controller<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>
     s: CacheLines<[T; N]>,
     fault: Option<Fault>,
     last: [JointDiag<T>; J],
+    /// The funnel of each joint: the configured bounds, or those of its last re-initialisation
+    /// ([`Controller::reinit_funnel`]), sampled at `t_s - funnel_t0_s`.
+    funnel: [BoundParams<T>; J],
+    funnel_t0_s: [T; J],
+    /// The time of the last period, s.
+    last_t_s: T,
     /// R1-R3 resolved once from the configuration, per joint (`Guard::saturated` is set each
     /// period).
     guards: [Guard<T>; J],
@@ -128,6 +138,9 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             s: CacheLines([T::zero(); N]),
             fault: None,
             last: [zero; J],
+            funnel: cfg.joints.map(|j| j.bounds),
+            funnel_t0_s: [T::zero(); J],
+            last_t_s: T::zero(),
             guards: [Guard::none(); J],
             dead_zone_rad_s: cfg.dead_zone_rad_s.unwrap_or(T::zero()),
             robust_layer: cfg.robust_layer_beta.map_or(T::zero(), |b| b * cfg.dt_s),
@@ -161,7 +174,36 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         self.w.0 = [[T::zero(); N]; J];
         self.w_scale = [T::one(); J];
         self.saturated = [T::zero(); J];
+        self.funnel = self.cfg.joints.map(|j| j.bounds);
+        self.funnel_t0_s = [T::zero(); J];
         self.fault = None;
+    }
+
+    /// Re-initialises joint `i`'s funnel around its present error (the last period's): from the
+    /// last period's time on, both bounds start at `REINIT_SPAN` times |e| (at least twice
+    /// rho_inf) and shrink back to the configured rho_inf at the configured rates. Beyond the
+    /// paper: a recovery when the error has left its bounds, which the prescribed performance no
+    /// longer covers. Returns false (nothing changed) for a joint that does not exist or an error
+    /// that is not finite.
+    pub fn reinit_funnel(&mut self, i: usize) -> bool {
+        let (Some(f), Some(d)) = (self.funnel.get_mut(i), self.last.get(i)) else {
+            return false;
+        };
+        let e = d.e_rad.abs();
+        if !e.is_finite() {
+            return false;
+        }
+        let span = T::lit(REINIT_SPAN);
+        let two = T::lit(2.0);
+        f.rho0_lo_rad = (span * e).max_cmp(two * f.rho_inf_lo_rad);
+        f.rho0_hi_rad = (span * e).max_cmp(two * f.rho_inf_hi_rad);
+        self.funnel_t0_s[i] = self.last_t_s;
+        true
+    }
+
+    /// The funnel joint `i` runs on now: its bounds and the time they started.
+    pub fn funnel(&self, i: usize) -> Option<(BoundParams<T>, T)> {
+        Some((*self.funnel.get(i)?, *self.funnel_t0_s.get(i)?))
     }
 
     /// Tells R4 (`Config::anti_windup`) the command limit of each joint, Nm: the smallest limit
@@ -272,8 +314,9 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         let mut zvec = [[T::zero(); J]; 4];
         let mut z = [T::zero(); J];
         let mut zeta = [T::zero(); J];
+        self.last_t_s = t_s;
         for (i, j) in cfg.joints.iter().enumerate() {
-            let b = j.bounds.sample(t_s);
+            let b = self.funnel[i].sample(t_s - self.funnel_t0_s[i]);
             let e = q_rad[i] - r.q_rad[i];
             let e_dot = q_dot_rad_s[i] - r.q_dot_rad_s[i];
             let a = virtual_control(

@@ -7,6 +7,10 @@
 //! - **Running**: each period the law gets q, q_dot of every joint from the freshest encoder report
 //!   of a healthy drive of that joint (failover is implicit: a stale, errored or silent drive is
 //!   simply not a candidate), and every drive of joint i gets Set_Input_Torque v_i.
+//! - **Holding**: the controlled stop (IEC 60204-1 category 1) after a joint's error left its
+//!   prescribed bounds ([`OnOutside::Stop`]): for [`FunnelPolicy::hold`], every drive gets a
+//!   bounded hold command on the position where the error left (the last command from inside as
+//!   feedforward, PD on the position), then the cycle stops.
 //! - **Stopped**: zero torque and Estop to every drive, once, then Estop again every `retry`.
 //!   Faults latch; only a new [`Cycle`] restarts.
 
@@ -47,6 +51,11 @@ pub enum CycleFault {
     /// The shell asked for the stop ([`Cycle::shutdown`]: a signal, the end of a run, an error
     /// in the shell). Not a fault of the arm or the drives.
     StopRequested,
+    /// Joint `joint`'s (0-based) tracking error left its prescribed bounds.
+    OutsideBounds {
+        /// The joint.
+        joint: usize,
+    },
 }
 
 impl CycleFault {
@@ -58,6 +67,7 @@ impl CycleFault {
             Self::StartupTimeout { .. } => 50,
             Self::NonFiniteCommand { .. } => 51,
             Self::StopRequested => 52,
+            Self::OutsideBounds { .. } => 53,
             Self::Controller(f) => f.code(),
         }
     }
@@ -89,6 +99,11 @@ impl core::fmt::Display for CycleFault {
             ),
             Self::Controller(c) => write!(f, "controller fault: {c}"),
             Self::StopRequested => f.write_str("stop requested by the shell"),
+            Self::OutsideBounds { joint } => write!(
+                f,
+                "joint {}: the tracking error left its prescribed bounds",
+                joint + 1
+            ),
         }
     }
 }
@@ -106,8 +121,52 @@ pub enum Phase {
         /// Start of control.
         t0: Instant,
     },
+    /// The controlled stop after `fault`, since the given time.
+    Holding {
+        /// When the hold began.
+        since: Instant,
+        /// Why.
+        fault: CycleFault,
+    },
     /// Safe stop after a fault.
     Stopped(CycleFault),
+}
+
+impl Phase {
+    /// The fault that ended control, if it has ended (holding or stopped).
+    pub const fn fault(&self) -> Option<CycleFault> {
+        match *self {
+            Self::Holding { fault, .. } | Self::Stopped(fault) => Some(fault),
+            _ => None,
+        }
+    }
+}
+
+/// What the cycle does when a joint's error leaves its prescribed bounds (the law reports it,
+/// [`LawOutput::outside`]). The paper's V1 is no barrier (docs/EQUATIONS.md, E3): its law stays
+/// finite outside, and nothing in it brings the error back.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OnOutside {
+    /// Latch [`CycleFault::OutsideBounds`] and make the controlled stop ([`Phase::Holding`]).
+    Stop,
+    /// Ask the law to re-initialise that joint's funnel around the present error
+    /// ([`ControlLaw::reinit_funnel`]), count it and go on; stop as for `Stop` if it cannot.
+    Reinit,
+    /// Count the periods outside and go on: for comparing controllers, never for an arm.
+    Continue,
+}
+
+/// The cycle's policy for an error outside the bounds, and its controlled stop.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FunnelPolicy<const J: usize> {
+    /// What to do.
+    pub on_outside: OnOutside,
+    /// How long the controlled stop holds before zero torque and Estop (zero: at once).
+    pub hold: Duration,
+    /// Hold stiffness of each drive of joint i, Nm/rad, on the position where the error left.
+    pub hold_kp_nm_rad: [f32; J],
+    /// Hold damping of each drive of joint i, Nm s/rad.
+    pub hold_kd_nm_s_rad: [f32; J],
 }
 
 /// Timing and topology of the cycle for `J` joints with `M` drives each.
@@ -130,6 +189,8 @@ pub struct CycleConfig<const J: usize, const M: usize> {
     pub torque_limit_nm: [[f32; M]; J],
     /// What joint i's encoders can plausibly report.
     pub feedback: [FeedbackLimits; J],
+    /// What happens when a joint's error leaves its bounds.
+    pub funnel: FunnelPolicy<J>,
 }
 
 /// What one period did; `T` is the law's scalar.
@@ -148,6 +209,8 @@ pub struct CycleReport<T, const J: usize, const M: usize> {
     pub law: Option<LawOutput<T, J>>,
     /// Health of every drive at the end of the period.
     pub health: [[DriveHealth; M]; J],
+    /// The first joint whose error was outside its bounds this period, if any.
+    pub outside: Option<usize>,
 }
 
 /// The control cycle.
@@ -172,6 +235,15 @@ pub struct Cycle<P, const J: usize, const M: usize> {
     pub tx_failed: u32,
     /// Periods in which joint i's command exceeded a drive's limit and was clamped.
     pub saturated_periods: [u32; J],
+    /// Periods in which joint i's error was outside its bounds.
+    pub outside_periods: [u32; J],
+    /// Re-initialisations of joint i's funnel ([`OnOutside::Reinit`]).
+    pub funnel_reinits: [u32; J],
+    /// The last command of each joint sent while every error was inside, Nm: the feedforward
+    /// of the controlled stop.
+    last_inside_nm: [f32; J],
+    /// The position the controlled stop holds, rad.
+    hold_q_rad: [f32; J],
 }
 
 impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
@@ -190,6 +262,10 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             unknown_node: 0,
             tx_failed: 0,
             saturated_periods: [0; J],
+            outside_periods: [0; J],
+            funnel_reinits: [0; J],
+            last_inside_nm: [0.0; J],
+            hold_q_rad: [0.0; J],
         }
     }
 
@@ -207,7 +283,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         match self.phase {
             Phase::Starting { since } => since,
             Phase::Running { t0 } => t0,
-            Phase::Stopped(_) => Instant::ZERO,
+            Phase::Holding { .. } | Phase::Stopped(_) => Instant::ZERO,
         }
     }
 
@@ -298,6 +374,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             feedback: [None; J],
             law: None,
             health,
+            outside: None,
         };
 
         if lateness > self.cfg.max_lateness && !matches!(self.phase, Phase::Stopped(_)) {
@@ -357,6 +434,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                 }
             }
             Phase::Running { .. } => self.run_period(now, bus, law, &mut report),
+            Phase::Holding { .. } => self.hold_period(now, bus, &mut report),
             Phase::Stopped(_) => {
                 if self.retry_due(now) {
                     self.last_retry = Some(now);
@@ -366,6 +444,32 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         }
         report.phase = self.phase;
         report
+    }
+
+    /// q and q_dot of every joint from the freshest encoder report of a healthy drive; `Err`
+    /// names the first joint with none.
+    fn feedback<T>(
+        &self,
+        now: Instant,
+        report: &mut CycleReport<T, J, M>,
+    ) -> Result<([f32; J], [f32; J]), usize> {
+        let mut q = [0.0f32; J];
+        let mut qd = [0.0f32; J];
+        for i in 0..J {
+            let best = (0..M)
+                .filter(|&j| report.health[i][j] == DriveHealth::Ok)
+                .filter_map(|j| {
+                    self.drives[i][j]
+                        .fresh_encoder(now, self.cfg.encoder_max_age)
+                        .map(|e| (j, e))
+                })
+                .max_by_key(|(_, (at, _, _))| *at);
+            let (j, (_, p, v)) = best.ok_or(i)?;
+            q[i] = p;
+            qd[i] = v;
+            report.feedback[i] = Some((j, p, v));
+        }
+        Ok((q, qd))
     }
 
     fn run_period<L: ControlLaw<J> + ?Sized>(
@@ -378,29 +482,10 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         let Phase::Running { t0 } = self.phase else {
             return;
         };
-        let mut q = [0.0f32; J];
-        let mut qd = [0.0f32; J];
-        for i in 0..J {
-            let best = (0..M)
-                .filter(|&j| report.health[i][j] == DriveHealth::Ok)
-                .filter_map(|j| {
-                    self.drives[i][j]
-                        .fresh_encoder(now, self.cfg.encoder_max_age)
-                        .map(|e| (j, e))
-                })
-                .max_by_key(|(_, (at, _, _))| *at);
-            match best {
-                Some((j, (_, p, v))) => {
-                    q[i] = p;
-                    qd[i] = v;
-                    report.feedback[i] = Some((j, p, v));
-                }
-                None => {
-                    self.stop(bus, now, CycleFault::NoFeedback { joint: i });
-                    return;
-                }
-            }
-        }
+        let (q, qd) = match self.feedback(now, report) {
+            Ok(f) => f,
+            Err(joint) => return self.stop(bus, now, CycleFault::NoFeedback { joint }),
+        };
         let t = now.saturating_since(t0);
         let out = law.step(t, &q, &qd);
         report.law = Some(out);
@@ -414,6 +499,32 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         if let Some(joint) = command_nm.iter().position(|c| !c.is_finite()) {
             self.stop(bus, now, CycleFault::NonFiniteCommand { joint });
             return;
+        }
+        match out.outside {
+            None => self.last_inside_nm = command_nm,
+            Some(joint) => {
+                report.outside = Some(joint);
+                self.outside_periods[joint] = self.outside_periods[joint].saturating_add(1);
+                match self.cfg.funnel.on_outside {
+                    OnOutside::Continue => {}
+                    OnOutside::Reinit if law.reinit_funnel(joint) => {
+                        self.funnel_reinits[joint] = self.funnel_reinits[joint].saturating_add(1);
+                        log::warn!("a tracking error left its bounds; its funnel re-initialised");
+                    }
+                    OnOutside::Reinit | OnOutside::Stop => {
+                        log::error!("a tracking error left its bounds; controlled stop");
+                        let fault = CycleFault::OutsideBounds { joint };
+                        self.hold_q_rad = q;
+                        if self.cfg.funnel.hold == Duration::ZERO {
+                            self.stop(bus, now, fault);
+                        } else {
+                            self.phase = Phase::Holding { since: now, fault };
+                            self.send_hold(bus, &q, &qd, report);
+                        }
+                        return;
+                    }
+                }
+            }
         }
         let limits = self.cfg.torque_limit_nm;
         for i in 0..J {
@@ -432,6 +543,52 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             "t = {} us: q = {q:?}, command = {command_nm:?} Nm",
             t.as_micros()
         );
+    }
+
+    /// One period of the controlled stop: the hold command until the hold time is over, then
+    /// the stop. Without feedback it stops at once.
+    fn hold_period<T>(
+        &mut self,
+        now: Instant,
+        bus: &mut impl Bus,
+        report: &mut CycleReport<T, J, M>,
+    ) {
+        let Phase::Holding { since, fault } = self.phase else {
+            return;
+        };
+        if now.saturating_since(since) >= self.cfg.funnel.hold {
+            return self.stop(bus, now, fault);
+        }
+        match self.feedback(now, report) {
+            Ok((q, qd)) => self.send_hold(bus, &q, &qd, report),
+            Err(_) => self.stop(bus, now, fault),
+        }
+    }
+
+    /// The hold command of every drive: the last command from inside the bounds (which held the
+    /// arm against gravity and the faults a period before) plus PD on the held position, clamped
+    /// to each drive's limit. Bounded by construction: every term is finite and the sum is
+    /// clamped.
+    fn send_hold<T>(
+        &mut self,
+        bus: &mut impl Bus,
+        q: &[f32; J],
+        qd: &[f32; J],
+        report: &mut CycleReport<T, J, M>,
+    ) {
+        let p = self.cfg.funnel;
+        let cmd: [f32; J] = core::array::from_fn(|i| {
+            let c = self.last_inside_nm[i]
+                - p.hold_kp_nm_rad[i] * (q[i] - self.hold_q_rad[i])
+                - p.hold_kd_nm_s_rad[i] * qd[i];
+            if c.is_finite() { c } else { 0.0 }
+        });
+        let limits = self.cfg.torque_limit_nm;
+        self.send_all(bus, |i, j| {
+            let lim = limits[i][j];
+            DriveCommand::Torque(cmd[i].clamp_cmp(-lim, lim))
+        });
+        report.command_nm = Some(cmd);
     }
 }
 

@@ -29,6 +29,16 @@ pub struct LawOutput<T, const J: usize> {
     pub command_nm: [T; J],
     /// A fault latched by the law.
     pub fault: Option<Fault>,
+    /// The first joint whose error is not strictly inside its prescribed bounds this period
+    /// (theta >= 1, or not a number), if any.
+    pub outside: Option<usize>,
+}
+
+/// The first joint of `joints` whose error is not strictly inside its bounds.
+pub fn first_outside<T: Real, const J: usize>(joints: &[JointDiag<T>; J]) -> Option<usize> {
+    joints
+        .iter()
+        .position(|d| !d.theta.is_finite() || d.theta >= T::one())
 }
 
 /// A control law the cycle can drive: measured q, q_dot in, commands out.
@@ -59,6 +69,14 @@ pub trait ControlLaw<const J: usize> {
     /// (R4 of docs/EQUATIONS.md). The default ignores it.
     fn set_command_limits(&mut self, limits_nm: [f32; J]) {
         let _ = limits_nm;
+    }
+
+    /// Re-initialises joint `joint`'s funnel around its present error, when the cycle's policy
+    /// for an error outside the bounds says so. Returns false when the law cannot (the default):
+    /// the cycle then stops.
+    fn reinit_funnel(&mut self, joint: usize) -> bool {
+        let _ = joint;
+        false
     }
 }
 
@@ -125,6 +143,10 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> ControlLaw<J>
             .set_command_limits(limits_nm.map(T::exact_from_f32));
     }
 
+    fn reinit_funnel(&mut self, joint: usize) -> bool {
+        self.controller.reinit_funnel(joint)
+    }
+
     fn step(&mut self, t: Duration, q: &[f32; J], q_dot: &[f32; J]) -> LawOutput<T, J> {
         let t_us = t.as_micros();
         let r = self.reference.sample_us(t_us);
@@ -137,6 +159,11 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> ControlLaw<J>
         LawOutput {
             command_nm: out.command_nm,
             fault: out.fault,
+            outside: if out.fault.is_none() {
+                first_outside(&out.joints)
+            } else {
+                None
+            },
         }
     }
 
@@ -199,6 +226,7 @@ impl<G: GravityModel<J>, const J: usize> ControlLaw<J> for PdLaw<G, J> {
         let mut out = LawOutput {
             command_nm: [0.0; J],
             fault: None,
+            outside: None,
         };
         for i in 0..J {
             let e = q[i] - r.q_rad[i];
@@ -213,6 +241,7 @@ impl<G: GravityModel<J>, const J: usize> ControlLaw<J> for PdLaw<G, J> {
             d.tau_hat_nm = tau;
             d.lambda_hat = 1.0 / self.drives;
         }
+        out.outside = first_outside(&self.last);
         out
     }
 

@@ -13,8 +13,8 @@ use manipulator::{Drive, FaultKind, FaultWindow, PlantError, PlantState, TwoLink
 use serde::Deserialize;
 
 use crate::{
-    BusSpec, FaultAction, FaultSpec, FeedbackSpec, JOINTS, MAX_CENTRES, MAX_DRIVES, PdGains,
-    Precision, RbfSpec, Scenario, config_error_message,
+    BusSpec, FaultAction, FaultSpec, FeedbackSpec, FunnelSpec, JOINTS, MAX_CENTRES, MAX_DRIVES,
+    PdGains, Precision, RbfSpec, Scenario, config_error_message,
 };
 
 #[derive(Deserialize)]
@@ -33,6 +33,7 @@ pub(crate) struct File {
     feedback: FeedbackSpec,
     #[serde(default)]
     sensing: Option<SensingFile>,
+    funnel: Option<FunnelSpec>,
     #[serde(default)]
     fault: Vec<Fault>,
 }
@@ -107,7 +108,7 @@ enum Kind {
 /// rest, so a third joint's value would be dropped without a word: the lengths are checked on
 /// the parsed document first.
 pub(crate) fn check_lengths(doc: &toml::Table) -> Result<(), String> {
-    let fixed: [(&str, &str, usize); 11] = [
+    let fixed: [(&str, &str, usize); 13] = [
         ("initial", "q_rad", JOINTS),
         ("initial", "q_dot_rad_s", JOINTS),
         ("controller", "joint", JOINTS),
@@ -118,6 +119,8 @@ pub(crate) fn check_lengths(doc: &toml::Table) -> Result<(), String> {
         ("feedback", "position_range_rad", JOINTS),
         ("feedback", "max_speed_rad_s", JOINTS),
         ("feedback", "max_jump_rad", JOINTS),
+        ("funnel", "hold_kp_nm_rad", JOINTS),
+        ("funnel", "hold_kd_nm_s_rad", JOINTS),
         ("", "reference", JOINTS),
     ];
     let len = |table: &str, key: &str| {
@@ -469,6 +472,23 @@ impl File {
         sensing
             .validate()
             .map_err(|(field, rule)| format!("sensing.{field} {rule}"))?;
+        let funnel = self.funnel.unwrap_or(FunnelSpec::STOP_AT_ONCE);
+        for (name, gains) in [
+            ("funnel.hold_kp_nm_rad", &funnel.hold_kp_nm_rad),
+            ("funnel.hold_kd_nm_s_rad", &funnel.hold_kd_nm_s_rad),
+        ] {
+            for (i, g) in gains.iter().enumerate() {
+                if !(g.is_finite() && *g >= 0.0) {
+                    return Err(format!("{name}[{}] = {g} must be finite and >= 0", i + 1));
+                }
+            }
+        }
+        if funnel.hold_ms > 60_000 {
+            return Err(format!(
+                "funnel.hold_ms = {} must be <= 60000 (a controlled stop, not a mode)",
+                funnel.hold_ms
+            ));
+        }
         let s = Scenario {
             name: self.name,
             source: String::new(),
@@ -488,6 +508,7 @@ impl File {
             bus: self.bus,
             feedback: self.feedback,
             sensing,
+            funnel,
         };
         // The same check the controller makes when it is built.
         controller

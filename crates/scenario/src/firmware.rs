@@ -173,6 +173,15 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
         w,
         "/// What each joint's encoders can plausibly report.\npub const FEEDBACK: [cycle::FeedbackLimits; 2] = {feedback};"
     );
+    let fu = &s.funnel;
+    let _ = writeln!(
+        w,
+        "/// What the cycle does when an error leaves its bounds.\npub const FUNNEL: cycle::FunnelPolicy<2> = cycle::FunnelPolicy {{ on_outside: cycle::OnOutside::{:?}, hold: seam::Duration::from_millis({}), hold_kp_nm_rad: {}, hold_kd_nm_s_rad: {} }};",
+        fu.on_outside,
+        fu.hold_ms,
+        array(&fu.hold_kp_nm_rad, |x| f32l(*x)),
+        array(&fu.hold_kd_nm_s_rad, |x| f32l(*x))
+    );
     let _ = writeln!(
         w,
         "/// The cycle's timing.\npub const ENCODER_MAX_AGE_US: u64 = {};\npub const HEARTBEAT_TIMEOUT_MS: u64 = {};\npub const STARTUP_TIMEOUT_MS: u64 = {};\npub const MAX_LATENESS_US: u64 = {};\npub const HEARTBEAT_MS: u64 = {};",

@@ -164,6 +164,43 @@ pub struct FeedbackSpec {
     pub max_jump_rad: [f64; JOINTS],
 }
 
+/// What the cycle does when a joint's error leaves its bounds, the `[funnel]` table.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FunnelSpec {
+    /// `"stop"` (controlled stop), `"reinit"` (re-initialise that joint's funnel) or `"continue"`
+    /// (count and go on: for comparing controllers).
+    pub on_outside: OnOutsideSpec,
+    /// How long the controlled stop holds before zero torque and Estop, ms.
+    pub hold_ms: u64,
+    /// Hold stiffness of each drive of joint i, Nm/rad.
+    pub hold_kp_nm_rad: [f64; JOINTS],
+    /// Hold damping of each drive of joint i, Nm s/rad.
+    pub hold_kd_nm_s_rad: [f64; JOINTS],
+}
+
+/// `[funnel] on_outside`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OnOutsideSpec {
+    /// Controlled stop.
+    Stop,
+    /// Re-initialise the funnel.
+    Reinit,
+    /// Count and go on.
+    Continue,
+}
+
+impl FunnelSpec {
+    /// Without a `[funnel]` table: stop at once (no hold: a hold needs gains for the arm).
+    pub const STOP_AT_ONCE: Self = Self {
+        on_outside: OnOutsideSpec::Stop,
+        hold_ms: 0,
+        hold_kp_nm_rad: [0.0; JOINTS],
+        hold_kd_nm_s_rad: [0.0; JOINTS],
+    };
+}
+
 /// The drives on the bus and the cycle's timing, the `[bus]` table.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -236,6 +273,8 @@ pub struct Scenario {
     /// What the drives' reports carry and how their torque follows the setpoint (`[sensing]`;
     /// exact and instantaneous when absent).
     pub sensing: drive_emu::Sensing,
+    /// What the cycle does when an error leaves its bounds (`[funnel]`).
+    pub funnel: FunnelSpec,
 }
 
 impl Scenario {

@@ -343,10 +343,7 @@ fn report() -> ! {
     let ok = interrupt::free(|cs| {
         let st = STATE.borrow(cs).borrow();
         let Some(st) = st.as_ref() else { return false };
-        let fault = match st.cl.cycle.phase() {
-            Phase::Stopped(f) => Some(f),
-            _ => None,
-        };
+        let fault = st.cl.cycle.phase().fault();
         hprintln!(
             "result periods={} inside={} min_margin1={} min_margin2={}",
             st.rows,

@@ -33,6 +33,7 @@ impl ControlLaw<1> for Echo {
         LawOutput {
             command_nm: [-q[0]],
             fault: None,
+            outside: None,
         }
     }
 
@@ -60,6 +61,12 @@ fn cfg() -> CycleConfig<1, 2> {
             max_speed_rad_s: 20.0,
             max_jump_rad: 0.05,
         }],
+        funnel: FunnelPolicy {
+            on_outside: OnOutside::Stop,
+            hold: Duration::ZERO,
+            hold_kp_nm_rad: [0.0],
+            hold_kd_nm_s_rad: [0.0],
+        },
     }
 }
 
@@ -148,6 +155,7 @@ impl ControlLaw<1> for Scripted {
                 self.0.remove(0)
             }],
             fault: None,
+            outside: None,
         }
     }
 
@@ -368,4 +376,157 @@ fn a_requested_stop_sends_zero_torque_and_estop_once() {
         "already stopped: nothing more"
     );
     assert_eq!(CycleFault::StopRequested.code(), 52);
+}
+
+/// A law that asks 0.5 Nm and reports joint 0 outside its bounds from period `from` on; it can
+/// or cannot re-initialise its funnel.
+struct Leaves {
+    from: usize,
+    calls: usize,
+    can_reinit: bool,
+    reinits: usize,
+}
+
+impl ControlLaw<1> for Leaves {
+    type Scalar = f32;
+
+    fn step(&mut self, _t: Duration, _q: &[f32; 1], _qd: &[f32; 1]) -> LawOutput<f32, 1> {
+        self.calls += 1;
+        LawOutput {
+            command_nm: [0.5],
+            fault: None,
+            outside: (self.calls > self.from && self.reinits == 0).then_some(0),
+        }
+    }
+
+    fn diagnostics(&self) -> [JointDiag<f32>; 1] {
+        [JointDiag::zero()]
+    }
+
+    fn reinit_funnel(&mut self, joint: usize) -> bool {
+        assert_eq!(joint, 0);
+        self.reinits += usize::from(self.can_reinit);
+        self.can_reinit
+    }
+}
+
+/// Runs `law` under `policy` for `periods` periods with the drive reporting `turns[k]`.
+fn run_leaving(
+    policy: FunnelPolicy<1>,
+    law: &mut Leaves,
+    turns: &[f32],
+) -> (Vec<Vec<Message>>, Cycle<OdriveCanSimple, 1, 2>) {
+    let mut cfg = cfg();
+    cfg.funnel = policy;
+    let mut c = Cycle::new(cfg, OdriveCanSimple::default(), ms(0));
+    let mut bus = Loopback::default();
+    c.poll(ms(0), Duration::ZERO, &mut bus, law);
+    bus.rx.extend([heartbeat(1), heartbeat(2)]);
+    let mut periods = Vec::new();
+    for (k, t) in turns.iter().enumerate() {
+        bus.tx.clear();
+        bus.rx.push_back(encoder(1, *t));
+        c.poll(ms(1 + k as u64), Duration::ZERO, &mut bus, law);
+        periods.push(
+            bus.tx
+                .iter()
+                .map(|f| Message::parse(f).unwrap().1)
+                .collect(),
+        );
+    }
+    (periods, c)
+}
+
+#[test]
+fn leaving_the_bounds_latches_outside_bounds_and_makes_the_controlled_stop() {
+    let policy = FunnelPolicy {
+        on_outside: OnOutside::Stop,
+        hold: Duration::from_millis(3),
+        hold_kp_nm_rad: [100.0],
+        hold_kd_nm_s_rad: [0.0],
+    };
+    let mut law = Leaves {
+        from: 2,
+        calls: 0,
+        can_reinit: false,
+        reinits: 0,
+    };
+    // The drive moves 0.01 turn a period after the error leaves at period 2.
+    let turns = [0.1, 0.1, 0.1, 0.11, 0.12, 0.13, 0.14];
+    let (periods, c) = run_leaving(policy, &mut law, &turns);
+    let torque = |t: f32| Message::SetInputTorque { torque_nm: t };
+    assert_eq!(periods[1], vec![torque(0.5), torque(0.5)]);
+    // Period 2: outside. Not the law's command but the hold: the last command from inside
+    // (0.5) plus PD on the position held (here it is that position: 0.5).
+    assert_eq!(periods[2], vec![torque(0.5), torque(0.5)]);
+    // Then the hold pulls back against the motion, clamped to each drive's limit (2 and 1 Nm)...
+    // Then the hold pulls back against the motion (100 Nm/rad x 0.01 turn = 6.3 Nm), clamped
+    // to each drive's limit (2 and 1 Nm)...
+    assert_eq!(periods[3], vec![torque(-2.0), torque(-1.0)]);
+    assert_eq!(periods[4], vec![torque(-2.0), torque(-1.0)]);
+    // ... for 3 ms, then zero torque and Estop, then only Estop.
+    assert_eq!(periods[5], safe_stop());
+    assert!(periods[6].iter().all(|m| *m == Message::Estop));
+    assert_eq!(law.calls, 3, "the law does not run while the cycle holds");
+    assert_eq!(
+        c.phase(),
+        Phase::Stopped(CycleFault::OutsideBounds { joint: 0 })
+    );
+    assert_eq!(c.outside_periods, [1]);
+    assert_eq!(CycleFault::OutsideBounds { joint: 0 }.code(), 53);
+}
+
+#[test]
+fn reinit_goes_on_and_a_law_that_cannot_is_stopped() {
+    let mut policy = FunnelPolicy {
+        on_outside: OnOutside::Reinit,
+        hold: Duration::ZERO,
+        hold_kp_nm_rad: [0.0],
+        hold_kd_nm_s_rad: [0.0],
+    };
+    let turns = [0.1; 6];
+    let mut law = Leaves {
+        from: 2,
+        calls: 0,
+        can_reinit: true,
+        reinits: 0,
+    };
+    let (periods, c) = run_leaving(policy, &mut law, &turns);
+    let torque = |t: f32| Message::SetInputTorque { torque_nm: t };
+    assert!(
+        periods
+            .iter()
+            .skip(1)
+            .all(|p| *p == vec![torque(0.5), torque(0.5)])
+    );
+    assert_eq!((c.funnel_reinits, c.outside_periods), ([1], [1]));
+    assert!(matches!(c.phase(), Phase::Running { .. }));
+
+    let mut law = Leaves {
+        can_reinit: false,
+        ..law
+    };
+    law.calls = 0;
+    law.reinits = 0;
+    let (periods, c) = run_leaving(policy, &mut law, &turns);
+    // No hold configured: the stop at once.
+    assert_eq!(periods[2], safe_stop());
+    assert_eq!(
+        c.phase(),
+        Phase::Stopped(CycleFault::OutsideBounds { joint: 0 })
+    );
+    policy.on_outside = OnOutside::Continue;
+    let mut law = Leaves {
+        from: 2,
+        calls: 0,
+        can_reinit: false,
+        reinits: 0,
+    };
+    let (_, c) = run_leaving(policy, &mut law, &turns);
+    assert!(matches!(c.phase(), Phase::Running { .. }));
+    assert_eq!(
+        c.outside_periods,
+        [4],
+        "periods 3 to 6: counted, not stopped"
+    );
 }
