@@ -71,5 +71,7 @@ pub fn cycle_config() -> CycleConfig<J, M> {
         torque_limit_nm: config::DRIVE_LIMITS_NM,
         feedback: config::FEEDBACK,
         funnel: config::FUNNEL,
+        feedback_hold: Duration::from_micros(config::FEEDBACK_HOLD_US),
+        recovery: config::RECOVERY,
     }
 }

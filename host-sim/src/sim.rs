@@ -12,7 +12,7 @@ use closed_loop::{ClosedLoop, DriveSide, Period, Row, WorldSpec};
 use ctrl::JointDiag;
 use cycle::{
     ControlLaw, Cycle, CycleConfig, CycleFault, DriveHealth, FeedbackLimits, FunnelPolicy,
-    OnOutside,
+    OnOutside, Recovery,
 };
 use drive_emu::{BusFaults, EmulatedArm, XorShift};
 use manipulator::{PlantState, TwoLinkArm};
@@ -122,6 +122,13 @@ pub fn cycle_config<const M: usize>(s: &Scenario) -> CycleConfig<JOINTS, M> {
             }
         }),
         funnel: funnel_policy(s),
+        feedback_hold: Duration::from_micros(
+            (b.feedback_hold_ms.unwrap_or(b.encoder_max_age_ms) * 1e3).round() as u64,
+        ),
+        recovery: Recovery {
+            max_attempts: b.recovery_attempts,
+            settle: Duration::from_millis(b.recovery_settle_ms),
+        },
     }
 }
 

@@ -60,6 +60,9 @@ pub struct JointSoak {
     pub final_lambda_hat: f64,
     /// h_hat at the end, Nm.
     pub final_h_hat_nm: f64,
+    /// Periods the joint ran on an extrapolated report because no fresh one came (lost or
+    /// late frames; the whole run only).
+    pub stale_feedback_periods: u64,
 }
 
 impl JointSoak {
@@ -80,6 +83,7 @@ impl JointSoak {
             sign_flips: 0,
             final_lambda_hat: f64::NAN,
             final_h_hat_nm: f64::NAN,
+            stale_feedback_periods: 0,
         }
     }
 
@@ -180,10 +184,10 @@ impl SoakResult {
                 .as_ref()
                 .map_or(String::new(), |(t, f)| format!(", FAULT at {t:.3} s: {f}"))
         );
-        s += "joint  min margin  max |e|    lambda_hat range   h_hat range (Nm)    max |v|   clamped   flips>5Nm\n";
+        s += "joint  min margin  max |e|    lambda_hat range   h_hat range (Nm)    max |v|   clamped   flips>5Nm  stale\n";
         for j in &self.joints {
             s += &format!(
-                "{:>5}  {:>9.4}  {:>8.4}  [{:>6.3}, {:>7.3}]  [{:>7.3}, {:>7.3}]  {:>8.2}  {:>7.4}%  {:>8.4}%\n",
+                "{:>5}  {:>9.4}  {:>8.4}  [{:>6.3}, {:>7.3}]  [{:>7.3}, {:>7.3}]  {:>8.2}  {:>7.4}%  {:>8.4}%  {:>5}\n",
                 j.joint,
                 j.min_margin_rad,
                 j.max_abs_e_rad,
@@ -193,7 +197,8 @@ impl SoakResult {
                 j.h_hat_max_nm,
                 j.max_abs_command_nm,
                 100.0 * j.saturated_fraction(),
-                100.0 * j.flip_fraction()
+                100.0 * j.flip_fraction(),
+                j.stale_feedback_periods
             );
         }
         s
@@ -349,6 +354,9 @@ fn run_m<S: ctrl::Real, const M: usize>(
             progress(rows as f64 / steps as f64);
         }
         now += period;
+    }
+    for (t, n) in total.iter_mut().zip(cl.cycle.stale_feedback_periods) {
+        t.stale_feedback_periods = u64::from(n);
     }
     Ok(SoakResult {
         scenario: s.name.clone(),

@@ -99,7 +99,8 @@ fn a_drive_gone_from_the_bus_is_flagged_silent_and_control_continues() {
     assert!(tr.iter_rows().filter(|r| r[0] > 5.21).all(|r| r[c] == 0.0));
 }
 
-/// With no drive of joint 1 left on the bus, the cycle stops within the encoder age limit: zero
+/// With no drive of joint 1 left on the bus, the cycle stops once its last report is older than
+/// `feedback_hold_ms` (it runs on the extrapolated report until then): zero
 /// torque and Estop to every drive; joint 2's drives obey at once, joint 1's go IDLE when their
 /// watchdogs expire.
 #[test]
@@ -111,7 +112,12 @@ fn losing_every_drive_of_a_joint_stops_safely() {
     let o = run(&s, ControllerKind::Paper, Precision::F64);
     let (t, f) = o.run.fault.expect("safe stop");
     assert_eq!(f, CycleFault::NoFeedback { joint: 0 });
-    assert!((5.0..=5.004).contains(&t), "stopped at {t}");
+    let hold_s = s.bus.feedback_hold_ms.expect("set in the paper scenario") / 1e3;
+    assert!((5.0..=5.001 + hold_s).contains(&t), "stopped at {t}");
+    assert!(
+        t > 5.0 + hold_s - 0.002,
+        "stopped at {t}, before the hold was over"
+    );
     let tr = &o.run.trace;
     let (j1, j2) = (tr.joint(0), tr.joint(1));
     for r in tr.iter_rows().filter(|r| r[0] > t) {
@@ -179,4 +185,59 @@ fn loss_of_effectiveness_through_the_bus_stays_inside() {
         None,
     )]);
     assert!(run(&s, ControllerKind::Paper, Precision::F32).inside());
+}
+
+/// Recovery (issue 9, item 6): a drive whose reported error ends is asked back (Clear_Errors,
+/// closed loop; after 0, 0.1, 0.3, 0.7 s ...), settles for 500 ms without commands, and is
+/// used again: it delivers torque again and the errors stay inside throughout.
+#[test]
+fn a_drive_whose_error_clears_is_readmitted_after_it_settles() {
+    let s = paper_with_faults(&[(
+        0,
+        0,
+        bus(CanFault::Reported {
+            error_bits: canproto::axis_error::DRV_FAULT,
+        }),
+        12.0,
+        Some(12.5),
+    )]);
+    assert_eq!(s.bus.recovery_settle_ms, 500);
+    let o = run(&s, ControllerKind::Paper, Precision::F64);
+    assert!(o.summary.fault.is_none(), "{:?}", o.summary.fault);
+    assert!(o.inside(), "margin {}", o.min_margin());
+    let ev: Vec<_> = o
+        .run
+        .health_events
+        .iter()
+        .filter(|(t, i, j, _)| *t > 0.0 && (*i, *j) == (0, 0))
+        .collect();
+    let at = |h: DriveHealth| ev.iter().find(|e| e.3 == h).map(|e| e.0);
+    let errored = at(DriveHealth::Errored).expect("flagged");
+    let settling = at(DriveHealth::Settling).expect("back in closed loop");
+    let ok = ev
+        .iter()
+        .rev()
+        .find(|e| e.3 == DriveHealth::Ok)
+        .map(|e| e.0)
+        .expect("re-admitted");
+    assert!((12.0..12.11).contains(&errored), "{ev:?}");
+    // The fault ends at 12.5 s; the request at 12.7 s (the fourth) finds it cleared.
+    assert!((12.5..12.85).contains(&settling), "{ev:?}");
+    assert!((ok - settling - 0.5).abs() < 0.02, "{ev:?}");
+    // While dropped and settling it delivers nothing; after re-admission, its share again.
+    let tr = &o.run.trace;
+    let c = tr.drive_col(0, 0);
+    assert!(
+        tr.iter_rows()
+            .filter(|r| r[0] > 12.01 && r[0] < ok)
+            .all(|r| r[c] == 0.0)
+    );
+    assert!(
+        tr.iter_rows()
+            .filter(|r| r[0] > ok + 0.01)
+            .all(|r| r[c] != 0.0)
+    );
+    // And the drive that never failed kept working.
+    let readmit = |e: &&(f64, usize, usize, DriveHealth)| e.1 == 0 && e.2 == 1 && e.0 > 0.0;
+    assert!(!o.run.health_events.iter().any(|e| readmit(&e)));
 }

@@ -191,6 +191,26 @@ pub struct CycleConfig<const J: usize, const M: usize> {
     pub feedback: [FeedbackLimits; J],
     /// What happens when a joint's error leaves its bounds.
     pub funnel: FunnelPolicy<J>,
+    /// How long a joint may run on its last accepted encoder report, extrapolated with its
+    /// velocity, when no fresh one has come (lost frames), before the cycle stops with
+    /// `NoFeedback`; at least `encoder_max_age`.
+    pub feedback_hold: Duration,
+    /// Re-admission of a drive that left control.
+    pub recovery: Recovery,
+}
+
+/// Re-admission of a drive that was dropped (it reported an error, left closed loop or went
+/// silent) and comes back.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Recovery {
+    /// Recovery requests (Clear_Errors, torque mode, closed loop) sent to a dropped drive that
+    /// is on the bus but not in closed loop, the first at once and each next one after twice the
+    /// wait of the one before, starting at `retry` (a drive with a persistent fault is asked
+    /// less and less often); 0: never.
+    pub max_attempts: u8,
+    /// How long a drive must be healthy (closed loop, no error, heartbeats on time) before it
+    /// is used again.
+    pub settle: Duration,
 }
 
 /// What one period did; `T` is the law's scalar.
@@ -239,6 +259,8 @@ pub struct Cycle<P, const J: usize, const M: usize> {
     pub outside_periods: [u32; J],
     /// Re-initialisations of joint i's funnel ([`OnOutside::Reinit`]).
     pub funnel_reinits: [u32; J],
+    /// Periods in which joint i ran on an extrapolated, not fresh, encoder report.
+    pub stale_feedback_periods: [u32; J],
     /// The last command of each joint sent while every error was inside, Nm: the feedforward
     /// of the controlled stop.
     last_inside_nm: [f32; J],
@@ -264,6 +286,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             saturated_periods: [0; J],
             outside_periods: [0; J],
             funnel_reinits: [0; J],
+            stale_feedback_periods: [0; J],
             last_inside_nm: [0.0; J],
             hold_q_rad: [0.0; J],
         }
@@ -364,9 +387,14 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         }
         let since = self.since();
         let timeout = self.cfg.heartbeat_timeout;
-        let health = self
-            .drives
-            .map(|row| row.map(|d| d.health(now, since, timeout)));
+        // By index, not `self.drives.map`: that copies every DriveState first (about 80
+        // instructions a period on the M4F).
+        let mut health: [[DriveHealth; M]; J] = core::array::from_fn(|i| {
+            core::array::from_fn(|j| self.drives[i][j].health(now, since, timeout))
+        });
+        if matches!(self.phase, Phase::Running { .. } | Phase::Holding { .. }) {
+            self.admit(now, bus, &mut health);
+        }
         let mut report = CycleReport {
             phase: self.phase,
             command_nm: None,
@@ -446,10 +474,65 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         report
     }
 
-    /// q and q_dot of every joint from the freshest encoder report of a healthy drive; `Err`
-    /// names the first joint with none.
+    /// Drops drives that stopped being healthy from control, asks dropped drives that are on the
+    /// bus to come back (Clear_Errors, torque mode, closed loop; [`Recovery::max_attempts`]),
+    /// and re-admits a drive once it has been healthy for `recovery.settle` (until then its
+    /// health reads [`DriveHealth::Settling`]).
+    fn admit(&mut self, now: Instant, bus: &mut impl Bus, health: &mut [[DriveHealth; M]; J]) {
+        let rec = self.cfg.recovery;
+        let retry_us = self.cfg.retry.as_micros();
+        for i in 0..J {
+            for j in 0..M {
+                let h = health[i][j];
+                let d = &mut self.drives[i][j];
+                if d.admitted {
+                    if h != DriveHealth::Ok {
+                        d.admitted = false;
+                        d.ok_since = None;
+                        d.recovery_attempts = 0;
+                        d.recovery_at = None;
+                        log::warn!("a drive left control: its feedback and commands are not used");
+                    }
+                    continue;
+                }
+                if h == DriveHealth::Ok {
+                    let since = *d.ok_since.get_or_insert(now);
+                    if now.saturating_since(since) >= rec.settle {
+                        d.admitted = true;
+                        d.ok_since = None;
+                        d.readmissions = d.readmissions.wrapping_add(1);
+                        log::info!("a drive is back in control");
+                    } else {
+                        health[i][j] = DriveHealth::Settling;
+                    }
+                    continue;
+                }
+                d.ok_since = None;
+                // 0, retry, 2 retry, 4 retry, ... after the previous request.
+                let shift = d.recovery_attempts.saturating_sub(1).min(16);
+                let wait = Duration::from_micros(retry_us << shift);
+                let due = d
+                    .recovery_at
+                    .is_none_or(|at| now.saturating_since(at) >= wait);
+                if h == DriveHealth::Errored && due && d.recovery_attempts < rec.max_attempts {
+                    d.recovery_attempts += 1;
+                    d.recovery_at = Some(now);
+                    let (node, errored) = (d.node, d.error_bits != 0);
+                    if errored {
+                        self.send(bus, node, DriveCommand::ClearErrors);
+                    }
+                    self.send(bus, node, DriveCommand::TorqueMode);
+                    self.send(bus, node, DriveCommand::Enable);
+                }
+            }
+        }
+    }
+
+    /// q and q_dot of every joint from the freshest encoder report of a healthy drive; when
+    /// none is fresh (lost frames), the freshest accepted one no older than `feedback_hold`,
+    /// extrapolated with its velocity, and counted. `Err` names the first joint with neither.
     fn feedback<T>(
-        &self,
+        &mut self,
         now: Instant,
         report: &mut CycleReport<T, J, M>,
     ) -> Result<([f32; J], [f32; J]), usize> {
@@ -460,11 +543,20 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                 .filter(|&j| report.health[i][j] == DriveHealth::Ok)
                 .filter_map(|j| {
                     self.drives[i][j]
-                        .fresh_encoder(now, self.cfg.encoder_max_age)
+                        .fresh_encoder(now, self.cfg.feedback_hold)
                         .map(|e| (j, e))
                 })
                 .max_by_key(|(_, (at, _, _))| *at);
-            let (j, (_, p, v)) = best.ok_or(i)?;
+            let (j, (at, p, v)) = best.ok_or(i)?;
+            let age = now.saturating_since(at);
+            let p = if age > self.cfg.encoder_max_age {
+                self.stale_feedback_periods[i] = self.stale_feedback_periods[i].saturating_add(1);
+                // Whole microseconds through u32: one hardware conversion on the M4F.
+                let age_us = u32::try_from(age.as_micros()).unwrap_or(u32::MAX);
+                p + v * (age_us as f32 * 1e-6)
+            } else {
+                p
+            };
             q[i] = p;
             qd[i] = v;
             report.feedback[i] = Some((j, p, v));
@@ -534,9 +626,13 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                 self.saturated_periods[i] = self.saturated_periods[i].saturating_add(1);
             }
         }
+        // A drive out of control gets zero: it feeds its watchdog and delivers nothing.
+        let admitted: [[bool; M]; J] =
+            core::array::from_fn(|i| core::array::from_fn(|j| self.drives[i][j].admitted));
         self.send_all(bus, |i, j| {
             let lim = limits[i][j];
-            DriveCommand::Torque(command_nm[i].clamp_cmp(-lim, lim))
+            let c = if admitted[i][j] { command_nm[i] } else { 0.0 };
+            DriveCommand::Torque(c.clamp_cmp(-lim, lim))
         });
         report.command_nm = Some(command_nm);
         log::trace!(
@@ -584,9 +680,12 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             if c.is_finite() { c } else { 0.0 }
         });
         let limits = self.cfg.torque_limit_nm;
+        let admitted: [[bool; M]; J] =
+            core::array::from_fn(|i| core::array::from_fn(|j| self.drives[i][j].admitted));
         self.send_all(bus, |i, j| {
             let lim = limits[i][j];
-            DriveCommand::Torque(cmd[i].clamp_cmp(-lim, lim))
+            let c = if admitted[i][j] { cmd[i] } else { 0.0 };
+            DriveCommand::Torque(c.clamp_cmp(-lim, lim))
         });
         report.command_nm = Some(cmd);
     }

@@ -18,6 +18,9 @@ pub enum DriveHealth {
     Errored,
     /// No heartbeat within the timeout: gone from the bus.
     Silent,
+    /// Back in closed loop without error after it was dropped, and not yet for the settle time:
+    /// neither its feedback nor a torque command is used.
+    Settling,
 }
 
 /// What a joint's encoder can plausibly report: a position range, a top speed, and how far the
@@ -80,6 +83,17 @@ pub struct DriveState {
     pub frames: u32,
     /// Encoder reports dropped as implausible (non-finite, out of range, too fast, a jump).
     pub implausible: u32,
+    /// Part of control: its feedback may be used and it gets the joint's command. Dropped
+    /// when it stops being healthy; re-admitted after it has been healthy for the settle time.
+    pub admitted: bool,
+    /// Since when it has been healthy again after it was dropped.
+    pub ok_since: Option<Instant>,
+    /// Recovery requests (Clear_Errors, torque mode, closed loop) sent since it was dropped.
+    pub recovery_attempts: u8,
+    /// When the last one was sent.
+    pub recovery_at: Option<Instant>,
+    /// Times it was re-admitted.
+    pub readmissions: u32,
 }
 
 impl DriveState {
@@ -93,6 +107,11 @@ impl DriveState {
             closed_loop: false,
             frames: 0,
             implausible: 0,
+            admitted: true,
+            ok_since: None,
+            recovery_attempts: 0,
+            recovery_at: None,
+            readmissions: 0,
         }
     }
 

@@ -30,7 +30,9 @@ pub mod control;
 pub mod drives;
 pub mod law;
 
-pub use control::{Cycle, CycleConfig, CycleFault, CycleReport, FunnelPolicy, OnOutside, Phase};
+pub use control::{
+    Cycle, CycleConfig, CycleFault, CycleReport, FunnelPolicy, OnOutside, Phase, Recovery,
+};
 pub use drives::{DriveHealth, DriveState, FeedbackLimits};
 pub use law::{ControlLaw, Funnel, GravityModel, LawOutput, PaperLaw, PdLaw};
 pub use seam::{Bus, Duration, Instant};

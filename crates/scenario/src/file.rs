@@ -244,6 +244,20 @@ fn check_bus(b: &BusSpec, drives: usize, control_period_s: f64) -> Result<(), St
     positive("bus.encoder_hz", b.encoder_hz)?;
     whole_micros("bus.encoder_hz", 1.0 / b.encoder_hz)?;
     positive("bus.encoder_max_age_ms", b.encoder_max_age_ms)?;
+    if let Some(h) = b.feedback_hold_ms
+        && !(h.is_finite() && h >= b.encoder_max_age_ms && h <= 1000.0)
+    {
+        return Err(format!(
+            "bus.feedback_hold_ms = {h} must be in [bus.encoder_max_age_ms = {}, 1000]",
+            b.encoder_max_age_ms
+        ));
+    }
+    if b.recovery_settle_ms > 60_000 {
+        return Err(format!(
+            "bus.recovery_settle_ms = {} must be <= 60000",
+            b.recovery_settle_ms
+        ));
+    }
     for (n, v) in [
         ("bus.bitrate_bps", u64::from(b.bitrate_bps)),
         ("bus.heartbeat_ms", b.heartbeat_ms),

@@ -173,6 +173,13 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
         w,
         "/// What each joint's encoders can plausibly report.\npub const FEEDBACK: [cycle::FeedbackLimits; 2] = {feedback};"
     );
+    let _ = writeln!(
+        w,
+        "/// Lost feedback and drives that come back.\npub const FEEDBACK_HOLD_US: u64 = {};\npub const RECOVERY: cycle::Recovery = cycle::Recovery {{ max_attempts: {}, settle: seam::Duration::from_millis({}) }};",
+        (b.feedback_hold_ms.unwrap_or(b.encoder_max_age_ms) * 1e3).round() as u64,
+        b.recovery_attempts,
+        b.recovery_settle_ms
+    );
     let fu = &s.funnel;
     let _ = writeln!(
         w,

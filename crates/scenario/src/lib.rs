@@ -217,6 +217,19 @@ pub struct BusSpec {
     pub watchdog_ms: u64,
     /// Encoder reports older than this are not used by the cycle, ms.
     pub encoder_max_age_ms: f64,
+    /// With no fresh report (lost frames) a joint runs on its last accepted one, extrapolated,
+    /// up to this age before the cycle stops with NoFeedback, ms (>= `encoder_max_age_ms`;
+    /// default: `encoder_max_age_ms`, no hold).
+    #[serde(default)]
+    pub feedback_hold_ms: Option<f64>,
+    /// Recovery requests sent to a drive that left control and is back on the bus, one set
+    /// per heartbeat interval (default 0: never).
+    #[serde(default)]
+    pub recovery_attempts: u8,
+    /// How long a drive that came back must be healthy before it is used again, ms (default
+    /// 500).
+    #[serde(default = "default_settle_ms")]
+    pub recovery_settle_ms: u64,
     /// A drive with no heartbeat for this long is silent, ms.
     pub heartbeat_timeout_ms: u64,
     /// Start-up must finish within this, ms.
@@ -231,6 +244,10 @@ pub struct BusSpec {
     pub delay_us: u64,
     /// Seed of the bus-fault generator.
     pub seed: u64,
+}
+
+fn default_settle_ms() -> u64 {
+    500
 }
 
 /// A validated scenario.

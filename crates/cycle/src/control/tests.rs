@@ -67,6 +67,11 @@ fn cfg() -> CycleConfig<1, 2> {
             hold_kp_nm_rad: [0.0],
             hold_kd_nm_s_rad: [0.0],
         },
+        feedback_hold: Duration::from_millis(3),
+        recovery: Recovery {
+            max_attempts: 0,
+            settle: Duration::from_millis(500),
+        },
     }
 }
 
@@ -528,5 +533,49 @@ fn reinit_goes_on_and_a_law_that_cannot_is_stopped() {
         c.outside_periods,
         [4],
         "periods 3 to 6: counted, not stopped"
+    );
+}
+
+/// Lost encoder frames (issue 9, item 6): a joint runs on its last accepted report, extrapolated
+/// with its velocity and counted, up to `feedback_hold`; then the cycle stops with NoFeedback.
+#[test]
+fn lost_feedback_is_bridged_for_the_hold_then_stops() {
+    let mut cfg = cfg();
+    cfg.feedback_hold = Duration::from_millis(10);
+    let mut c = Cycle::new(cfg, OdriveCanSimple::default(), ms(0));
+    let mut bus = Loopback::default();
+    c.poll(ms(0), Duration::ZERO, &mut bus, &mut Echo);
+    let moving = Message::EncoderEstimates {
+        pos_turns: 0.25,
+        vel_turns_s: 1.0,
+    }
+    .emit(n(1));
+    bus.rx.extend([heartbeat(1), heartbeat(2), moving]);
+    c.poll(ms(1), Duration::ZERO, &mut bus, &mut Echo);
+    let tau = core::f32::consts::TAU;
+    for k in 2..=11u64 {
+        bus.tx.clear();
+        let rep = c.poll(ms(k), Duration::ZERO, &mut bus, &mut Echo);
+        assert!(matches!(rep.phase, Phase::Running { .. }), "at {k} ms");
+        let (_, q, _) = rep.feedback[0].unwrap();
+        // A fresh report (up to 3 ms old) is used as it came; an older one extrapolated.
+        let age_ms = k - 1;
+        let ext = if age_ms > 3 {
+            age_ms as f32 * 1e-3
+        } else {
+            0.0
+        };
+        assert!(
+            (q - (0.25 * tau + tau * ext)).abs() < 1e-5,
+            "at {k} ms: {q}"
+        );
+    }
+    // Fresh up to 3 ms (ages 1-3 ms), extrapolated from 4 to 10 ms.
+    assert_eq!(c.stale_feedback_periods, [7]);
+    bus.tx.clear();
+    let rep = c.poll(ms(12), Duration::ZERO, &mut bus, &mut Echo);
+    assert_eq!(
+        rep.phase,
+        Phase::Stopped(CycleFault::NoFeedback { joint: 0 })
     );
 }
