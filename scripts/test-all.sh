@@ -85,11 +85,12 @@ for f in ["trace.csv", "fig3_tracking.png", "fig4_error.png", "fig5_torque.png",
 print(f"paper scenario: both joints inside their bounds at every step; {s['sim_s'] / s['wall_s']:.0f} simulated s per wall s")
 PY
 
-stage "soak, 10 minutes: scenarios/soak.toml (real drives' sensing) with the 256- and 6561-node networks, and the noiseless paper scenario (the 8-hour runs: scripts/soak.sh)"
+stage "soak, 10 minutes: scenarios/soak.toml (real drives' sensing) with the 256- and 6561-node networks, with 2 % frame loss and delays, and the noiseless paper scenario (the 8-hour runs: scripts/soak.sh)"
 # Each run exits 1 unless both errors stay inside at every period, lambda_hat in its set, the
 # drives clamped in < 0.1 % and the command's sign flips over 5 Nm in < 0.5 % of periods.
 target/release/host-sim soak scenarios/soak.toml --duration-s 600 --out out/soak-256
 target/release/host-sim soak scenarios/soak.toml --duration-s 600 --grid-levels=-1,0,1 --out out/soak-6561
+target/release/host-sim soak scenarios/soak-lossy.toml --duration-s 600 --out out/soak-lossy
 target/release/host-sim soak --duration-s 600 --out out/soak-paper
 
 stage "jitter: the real control cycle at 1 kHz for 10 s against cyclictest in the same run"

@@ -6,7 +6,10 @@
 //!   answer.
 //! - **Running**: each period the law gets q, q_dot of every joint from the freshest encoder report
 //!   of a healthy drive of that joint (failover is implicit: a stale, errored or silent drive is
-//!   simply not a candidate), and every drive of joint i gets Set_Input_Torque v_i.
+//!   simply not a candidate; with none fresh, the last accepted report extrapolated, for up to
+//!   `feedback_hold`), and every drive of joint i in control gets Set_Input_Torque v_i. A drive
+//!   that stops being healthy leaves control (zero torque); when it is back on the bus it is
+//!   asked to come back ([`Recovery`]) and is re-admitted after a settle time.
 //! - **Holding**: the controlled stop (IEC 60204-1 category 1) after a joint's error left its
 //!   prescribed bounds ([`OnOutside::Stop`]): for [`FunnelPolicy::hold`], every drive gets a
 //!   bounded hold command on the position where the error left (the last command from inside as
