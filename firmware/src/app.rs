@@ -72,6 +72,7 @@ pub fn cycle_config() -> CycleConfig<J, M> {
         feedback: config::FEEDBACK,
         funnel: config::FUNNEL,
         feedback_hold: Duration::from_micros(config::FEEDBACK_HOLD_US),
+        encoder_latency: Duration::from_micros(config::ENCODER_LATENCY_US),
         recovery: config::RECOVERY,
     }
 }

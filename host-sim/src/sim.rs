@@ -125,6 +125,7 @@ pub fn cycle_config<const M: usize>(s: &Scenario) -> CycleConfig<JOINTS, M> {
         feedback_hold: Duration::from_micros(
             (b.feedback_hold_ms.unwrap_or(b.encoder_max_age_ms) * 1e3).round() as u64,
         ),
+        encoder_latency: Duration::from_micros(b.encoder_latency_us),
         recovery: Recovery {
             max_attempts: b.recovery_attempts,
             settle: Duration::from_millis(b.recovery_settle_ms),

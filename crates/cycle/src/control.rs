@@ -198,6 +198,10 @@ pub struct CycleConfig<const J: usize, const M: usize> {
     /// velocity, when no fresh one has come (lost frames), before the cycle stops with
     /// `NoFeedback`; at least `encoder_max_age`.
     pub feedback_hold: Duration,
+    /// How old a drive's measurement already is when its report is sent (CAN Simple carries no
+    /// timestamp): added to the time since a report was received wherever the cycle judges its
+    /// age (`encoder_max_age`, `feedback_hold`) and extrapolates it.
+    pub encoder_latency: Duration,
     /// Re-admission of a drive that left control.
     pub recovery: Recovery,
 }
@@ -541,21 +545,27 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
     ) -> Result<([f32; J], [f32; J]), usize> {
         let mut q = [0.0f32; J];
         let mut qd = [0.0f32; J];
+        let latency_us = self.cfg.encoder_latency.as_micros();
+        let hold_us = self.cfg.feedback_hold.as_micros();
         for i in 0..J {
+            // The age of the measurement: since it was received, plus the drive's latency.
             let best = (0..M)
                 .filter(|&j| report.health[i][j] == DriveHealth::Ok)
                 .filter_map(|j| {
-                    self.drives[i][j]
-                        .fresh_encoder(now, self.cfg.feedback_hold)
-                        .map(|e| (j, e))
+                    let (at, p, v) = self.drives[i][j].encoder?;
+                    let age_us = now
+                        .saturating_since(at)
+                        .as_micros()
+                        .saturating_add(latency_us);
+                    (age_us <= hold_us).then_some((j, age_us, p, v))
                 })
-                .max_by_key(|(_, (at, _, _))| *at);
-            let (j, (at, p, v)) = best.ok_or(i)?;
-            let age = now.saturating_since(at);
-            let p = if age > self.cfg.encoder_max_age {
+                // The youngest; among equals the last drive, as before the latency was counted.
+                .max_by_key(|(_, age_us, _, _)| core::cmp::Reverse(*age_us));
+            let (j, age_us, p, v) = best.ok_or(i)?;
+            let p = if age_us > self.cfg.encoder_max_age.as_micros() {
                 self.stale_feedback_periods[i] = self.stale_feedback_periods[i].saturating_add(1);
                 // Whole microseconds through u32: one hardware conversion on the M4F.
-                let age_us = u32::try_from(age.as_micros()).unwrap_or(u32::MAX);
+                let age_us = u32::try_from(age_us).unwrap_or(u32::MAX);
                 p + v * (age_us as f32 * 1e-6)
             } else {
                 p
@@ -629,14 +639,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                 self.saturated_periods[i] = self.saturated_periods[i].saturating_add(1);
             }
         }
-        // A drive out of control gets zero: it feeds its watchdog and delivers nothing.
-        let admitted: [[bool; M]; J] =
-            core::array::from_fn(|i| core::array::from_fn(|j| self.drives[i][j].admitted));
-        self.send_all(bus, |i, j| {
-            let lim = limits[i][j];
-            let c = if admitted[i][j] { command_nm[i] } else { 0.0 };
-            DriveCommand::Torque(c.clamp_cmp(-lim, lim))
-        });
+        self.send_torques(bus, &command_nm);
         report.command_nm = Some(command_nm);
         log::trace!(
             "t = {} us: q = {q:?}, command = {command_nm:?} Nm",
@@ -682,15 +685,21 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                 - p.hold_kd_nm_s_rad[i] * qd[i];
             if c.is_finite() { c } else { 0.0 }
         });
+        self.send_torques(bus, &cmd);
+        report.command_nm = Some(cmd);
+    }
+
+    /// Joint i's `command_nm` to every drive of joint i in control, clamped to its limit; zero
+    /// to a drive out of control (it feeds its watchdog and delivers nothing).
+    fn send_torques(&mut self, bus: &mut impl Bus, command_nm: &[f32; J]) {
         let limits = self.cfg.torque_limit_nm;
         let admitted: [[bool; M]; J] =
             core::array::from_fn(|i| core::array::from_fn(|j| self.drives[i][j].admitted));
         self.send_all(bus, |i, j| {
             let lim = limits[i][j];
-            let c = if admitted[i][j] { cmd[i] } else { 0.0 };
+            let c = if admitted[i][j] { command_nm[i] } else { 0.0 };
             DriveCommand::Torque(c.clamp_cmp(-lim, lim))
         });
-        report.command_nm = Some(cmd);
     }
 }
 

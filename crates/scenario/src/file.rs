@@ -252,6 +252,12 @@ fn check_bus(b: &BusSpec, drives: usize, control_period_s: f64) -> Result<(), St
             b.encoder_max_age_ms
         ));
     }
+    if b.encoder_latency_us as f64 >= b.encoder_max_age_ms * 1e3 {
+        return Err(format!(
+            "bus.encoder_latency_us = {} must be < bus.encoder_max_age_ms = {} (no report would ever be fresh)",
+            b.encoder_latency_us, b.encoder_max_age_ms
+        ));
+    }
     if b.recovery_settle_ms > 60_000 {
         return Err(format!(
             "bus.recovery_settle_ms = {} must be <= 60000",

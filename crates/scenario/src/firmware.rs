@@ -175,8 +175,9 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
     );
     let _ = writeln!(
         w,
-        "/// Lost feedback and drives that come back.\npub const FEEDBACK_HOLD_US: u64 = {};\npub const RECOVERY: cycle::Recovery = cycle::Recovery {{ max_attempts: {}, settle: seam::Duration::from_millis({}) }};",
+        "/// Lost feedback and drives that come back.\npub const FEEDBACK_HOLD_US: u64 = {};\npub const ENCODER_LATENCY_US: u64 = {};\npub const RECOVERY: cycle::Recovery = cycle::Recovery {{ max_attempts: {}, settle: seam::Duration::from_millis({}) }};",
         (b.feedback_hold_ms.unwrap_or(b.encoder_max_age_ms) * 1e3).round() as u64,
+        b.encoder_latency_us,
         b.recovery_attempts,
         b.recovery_settle_ms
     );

@@ -222,6 +222,10 @@ pub struct BusSpec {
     /// default: `encoder_max_age_ms`, no hold).
     #[serde(default)]
     pub feedback_hold_ms: Option<f64>,
+    /// How old a drive's measurement is when its report goes on the bus, us (default 0): counted
+    /// in the age of every report the cycle judges.
+    #[serde(default)]
+    pub encoder_latency_us: u64,
     /// Recovery requests sent to a drive that left control and is back on the bus, one set
     /// per heartbeat interval (default 0: never).
     #[serde(default)]

@@ -68,6 +68,7 @@ fn cfg() -> CycleConfig<1, 2> {
             hold_kd_nm_s_rad: [0.0],
         },
         feedback_hold: Duration::from_millis(3),
+        encoder_latency: Duration::ZERO,
         recovery: Recovery {
             max_attempts: 0,
             settle: Duration::from_millis(500),
@@ -574,6 +575,37 @@ fn lost_feedback_is_bridged_for_the_hold_then_stops() {
     assert_eq!(c.stale_feedback_periods, [7]);
     bus.tx.clear();
     let rep = c.poll(ms(12), Duration::ZERO, &mut bus, &mut Echo);
+    assert_eq!(
+        rep.phase,
+        Phase::Stopped(CycleFault::NoFeedback { joint: 0 })
+    );
+}
+
+/// The age the cycle judges is the measurement's: time since the report came plus the drive's
+/// configured latency. With 2 ms of latency a report is stale 1 ms after it came (3 ms limit).
+#[test]
+fn feedback_age_counts_the_drives_latency() {
+    let mut cfg = cfg();
+    cfg.feedback_hold = Duration::from_millis(10);
+    cfg.encoder_latency = Duration::from_millis(2);
+    let mut c = Cycle::new(cfg, OdriveCanSimple::default(), ms(0));
+    let mut bus = Loopback::default();
+    c.poll(ms(0), Duration::ZERO, &mut bus, &mut Echo);
+    bus.rx
+        .extend([heartbeat(1), heartbeat(2), encoder(1, 0.25)]);
+    c.poll(ms(1), Duration::ZERO, &mut bus, &mut Echo);
+    c.poll(ms(2), Duration::ZERO, &mut bus, &mut Echo);
+    assert_eq!(c.stale_feedback_periods, [0], "1 ms + 2 ms: fresh");
+    c.poll(ms(3), Duration::ZERO, &mut bus, &mut Echo);
+    assert_eq!(c.stale_feedback_periods, [1], "2 ms + 2 ms: stale");
+    // And the hold ends 2 ms earlier: 8 ms after the report came.
+    for k in 4..=9 {
+        assert!(matches!(
+            c.poll(ms(k), Duration::ZERO, &mut bus, &mut Echo).phase,
+            Phase::Running { .. }
+        ));
+    }
+    let rep = c.poll(ms(10), Duration::ZERO, &mut bus, &mut Echo);
     assert_eq!(
         rep.phase,
         Phase::Stopped(CycleFault::NoFeedback { joint: 0 })
