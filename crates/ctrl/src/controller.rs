@@ -141,24 +141,23 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             funnel: cfg.joints.map(|j| j.bounds),
             funnel_t0_s: [T::zero(); J],
             last_t_s: T::zero(),
-            guards: [Guard::none(); J],
+            guards: core::array::from_fn(|i| {
+                let none = Guard::none();
+                Guard {
+                    step_frac: cfg.lambda_step_frac,
+                    lambda_range: cfg.lambda_range.unwrap_or(none.lambda_range),
+                    h_range_nm: cfg.h_hat_range_nm.unwrap_or(none.h_range_nm),
+                    leak_per_s: cfg.leakage_per_s.unwrap_or(T::zero()),
+                    lambda_home: cfg.joints[i].lambda_hat0,
+                    h_home_nm: cfg.joints[i].h_hat0,
+                    saturated: T::zero(),
+                }
+            }),
             dead_zone_rad_s: cfg.dead_zone_rad_s.unwrap_or(T::zero()),
             robust_layer: cfg.robust_layer_beta.map_or(T::zero(), |b| b * cfg.dt_s),
             command_limit_nm: [T::lit(f64::INFINITY); J],
             saturated: [T::zero(); J],
         };
-        let none = Guard::none();
-        for (g, j) in c.guards.iter_mut().zip(&c.cfg.joints) {
-            *g = Guard {
-                step_frac: c.cfg.lambda_step_frac,
-                lambda_range: c.cfg.lambda_range.unwrap_or(none.lambda_range),
-                h_range_nm: c.cfg.h_hat_range_nm.unwrap_or(none.h_range_nm),
-                leak_per_s: c.cfg.leakage_per_s.unwrap_or(T::zero()),
-                lambda_home: j.lambda_hat0,
-                h_home_nm: j.h_hat0,
-                saturated: T::zero(),
-            };
-        }
         c.reset();
         Ok(c)
     }
@@ -199,11 +198,6 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         f.rho0_hi_rad = (span * e).max_cmp(two * f.rho_inf_hi_rad);
         self.funnel_t0_s[i] = self.last_t_s;
         true
-    }
-
-    /// The funnel joint `i` runs on now: its bounds and the time they started.
-    pub fn funnel(&self, i: usize) -> Option<(BoundParams<T>, T)> {
-        Some((*self.funnel.get(i)?, *self.funnel_t0_s.get(i)?))
     }
 
     /// Tells R4 (`Config::anti_windup`) the command limit of each joint, Nm: the smallest limit

@@ -507,7 +507,6 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                     if now.saturating_since(since) >= rec.settle {
                         d.admitted = true;
                         d.ok_since = None;
-                        d.readmissions = d.readmissions.wrapping_add(1);
                         log::info!("a drive is back in control");
                     } else {
                         health[i][j] = DriveHealth::Settling;
@@ -552,11 +551,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             let best = (0..M)
                 .filter(|&j| report.health[i][j] == DriveHealth::Ok)
                 .filter_map(|j| {
-                    let (at, p, v) = self.drives[i][j].encoder?;
-                    let age_us = now
-                        .saturating_since(at)
-                        .as_micros()
-                        .saturating_add(latency_us);
+                    let (age_us, p, v) = self.drives[i][j].measured(now, latency_us)?;
                     (age_us <= hold_us).then_some((j, age_us, p, v))
                 })
                 // The youngest; among equals the last drive, as before the latency was counted.

@@ -92,8 +92,6 @@ pub struct DriveState {
     pub recovery_attempts: u8,
     /// When the last one was sent.
     pub recovery_at: Option<Instant>,
-    /// Times it was re-admitted.
-    pub readmissions: u32,
 }
 
 impl DriveState {
@@ -111,7 +109,6 @@ impl DriveState {
             ok_since: None,
             recovery_attempts: 0,
             recovery_at: None,
-            readmissions: 0,
         }
     }
 
@@ -152,10 +149,18 @@ impl DriveState {
         }
     }
 
+    /// The last accepted encoder report as (age of its measurement at `now`, us; position;
+    /// velocity): the time since it was received plus the drive's `latency_us`.
+    pub fn measured(&self, now: Instant, latency_us: u64) -> Option<(u64, f32, f32)> {
+        let (at, p, v) = self.encoder?;
+        let age_us = now.saturating_since(at).as_micros();
+        Some((age_us.saturating_add(latency_us), p, v))
+    }
+
     /// The encoder report, if younger than `max_age` at `now`.
     pub fn fresh_encoder(&self, now: Instant, max_age: Duration) -> Option<(Instant, f32, f32)> {
-        self.encoder
-            .filter(|(at, _, _)| now.saturating_since(*at) <= max_age)
+        let (age_us, ..) = self.measured(now, 0)?;
+        self.encoder.filter(|_| age_us <= max_age.as_micros())
     }
 }
 

@@ -137,7 +137,6 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> ControlLaw<J>
 {
     type Scalar = T;
 
-    #[inline]
     fn set_command_limits(&mut self, limits_nm: [f32; J]) {
         self.controller
             .set_command_limits(limits_nm.map(T::exact_from_f32));
@@ -147,6 +146,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> ControlLaw<J>
         self.controller.reinit_funnel(joint)
     }
 
+    #[inline]
     fn step(&mut self, t: Duration, q: &[f32; J], q_dot: &[f32; J]) -> LawOutput<T, J> {
         let t_us = t.as_micros();
         let r = self.reference.sample_us(t_us);
