@@ -313,46 +313,52 @@ pub fn note_health<const M: usize>(
     }
 }
 
-fn run_m<S: ctrl::Real, const M: usize>(
+/// How a stepped run ended: the first fault the cycle latched (physics time s) and the virtual
+/// time after the last period.
+#[derive(Debug)]
+pub struct Stepped {
+    /// The cycle's latched fault, with the physics time it latched at.
+    pub fault: Option<(f64, CycleFault)>,
+    /// Virtual time after the last period.
+    pub end: Instant,
+}
+
+/// Steps `cl` one period at a time from virtual time zero until `steps` periods of physics
+/// have run, calling `each` with every period (before and after the brakes release) and its
+/// physics time; the one loop of `host-sim run` and `host-sim soak`.
+///
+/// # Errors
+/// The start-up over the bus failed (the cycle stopped before the law ever ran, or the brakes
+/// never released within the start-up timeout), or `each` failed.
+pub fn step_periods<L: ControlLaw<JOINTS>, const M: usize>(
     s: &Scenario,
-    law: Boxed<S>,
-    progress: &mut dyn FnMut(f64),
-) -> Result<RunResult, String> {
+    cl: &mut Loop<L, M>,
+    steps: u64,
+    mut each: impl FnMut(&Loop<L, M>, &Period<L::Scalar, f64, JOINTS, M>, f64) -> Result<(), String>,
+) -> Result<Stepped, String> {
     let period = period_of(s);
-    let steps = s.steps();
-    let mut cl = closed_loop(s, cycle_config::<M>(s), law);
-    let mut trace = Trace::new(JOINTS, M, steps);
-    let mut fault = None;
-    let mut now = Instant::ZERO;
     // Start-up over the bus is bounded by its timeout; after that the cycle has stopped.
     let startup_limit =
         Instant::ZERO + Duration::from_millis(s.bus.startup_timeout_ms) + period + period;
-    let mut rows = 0usize;
-    let mut health = [[DriveHealth::Unknown; M]; JOINTS];
-    let mut health_events = Vec::new();
+    let mut fault = None;
+    let mut now = Instant::ZERO;
+    let mut rows = 0u64;
     let mut controlled = false;
     while rows < steps {
-        let Period { report, row } = cl.step(now, Duration::ZERO, &mut ());
+        let p = cl.step(now, Duration::ZERO, &mut ());
         let t_s = cl.drives.arm().physics_s(now);
-        controlled |= report.law.is_some();
+        controlled |= p.report.law.is_some();
         if fault.is_none()
-            && let Some(f) = report.phase.fault()
+            && let Some(f) = p.report.phase.fault()
         {
             if !controlled {
                 return Err(format!("start-up over the bus failed: {f}"));
             }
             fault = Some((t_s, f));
         }
-        note_health(&mut health, &report.health, t_s, &mut health_events);
-        match row {
-            Some(row) => {
-                let law = report.law.map(|_| LawDiag::of(&cl.law));
-                push_row(&mut trace, &row, report.command_nm, law.as_ref());
-                rows += 1;
-                if rows.is_multiple_of(1000) {
-                    progress(rows as f64 / steps as f64);
-                }
-            }
+        each(cl, &p, t_s)?;
+        match p.row {
+            Some(_) => rows += 1,
             None if now > startup_limit => {
                 let why = fault.map_or(
                     "the drives did not release their brakes".to_string(),
@@ -364,6 +370,32 @@ fn run_m<S: ctrl::Real, const M: usize>(
         }
         now += period;
     }
+    Ok(Stepped { fault, end: now })
+}
+
+fn run_m<S: ctrl::Real, const M: usize>(
+    s: &Scenario,
+    law: Boxed<S>,
+    progress: &mut dyn FnMut(f64),
+) -> Result<RunResult, String> {
+    let steps = s.steps();
+    let mut cl = closed_loop(s, cycle_config::<M>(s), law);
+    let mut trace = Trace::new(JOINTS, M, steps);
+    let mut rows = 0usize;
+    let mut health = [[DriveHealth::Unknown; M]; JOINTS];
+    let mut health_events = Vec::new();
+    let Stepped { fault, end: now } = step_periods(s, &mut cl, steps as u64, |cl, p, t_s| {
+        note_health(&mut health, &p.report.health, t_s, &mut health_events);
+        if let Some(row) = &p.row {
+            let law = p.report.law.map(|_| LawDiag::of(&cl.law));
+            push_row(&mut trace, row, p.report.command_nm, law.as_ref());
+            rows += 1;
+            if rows.is_multiple_of(1000) {
+                progress(rows as f64 / steps as f64);
+            }
+        }
+        Ok(())
+    })?;
     let arm = cl.drives.arm();
     Ok(RunResult {
         trace,

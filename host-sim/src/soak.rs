@@ -10,14 +10,13 @@
 
 use std::io::Write;
 
-use closed_loop::Period;
 use cycle::ControlLaw;
-use seam::{Duration, Instant};
+use seam::Duration;
 use serde::Serialize;
 
 use crate::law::{AnyLaw, Boxed};
 use crate::scenario::{JOINTS, Scenario};
-use crate::sim::{closed_loop, cycle_config, period_of};
+use crate::sim::{closed_loop, cycle_config, period_of, step_periods};
 use crate::with_drives;
 
 /// A command sign change counts as chatter when the command also jumps by more than this, Nm.
@@ -285,35 +284,18 @@ fn run_m<S: ctrl::Real, const M: usize>(
     let period = period_of(s);
     let steps = s.steps() as u64;
     let mut cl = closed_loop(s, cycle_config::<M>(s), law);
-    let startup_limit =
-        Instant::ZERO + Duration::from_millis(s.bus.startup_timeout_ms) + period + period;
     let mut total: [JointSoak; JOINTS] = core::array::from_fn(|i| JointSoak::new(i + 1));
     let mut win = total;
     let mut last_cmd = [0.0f64; JOINTS];
-    let mut fault = None;
     let mut rows = 0u64;
     let mut next_window = window;
     let per_second = (1e6 / period.as_micros().max(1) as f64) as u64;
     writeln!(csv, "{}", csv_header()).map_err(io)?;
-    let mut now = Instant::ZERO;
-    while rows < steps {
-        let Period { report, row } = cl.step(now, Duration::ZERO, &mut ());
-        let t_s = cl.drives.arm().physics_s(now);
-        if fault.is_none()
-            && let Some(f) = report.phase.fault()
-        {
-            if rows == 0 {
-                return Err(format!("start-up over the bus failed: {f}"));
-            }
-            fault = Some((t_s, f.to_string()));
-        }
-        let Some(row) = row else {
-            if now > startup_limit {
-                return Err("start-up over the bus failed: the drives did not release".into());
-            }
-            now += period;
-            continue;
+    let stepped = step_periods(s, &mut cl, steps, |cl, p, t_s| {
+        let Some(row) = &p.row else {
+            return Ok(());
         };
+        let report = &p.report;
         let margin = row.margin_rad();
         let e = row.e_rad();
         let diag = report.law.map(|_| cl.law.diagnostics());
@@ -353,8 +335,8 @@ fn run_m<S: ctrl::Real, const M: usize>(
         if rows.is_multiple_of(per_second) {
             progress(rows as f64 / steps as f64);
         }
-        now += period;
-    }
+        Ok(())
+    })?;
     for (t, n) in total.iter_mut().zip(cl.cycle.stale_feedback_periods) {
         t.stale_feedback_periods = u64::from(n);
     }
@@ -364,7 +346,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
         precision: String::new(),
         sim_s: rows as f64 * s.dt_s(),
         wall_s: 0.0,
-        fault,
+        fault: stepped.fault.map(|(t, f)| (t, f.to_string())),
         joints: total.to_vec(),
         lambda_range: None,
     })

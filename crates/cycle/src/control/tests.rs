@@ -170,19 +170,23 @@ impl ControlLaw<1> for Scripted {
     }
 }
 
-/// Drives the cycle to running with `law`, then one period per command with fresh feedback;
-/// returns every frame the cycle sent after start-up, period by period, and the final phase.
-fn run_scripted(commands: &[f64]) -> (Vec<Vec<Message>>, Phase) {
-    let mut c = Cycle::new(cfg(), OdriveCanSimple::default(), ms(0));
+/// Brings a cycle configured by `cfg` to running with `law`, then runs one period per
+/// `(node, turns)` encoder report; returns every frame the cycle sent after start-up, period by
+/// period, and the cycle.
+fn run_periods(
+    cfg: CycleConfig<1, 2>,
+    law: &mut impl ControlLaw<1>,
+    reports: impl IntoIterator<Item = (u8, f32)>,
+) -> (Vec<Vec<Message>>, Cycle<OdriveCanSimple, 1, 2>) {
+    let mut c = Cycle::new(cfg, OdriveCanSimple::default(), ms(0));
     let mut bus = Loopback::default();
-    let mut law = Scripted(commands.to_vec());
-    c.poll(ms(0), Duration::ZERO, &mut bus, &mut law);
+    c.poll(ms(0), Duration::ZERO, &mut bus, law);
     bus.rx.extend([heartbeat(1), heartbeat(2)]);
     let mut periods = Vec::new();
-    for k in 0..commands.len() as u64 {
+    for (k, (node, turns)) in reports.into_iter().enumerate() {
         bus.tx.clear();
-        bus.rx.push_back(encoder(1 + (k % 2) as u8, 0.1));
-        c.poll(ms(1 + k), Duration::ZERO, &mut bus, &mut law);
+        bus.rx.push_back(encoder(node, turns));
+        c.poll(ms(1 + k as u64), Duration::ZERO, &mut bus, law);
         periods.push(
             bus.tx
                 .iter()
@@ -190,6 +194,16 @@ fn run_scripted(commands: &[f64]) -> (Vec<Vec<Message>>, Phase) {
                 .collect(),
         );
     }
+    (periods, c)
+}
+
+/// Drives the cycle to running with the scripted law, then one period per command with fresh
+/// feedback (the drives taking turns); returns every frame the cycle sent after start-up,
+/// period by period, and the final phase.
+fn run_scripted(commands: &[f64]) -> (Vec<Vec<Message>>, Phase) {
+    let mut law = Scripted(commands.to_vec());
+    let reports = (0..commands.len()).map(|k| (1 + (k % 2) as u8, 0.1));
+    let (periods, c) = run_periods(cfg(), &mut law, reports);
     (periods, c.phase())
 }
 
@@ -393,6 +407,17 @@ struct Leaves {
     reinits: usize,
 }
 
+impl Leaves {
+    fn new(from: usize, can_reinit: bool) -> Self {
+        Self {
+            from,
+            calls: 0,
+            can_reinit,
+            reinits: 0,
+        }
+    }
+}
+
 impl ControlLaw<1> for Leaves {
     type Scalar = f32;
 
@@ -416,7 +441,7 @@ impl ControlLaw<1> for Leaves {
     }
 }
 
-/// Runs `law` under `policy` for `periods` periods with the drive reporting `turns[k]`.
+/// Runs `law` under `policy`, drive 1 reporting `turns[k]` in period k.
 fn run_leaving(
     policy: FunnelPolicy<1>,
     law: &mut Leaves,
@@ -424,23 +449,7 @@ fn run_leaving(
 ) -> (Vec<Vec<Message>>, Cycle<OdriveCanSimple, 1, 2>) {
     let mut cfg = cfg();
     cfg.funnel = policy;
-    let mut c = Cycle::new(cfg, OdriveCanSimple::default(), ms(0));
-    let mut bus = Loopback::default();
-    c.poll(ms(0), Duration::ZERO, &mut bus, law);
-    bus.rx.extend([heartbeat(1), heartbeat(2)]);
-    let mut periods = Vec::new();
-    for (k, t) in turns.iter().enumerate() {
-        bus.tx.clear();
-        bus.rx.push_back(encoder(1, *t));
-        c.poll(ms(1 + k as u64), Duration::ZERO, &mut bus, law);
-        periods.push(
-            bus.tx
-                .iter()
-                .map(|f| Message::parse(f).unwrap().1)
-                .collect(),
-        );
-    }
-    (periods, c)
+    run_periods(cfg, law, turns.iter().map(|t| (1, *t)))
 }
 
 #[test]
@@ -451,12 +460,7 @@ fn leaving_the_bounds_latches_outside_bounds_and_makes_the_controlled_stop() {
         hold_kp_nm_rad: [100.0],
         hold_kd_nm_s_rad: [0.0],
     };
-    let mut law = Leaves {
-        from: 2,
-        calls: 0,
-        can_reinit: false,
-        reinits: 0,
-    };
+    let mut law = Leaves::new(2, false);
     // The drive moves 0.01 turn a period after the error leaves at period 2.
     let turns = [0.1, 0.1, 0.1, 0.11, 0.12, 0.13, 0.14];
     let (periods, c) = run_leaving(policy, &mut law, &turns);
@@ -491,12 +495,7 @@ fn reinit_goes_on_and_a_law_that_cannot_is_stopped() {
         hold_kd_nm_s_rad: [0.0],
     };
     let turns = [0.1; 6];
-    let mut law = Leaves {
-        from: 2,
-        calls: 0,
-        can_reinit: true,
-        reinits: 0,
-    };
+    let mut law = Leaves::new(2, true);
     let (periods, c) = run_leaving(policy, &mut law, &turns);
     let torque = |t: f32| Message::SetInputTorque { torque_nm: t };
     assert!(
@@ -508,12 +507,7 @@ fn reinit_goes_on_and_a_law_that_cannot_is_stopped() {
     assert_eq!((c.funnel_reinits, c.outside_periods), ([1], [1]));
     assert!(matches!(c.phase(), Phase::Running { .. }));
 
-    let mut law = Leaves {
-        can_reinit: false,
-        ..law
-    };
-    law.calls = 0;
-    law.reinits = 0;
+    let mut law = Leaves::new(2, false);
     let (periods, c) = run_leaving(policy, &mut law, &turns);
     // No hold configured: the stop at once.
     assert_eq!(periods[2], safe_stop());
@@ -522,12 +516,7 @@ fn reinit_goes_on_and_a_law_that_cannot_is_stopped() {
         Phase::Stopped(CycleFault::OutsideBounds { joint: 0 })
     );
     policy.on_outside = OnOutside::Continue;
-    let mut law = Leaves {
-        from: 2,
-        calls: 0,
-        can_reinit: false,
-        reinits: 0,
-    };
+    let mut law = Leaves::new(2, false);
     let (_, c) = run_leaving(policy, &mut law, &turns);
     assert!(matches!(c.phase(), Phase::Running { .. }));
     assert_eq!(
