@@ -27,7 +27,7 @@ cargo fmt --all -- --check
 
 stage "clippy (host, all targets; MCU build of the no_std crates)"
 cargo clippy --all-targets -- -D warnings
-cargo clippy --release --target "$THUMB" -p seam -p scalar -p ctrl -p manipulator -p canproto -p cycle -p drive-emu -p closed-loop -p firmware -- -D warnings
+cargo clippy --release --target "$THUMB" -p seam -p scalar -p ctrl -p manipulator -p canproto -p cycle -p drive-emu -p closed-loop -p mcu -p firmware -- -D warnings
 cargo clippy --release --target "$THUMB" -p firmware --no-default-features --features stm32f405 -- -D warnings
 
 stage "doc: cargo doc --workspace --no-deps with warnings as errors (the firmware documents on the host)"
@@ -44,6 +44,9 @@ cargo check-thumb
 
 stage "firmware: the closed loop on a Cortex-M4F under QEMU mps2-an386 (scripts/fw-qemu.sh), built from scenarios/paper.toml"
 bash scripts/fw-qemu.sh
+
+stage "firmware: supervision under QEMU with injected faults (scripts/fw-faults.sh): overrun, hung interrupt and the watchdog, panic, bus-offs, a dead bus"
+bash scripts/fw-faults.sh
 
 stage "firmware: built from a second scenario file (other gains, bounds, reference, node ids, faults) and run under QEMU"
 bash scripts/fw-qemu.sh scenarios/variant.toml

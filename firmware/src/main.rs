@@ -15,6 +15,7 @@
 
 mod app;
 mod logger;
+mod slot;
 mod stack;
 
 #[cfg(all(feature = "qemu", feature = "stm32f405"))]

@@ -25,7 +25,7 @@
 
 use canproto::{DriveProtocol, NodeId};
 use ctrl::BoundSample;
-use cycle::{ControlLaw, Cycle, CycleReport, Funnel};
+use cycle::{ControlLaw, Cycle, CycleFault, CycleReport, Funnel};
 use drive_emu::{ArmConfig, BusFaults, CanFaultWindow, EmulatedArm, OdriveConfig, Sensing};
 use manipulator::{Drive, Dynamics, FaultWindow, Plant, PlantState, Real, StepTorques};
 use seam::{Bus, Duration, Instant, RawFrame, Wire};
@@ -248,6 +248,9 @@ pub struct ClosedLoop<P, L, T, A, const J: usize, const M: usize, const Q: usize
     /// The control law.
     pub law: L,
     wire: Wire<Q>,
+    /// The controller's side of the bus is off (an injected bus-off): frames of both
+    /// directions are lost.
+    severed: bool,
 }
 
 impl<P, L, T, A, const J: usize, const M: usize, const Q: usize> ClosedLoop<P, L, T, A, J, M, Q>
@@ -264,7 +267,21 @@ where
             cycle,
             law,
             wire: Wire::new(),
+            severed: false,
         }
+    }
+
+    /// Takes the controller off the bus (`false`: a bus-off) or puts it back: while off, the
+    /// drives' frames never reach the cycle, and the cycle's wait in its queue.
+    #[inline]
+    pub fn set_link(&mut self, up: bool) {
+        self.severed = !up;
+    }
+
+    /// Stops the cycle for a fault the board found ([`Cycle::fail`]); its frames go out in the
+    /// next period. Returns how many it queued.
+    pub fn fail(&mut self, now: Instant, fault: CycleFault) -> u64 {
+        self.cycle.fail(&mut self.wire.b(), now, fault)
     }
 
     /// One period at `now`, which started `lateness` after its deadline.
@@ -276,13 +293,20 @@ where
         timer: &mut impl CycleTimer,
     ) -> Period<L::Scalar, T, J, M> {
         self.drives.emit(now, &mut self.wire.a());
+        if self.severed {
+            while self.wire.b().try_recv().is_some() {}
+        }
         let frames_in = self.wire.pending_for_b();
         timer.start();
         let report = self
             .cycle
             .poll(now, lateness, &mut self.wire.b(), &mut self.law);
         timer.stop(frames_in, report.law.is_some());
-        while let Some(f) = self.wire.a().try_recv() {
+        // Off the bus, the cycle's frames wait in its queue (a full queue refuses more, which the
+        // cycle counts) and go out once it is back.
+        while !self.severed
+            && let Some(f) = self.wire.a().try_recv()
+        {
             self.drives.receive(now, &f);
         }
         Period {

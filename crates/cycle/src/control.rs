@@ -14,8 +14,10 @@
 //!   prescribed bounds ([`OnOutside::Stop`]): for [`FunnelPolicy::hold`], every drive gets a
 //!   bounded hold command on the position where the error left (the last command from inside as
 //!   feedforward, PD on the position), then the cycle stops.
-//! - **Stopped**: zero torque and Estop to every drive, once, then Estop again every `retry`.
-//!   Faults latch; only a new [`Cycle`] restarts.
+//! - **Stopped**: zero torque and Estop to every drive, once, then Estop again every `retry`,
+//!   all as stop frames ([`Bus::try_send_stop`]: first in a transmit queue, nothing after them).
+//!   Faults latch, the cycle's own and those the shell finds below it ([`Cycle::fail`]: the
+//!   CAN controller, the MCU's reset); only a new [`Cycle`] restarts.
 
 use canproto::{BusMeter, DriveCommand, DriveProtocol, NodeId, RawFrame};
 use ctrl::{Fault, Real};
@@ -59,6 +61,15 @@ pub enum CycleFault {
         /// The joint.
         joint: usize,
     },
+    /// The board's CAN controller went bus-off too often (`events` in all, the last of them
+    /// past the limit): the bus cannot be trusted to carry the commands.
+    CanBusOff {
+        /// Bus-offs seen since start.
+        events: u32,
+    },
+    /// The MCU started after a reset that does not allow control to start (a watchdog,
+    /// a brown-out, a software reset): the drives stay stopped until a power-on or the pin.
+    UnexpectedReset,
 }
 
 impl CycleFault {
@@ -71,6 +82,8 @@ impl CycleFault {
             Self::NonFiniteCommand { .. } => 51,
             Self::StopRequested => 52,
             Self::OutsideBounds { .. } => 53,
+            Self::CanBusOff { .. } => 54,
+            Self::UnexpectedReset => 55,
             Self::Controller(f) => f.code(),
         }
     }
@@ -106,6 +119,13 @@ impl core::fmt::Display for CycleFault {
                 f,
                 "joint {}: the tracking error left its prescribed bounds",
                 joint + 1
+            ),
+            Self::CanBusOff { events } => write!(
+                f,
+                "CAN bus-off too often ({events} since start): the bus cannot carry the commands"
+            ),
+            Self::UnexpectedReset => f.write_str(
+                "restarted after a reset that does not allow control to start; the drives stay stopped until a power-on or the reset pin",
             ),
         }
     }
@@ -319,7 +339,13 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
 
     fn send(&mut self, bus: &mut impl Bus, node: NodeId, cmd: DriveCommand) {
         let f = self.proto.encode(node, cmd);
-        match bus.try_send(&f) {
+        // Once stopped, every frame is a frame of the stop: it goes first in a transmit queue.
+        let sent = if matches!(self.phase, Phase::Stopped(_)) {
+            bus.try_send_stop(&f)
+        } else {
+            bus.try_send(&f)
+        };
+        match sent {
             Ok(()) => self.tx.count(&f),
             Err(_) => self.tx_failed = self.tx_failed.wrapping_add(1),
         }
@@ -373,6 +399,18 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         }
         let before = self.tx.frames();
         self.stop(bus, now, CycleFault::StopRequested);
+        self.tx.frames() - before
+    }
+
+    /// A fault the shell found below the cycle (the CAN controller, the MCU's reset): latched and
+    /// stopped as the cycle's own, unless the cycle has stopped already. Returns how many frames
+    /// it queued.
+    pub fn fail(&mut self, bus: &mut impl Bus, now: Instant, fault: CycleFault) -> u64 {
+        if matches!(self.phase, Phase::Stopped(_)) {
+            return 0;
+        }
+        let before = self.tx.frames();
+        self.stop(bus, now, fault);
         self.tx.frames() - before
     }
 

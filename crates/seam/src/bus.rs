@@ -14,6 +14,8 @@ pub enum BusError {
     Full,
     /// The interface is down or failed.
     Down,
+    /// The end has sent a stop and takes nothing but stop frames ([`Bus::try_send_stop`]).
+    Stopped,
 }
 
 impl core::fmt::Display for BusError {
@@ -22,6 +24,7 @@ impl core::fmt::Display for BusError {
         f.write_str(match self {
             Self::Full => "CAN transmit queue full",
             Self::Down => "CAN interface down",
+            Self::Stopped => "stopped: only stop frames are sent",
         })
     }
 }
@@ -37,6 +40,16 @@ pub trait Bus {
     /// # Errors
     /// [`BusError`] when the frame could not be queued.
     fn try_send(&mut self, frame: &RawFrame) -> Result<(), BusError>;
+    /// Queues a frame of the stop (zero torque, Estop). A bus with a transmit queue sends it
+    /// before anything queued and drops the commands it supersedes (the firmware's
+    /// `mcu::TxQueue`); the default is [`Bus::try_send`].
+    ///
+    /// # Errors
+    /// [`BusError`] when the frame could not be queued.
+    #[inline]
+    fn try_send_stop(&mut self, frame: &RawFrame) -> Result<(), BusError> {
+        self.try_send(frame)
+    }
 }
 
 /// Any non-blocking `embedded_can` controller as a [`Bus`]. Extended and remote frames are not

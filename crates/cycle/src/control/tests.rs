@@ -12,6 +12,8 @@ use super::*;
 struct Loopback {
     rx: VecDeque<RawFrame>,
     tx: Vec<RawFrame>,
+    /// Frames sent by `try_send_stop`, by index into `tx`.
+    stop_frames: Vec<usize>,
 }
 
 impl Bus for Loopback {
@@ -21,6 +23,10 @@ impl Bus for Loopback {
     fn try_send(&mut self, f: &RawFrame) -> Result<(), BusError> {
         self.tx.push(*f);
         Ok(())
+    }
+    fn try_send_stop(&mut self, f: &RawFrame) -> Result<(), BusError> {
+        self.stop_frames.push(self.tx.len());
+        self.try_send(f)
     }
 }
 
@@ -599,4 +605,27 @@ fn feedback_age_counts_the_drives_latency() {
         rep.phase,
         Phase::Stopped(CycleFault::NoFeedback { joint: 0 })
     );
+}
+
+#[test]
+fn a_fault_of_the_board_stops_like_the_cycles_own_and_every_stop_frame_is_marked_as_one() {
+    let (mut c, mut bus) = running();
+    c.poll(ms(2), Duration::ZERO, &mut bus, &mut Echo);
+    assert!(bus.stop_frames.is_empty(), "commands are not stop frames");
+    bus.tx.clear();
+    let fault = CycleFault::CanBusOff { events: 3 };
+    assert_eq!(c.fail(&mut bus, ms(3), fault), 4);
+    assert_eq!(c.phase(), Phase::Stopped(fault));
+    // The repeats of Estop while stopped go the same way.
+    for t in 4..400 {
+        c.poll(ms(t), Duration::ZERO, &mut bus, &mut Echo);
+    }
+    assert!(bus.tx.len() > 4, "Estop repeated");
+    assert_eq!(bus.stop_frames, (0..bus.tx.len()).collect::<Vec<_>>());
+    assert_eq!(
+        c.fail(&mut bus, ms(400), CycleFault::UnexpectedReset),
+        0,
+        "latched"
+    );
+    assert_eq!((fault.code(), CycleFault::UnexpectedReset.code()), (54, 55));
 }
