@@ -86,6 +86,39 @@ fn bench_scenario(c: &mut Criterion) {
             })
         });
     }
+    // As `host-sim run` does it: every row formatted as CSV as it is made (into a sink, so the
+    // disk does not enter the figure) and fed to the running summary.
+    struct Csv(host_sim::trace::CsvWriter<std::io::Sink>);
+    impl host_sim::sim::RowSink for Csv {
+        fn row(&mut self, cells: &[f64]) -> Result<(), host_sim::Error> {
+            self.0
+                .row(cells)
+                .map_err(|e| host_sim::Error::io("sink", e))
+        }
+    }
+    let names = host_sim::trace::Trace::new(2, 2, 0).names().to_vec();
+    g.bench_function("f64_streamed", |b| {
+        b.iter(|| {
+            let law = host_sim::build_law(&s, ControllerKind::Paper, Precision::F64)?;
+            let mut csv = Csv(host_sim::trace::CsvWriter::new(std::io::sink(), &names)
+                .map_err(|e| host_sim::Error::io("sink", e))?);
+            let opts = host_sim::sim::RunOptions {
+                sink: Some(&mut csv),
+                sink_every: 1,
+                keep_rows: Some(host_sim::trace::PLOT_ROWS),
+                stop: None,
+            };
+            host_sim::sim::run(
+                &s,
+                law,
+                ControllerKind::Paper,
+                Precision::F64,
+                &mut |_| {},
+                opts,
+            )
+            .map(|r| r.figures.rows())
+        })
+    });
     g.finish();
 }
 

@@ -6,7 +6,7 @@
 //! | 1 | [`Error::Run`]: the run itself failed (start-up over the bus, a lockstep peer lost, the jitter check); or, with the outputs written, a joint left its bounds or the control cycle latched a fault (`run`, `drives`, `controller`) |
 //! | 2 | [`Error::Scenario`], [`Error::Config`], [`Error::Can`]: the scenario file, the controller configuration it gives, or the CAN interface named on the command line cannot be used; nothing ran |
 //! | 3 | [`Error::Io`]: an output could not be written |
-//! | 130 | `controller` (and `run --can`) stopped by SIGINT or SIGTERM, after zero torque and Estop reached the bus |
+//! | 130 | stopped by SIGINT or SIGTERM: `run` after writing what it had (`"interrupted": true`), `controller` (and `run --can`) after zero torque and Estop reached the bus |
 
 use std::path::PathBuf;
 

@@ -168,8 +168,14 @@ fn drives_m<const M: usize>(
         .as_secs_f64()
         .max(rows as f64 * dt);
     let arm = side.arm();
+    let mut figures = crate::summary::Figures::new(s, &trace);
+    for r in trace.iter_rows() {
+        figures.push(r);
+    }
     Ok(RunResult {
         trace,
+        figures,
+        interrupted: false,
         controller: ControllerKind::Paper,
         precision: Precision::F64,
         sim_s: rows as f64 * dt,

@@ -53,7 +53,14 @@ pub fn simulate(
     progress: &mut dyn FnMut(f64),
 ) -> Result<RunResult, Error> {
     let law = build_law(s, kind, precision)?;
-    sim::run(s, law, kind, precision, progress).map_err(Error::Run)
+    sim::run(
+        s,
+        law,
+        kind,
+        precision,
+        progress,
+        sim::RunOptions::default(),
+    )
 }
 
 /// The law `kind` for `s` in `precision`.
@@ -71,7 +78,43 @@ pub fn build_law(
     })
 }
 
-/// Writes `trace.csv`, `summary.json` and, if `plots`, the figures into `dir` (created).
+/// Writes `bytes` to `path` through a temporary name in the same folder and a rename: a reader
+/// (or a kill) sees the old file or the new one, never half of one.
+///
+/// # Errors
+/// [`Error::Io`] naming the file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), Error> {
+    let tmp = partial(path);
+    fs::write(&tmp, bytes).map_err(|e| Error::io(&tmp, e))?;
+    fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
+}
+
+/// The temporary name of `path` while it is written: `NAME.partial` (for a PNG,
+/// `NAME.partial.png`: the figure backend picks the format from the extension).
+pub fn partial(path: &Path) -> std::path::PathBuf {
+    let name = path
+        .file_name()
+        .map_or_else(Default::default, |n| n.to_string_lossy().into_owned());
+    match name.strip_suffix(".png") {
+        Some(stem) => path.with_file_name(format!("{stem}.partial.png")),
+        None => path.with_file_name(format!("{name}.partial")),
+    }
+}
+
+/// Makes `dir` and checks that a file can be written in it, before any work: an unwritable
+/// output is found in a millisecond, not after the simulation.
+///
+/// # Errors
+/// [`Error::Io`] naming the folder.
+pub fn prepare_out(dir: &Path) -> Result<(), Error> {
+    fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let probe = dir.join(".host-sim-write-test");
+    fs::write(&probe, b"").map_err(|e| Error::io(dir, e))?;
+    fs::remove_file(&probe).map_err(|e| Error::io(&probe, e))
+}
+
+/// Writes `trace.csv` (from the rows in memory), `summary.json` and, if `plots`, the figures into
+/// `dir` (created), each through a temporary name.
 ///
 /// # Errors
 /// [`Error::Io`] naming the file.
@@ -84,13 +127,30 @@ pub fn write_outputs(
 ) -> Result<(), Error> {
     fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let csv = dir.join("trace.csv");
-    let f = fs::File::create(&csv).map_err(|e| Error::io(&csv, e))?;
+    let tmp = partial(&csv);
+    let f = fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
     run.trace
         .write_csv(BufWriter::with_capacity(1 << 20, f))
-        .map_err(|e| Error::io(&csv, e))?;
+        .map_err(|e| Error::io(&tmp, e))?;
+    fs::rename(&tmp, &csv).map_err(|e| Error::io(&csv, e))?;
+    write_summary_and_figures(dir, s, run, summary, plots)
+}
+
+/// Writes `summary.json` and, if `plots`, the figures (drawn from the rows `run` kept) into
+/// `dir`, each through a temporary name.
+///
+/// # Errors
+/// [`Error::Io`] naming the file.
+pub fn write_summary_and_figures(
+    dir: &Path,
+    s: &Scenario,
+    run: &RunResult,
+    summary: &Summary,
+    plots: bool,
+) -> Result<(), Error> {
     let js = dir.join("summary.json");
     let text = serde_json::to_string_pretty(summary).map_err(|e| Error::io(&js, e.into()))?;
-    fs::write(&js, text + "\n").map_err(|e| Error::io(&js, e))?;
+    write_atomic(&js, (text + "\n").as_bytes())?;
     if plots {
         let label = format!("{:?}, {}", run.controller, summary.precision).to_lowercase();
         plot::write_all(dir, s, &run.trace, &label)

@@ -74,6 +74,9 @@ enum Cmd {
         /// Skip the PNG figures.
         #[arg(long)]
         no_plots: bool,
+        /// Write every N-th period to trace.csv (the summary still sees every period).
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+        trace_every: u64,
         /// Run the drives and the controller as two threads over this CAN interface (e.g. vcan0)
         /// instead of the in-process bus.
         #[arg(long)]
@@ -167,10 +170,11 @@ fn main() -> ExitCode {
             controller,
             precision,
             no_plots,
+            trace_every,
             can,
             mode,
         } => match can {
-            None => run(scenario, out, controller, precision, no_plots),
+            None => run(scenario, out, controller, precision, no_plots, trace_every),
             Some(iface) => run_can(scenario, out, controller, precision, no_plots, &iface, mode),
         },
         Cmd::Drives {
@@ -417,16 +421,51 @@ fn jitter(seconds: u64, period_us: u64, priority: i32, check: bool) -> Result<Ex
     Ok(ExitCode::SUCCESS)
 }
 
+/// `trace.csv` as the run goes: rows through a 1 MB buffer into `trace.csv.partial`, renamed
+/// when the run ends (also when a signal ends it).
+struct CsvSink {
+    path: PathBuf,
+    csv: host_sim::trace::CsvWriter<std::io::BufWriter<std::fs::File>>,
+}
+
+impl host_sim::sim::RowSink for CsvSink {
+    fn row(&mut self, cells: &[f64]) -> Result<(), Error> {
+        self.csv.row(cells).map_err(|e| Error::io(&self.path, e))
+    }
+}
+
 fn run(
     scenario: Option<PathBuf>,
     out: Option<PathBuf>,
     controller: ControllerKind,
     precision: Option<PrecisionArg>,
     no_plots: bool,
+    trace_every: u64,
 ) -> Result<ExitCode, Error> {
     let s = load(&scenario)?;
     let precision = precision.map_or(s.precision, Precision::from);
+    // The name is a plain file name (the scenario checks it): out/<name> stays under out/.
     let dir = out.unwrap_or_else(|| PathBuf::from("out").join(&s.name));
+    let law = host_sim::build_law(&s, controller, precision)?;
+    host_sim::prepare_out(&dir)?;
+    let csv_path = dir.join("trace.csv");
+    let tmp = host_sim::partial(&csv_path);
+    let file = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    let layout = host_sim::trace::Trace::new(host_sim::scenario::JOINTS, s.drives_per_joint(), 0);
+    let mut sink = CsvSink {
+        csv: host_sim::trace::CsvWriter::new(
+            std::io::BufWriter::with_capacity(1 << 20, file),
+            layout.names(),
+        )
+        .map_err(|e| Error::io(&tmp, e))?,
+        path: tmp.clone(),
+    };
+    // SIGINT and SIGTERM only set a flag; the loop ends at the end of the period it is in.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))
+            .map_err(|e| Error::Run(format!("installing the signal handler: {e}")))?;
+    }
 
     let started = Instant::now();
     let tty = std::io::stderr().is_terminal();
@@ -445,17 +484,32 @@ fn run(
             let _ = std::io::stderr().flush();
         }
     };
-    let run = host_sim::simulate(&s, controller, precision, &mut progress)?;
+    let opts = host_sim::sim::RunOptions {
+        sink: Some(&mut sink),
+        sink_every: usize::try_from(trace_every).unwrap_or(usize::MAX),
+        keep_rows: Some(host_sim::trace::PLOT_ROWS),
+        stop: Some(&stop),
+    };
+    let run = host_sim::sim::run(&s, law, controller, precision, &mut progress, opts)?;
     if shown {
         eprintln!();
     }
+    sink.csv.finish().map_err(|e| Error::io(&tmp, e))?;
+    std::fs::rename(&tmp, &csv_path).map_err(|e| Error::io(&csv_path, e))?;
     let summary = Summary::new(&s, &run);
-    host_sim::write_outputs(&dir, &s, &run, &summary, !no_plots)?;
+    host_sim::write_summary_and_figures(&dir, &s, &run, &summary, !no_plots)?;
     out!("{}", summary.table());
     outln!(
         "outputs in {} (total {:.3} s)",
         dir.display(),
         started.elapsed().as_secs_f64()
     );
+    if run.interrupted {
+        eprintln!(
+            "interrupted after {} periods: the outputs cover them",
+            summary.steps
+        );
+        return Ok(ExitCode::from(130));
+    }
     Ok(held(&summary))
 }

@@ -147,7 +147,11 @@ pub fn write_all(dir: &Path, s: &Scenario, tr: &Trace, label: &str) -> Res {
         dashed,
         trace: tr,
     };
-    let paths: Vec<_> = FIGURES.iter().map(|f| dir.join(f)).collect();
+    // Drawn under temporary names, renamed once all are done: a kill leaves the old figures.
+    let paths: Vec<_> = FIGURES
+        .iter()
+        .map(|f| crate::partial(&dir.join(f)))
+        .collect();
     let size = (1100, 360 * joints as u32);
 
     // Fig. 3: tracking.
@@ -258,6 +262,9 @@ pub fn write_all(dir: &Path, s: &Scenario, tr: &Trace, label: &str) -> Res {
             None,
         )?;
         root.present()?;
+    }
+    for (tmp, f) in paths.iter().zip(FIGURES) {
+        std::fs::rename(tmp, dir.join(f))?;
     }
     Ok(())
 }

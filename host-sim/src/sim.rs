@@ -5,6 +5,7 @@
 //!
 //! Nothing here reads a clock except to report `wall_s`; a run is bit-for-bit repeatable.
 
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant as WallInstant;
 
 use canproto::{BusMeter, NodeId, OdriveCanSimple};
@@ -20,6 +21,7 @@ use seam::{Duration, Instant};
 
 use crate::law::{AnyLaw, Boxed, ControllerKind};
 use crate::scenario::{JOINTS, OnOutsideSpec, Precision, Scenario};
+use crate::summary::Figures;
 use crate::trace::Trace;
 
 /// Frames each way on the in-memory wire: a period's frames are at most 2 per drive from the
@@ -60,11 +62,49 @@ pub struct BusStats {
     pub elapsed_s: f64,
 }
 
+/// Where the rows of a run go as it makes them (the streamed `trace.csv` of `host-sim run`).
+pub trait RowSink {
+    /// Takes one row (the [`Trace`] layout).
+    ///
+    /// # Errors
+    /// The output failed; the run stops with this error.
+    fn row(&mut self, cells: &[f64]) -> Result<(), crate::Error>;
+}
+
+/// How a run keeps and streams its rows, and what may stop it early.
+#[derive(Default)]
+pub struct RunOptions<'a> {
+    /// Every `sink_every`-th row (from the first) goes here as it is made.
+    pub sink: Option<&'a mut dyn RowSink>,
+    /// Decimation of the sink (0 or 1: every row).
+    pub sink_every: usize,
+    /// Rows kept in [`RunResult::trace`]: every row (`None`), or at most this many, every k-th
+    /// (for the figures of a long run; the summary sees every row either way).
+    pub keep_rows: Option<usize>,
+    /// Set (by a signal handler): the run ends at the end of the period it is in.
+    pub stop: Option<&'a AtomicBool>,
+}
+
+impl core::fmt::Debug for RunOptions<'_> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("RunOptions")
+            .field("sink", &self.sink.is_some())
+            .field("sink_every", &self.sink_every)
+            .field("keep_rows", &self.keep_rows)
+            .finish_non_exhaustive()
+    }
+}
+
 /// Everything one run produced.
 #[derive(Debug)]
 pub struct RunResult {
-    /// One row per control period of physics time.
+    /// One row per control period of physics time (every k-th with
+    /// [`RunOptions::keep_rows`]).
     pub trace: Trace,
+    /// The figures of merit over every row.
+    pub figures: Figures,
+    /// Stopped early by [`RunOptions::stop`].
+    pub interrupted: bool,
     /// Controller that ran.
     pub controller: ControllerKind,
     /// Its precision.
@@ -276,19 +316,21 @@ pub fn push_row<S: ctrl::Real, const M: usize>(
 /// Runs scenario `s` with `law`; `progress` is called with the fraction done every 1000 periods.
 ///
 /// # Errors
-/// The start-up over the bus failed (a drive never reached closed loop).
+/// [`crate::Error::Run`] when the start-up over the bus failed (a drive never reached closed
+/// loop); the sink's error when it failed.
 pub fn run(
     s: &Scenario,
     law: AnyLaw,
     controller: ControllerKind,
     precision: Precision,
     progress: &mut dyn FnMut(f64),
-) -> Result<RunResult, String> {
+    opts: RunOptions<'_>,
+) -> Result<RunResult, crate::Error> {
     let start = WallInstant::now();
     let m = s.drives_per_joint();
     let mut r = match law {
-        AnyLaw::F64(l) => with_drives!(m, run_m::<f64>(s, l, progress)),
-        AnyLaw::F32(l) => with_drives!(m, run_m::<f32>(s, l, progress)),
+        AnyLaw::F64(l) => with_drives!(m, run_m::<f64>(s, l, progress, opts)),
+        AnyLaw::F32(l) => with_drives!(m, run_m::<f32>(s, l, progress, opts)),
     }?;
     r.controller = controller;
     r.precision = precision;
@@ -321,6 +363,8 @@ pub struct Stepped {
     pub fault: Option<(f64, CycleFault)>,
     /// Virtual time after the last period.
     pub end: Instant,
+    /// Ended early by the stop flag.
+    pub interrupted: bool,
 }
 
 /// Steps `cl` one period at a time from virtual time zero until `steps` periods of physics
@@ -334,6 +378,7 @@ pub fn step_periods<L: ControlLaw<JOINTS>, const M: usize>(
     s: &Scenario,
     cl: &mut Loop<L, M>,
     steps: u64,
+    stop: Option<&AtomicBool>,
     mut each: impl FnMut(&Loop<L, M>, &Period<L::Scalar, f64, JOINTS, M>, f64) -> Result<(), String>,
 ) -> Result<Stepped, String> {
     let period = period_of(s);
@@ -344,7 +389,12 @@ pub fn step_periods<L: ControlLaw<JOINTS>, const M: usize>(
     let mut now = Instant::ZERO;
     let mut rows = 0u64;
     let mut controlled = false;
+    let mut interrupted = false;
     while rows < steps {
+        if stop.is_some_and(|f| f.load(Ordering::Relaxed)) {
+            interrupted = true;
+            break;
+        }
         let p = cl.step(now, Duration::ZERO, &mut ());
         let t_s = cl.drives.arm().physics_s(now);
         controlled |= p.report.law.is_some();
@@ -370,35 +420,71 @@ pub fn step_periods<L: ControlLaw<JOINTS>, const M: usize>(
         }
         now += period;
     }
-    Ok(Stepped { fault, end: now })
+    Ok(Stepped {
+        fault,
+        end: now,
+        interrupted,
+    })
 }
 
 fn run_m<S: ctrl::Real, const M: usize>(
     s: &Scenario,
     law: Boxed<S>,
     progress: &mut dyn FnMut(f64),
-) -> Result<RunResult, String> {
+    opts: RunOptions<'_>,
+) -> Result<RunResult, crate::Error> {
     let steps = s.steps();
     let mut cl = closed_loop(s, cycle_config::<M>(s), law);
     let mut trace = Trace::new(JOINTS, M, steps);
+    let mut figures = Figures::new(s, &trace);
+    let keep_every = opts
+        .keep_rows
+        .map_or(1, |n| steps.div_ceil(n.max(1)).max(1));
+    let sink_every = opts.sink_every.max(1);
+    let mut sink = opts.sink;
+    let mut sink_error = None;
+    let mut cells = Trace::new(JOINTS, M, 0);
     let mut rows = 0usize;
     let mut health = [[DriveHealth::Unknown; M]; JOINTS];
     let mut health_events = Vec::new();
-    let Stepped { fault, end: now } = step_periods(s, &mut cl, steps as u64, |cl, p, t_s| {
+    let stepped = step_periods(s, &mut cl, steps as u64, opts.stop, |cl, p, t_s| {
         note_health(&mut health, &p.report.health, t_s, &mut health_events);
         if let Some(row) = &p.row {
             let law = p.report.law.map(|_| LawDiag::of(&cl.law));
-            push_row(&mut trace, row, p.report.command_nm, law.as_ref());
+            cells.clear();
+            push_row(&mut cells, row, p.report.command_nm, law.as_ref());
+            let r = cells.row(0);
+            figures.push(r);
+            if rows.is_multiple_of(keep_every) {
+                trace.push(r);
+            }
+            if rows.is_multiple_of(sink_every)
+                && let Some(k) = sink.as_mut()
+                && let Err(e) = k.row(r)
+            {
+                sink_error = Some(e);
+                return Err(String::new());
+            }
             rows += 1;
             if rows.is_multiple_of(1000) {
                 progress(rows as f64 / steps as f64);
             }
         }
         Ok(())
-    })?;
+    });
+    if let Some(e) = sink_error {
+        return Err(e);
+    }
+    let Stepped {
+        fault,
+        end: now,
+        interrupted,
+    } = stepped.map_err(crate::Error::Run)?;
     let arm = cl.drives.arm();
     Ok(RunResult {
         trace,
+        figures,
+        interrupted,
         controller: ControllerKind::Paper,
         precision: Precision::F64,
         sim_s: rows as f64 * s.dt_s(),

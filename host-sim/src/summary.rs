@@ -10,6 +10,7 @@ use crate::sim::BusStats;
 
 use crate::scenario::Scenario;
 use crate::sim::RunResult;
+use crate::trace::{JointCols, Trace};
 
 /// Per-joint figures.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -105,8 +106,11 @@ pub struct Summary {
     pub control_hz: f64,
     /// Plant integration rate, Hz.
     pub plant_hz: f64,
-    /// Control periods run.
+    /// Control periods run (of physics time).
     pub steps: usize,
+    /// The run was stopped by SIGINT or SIGTERM at the end of a period: the figures cover the
+    /// periods up to there.
+    pub interrupted: bool,
     /// Fault latched by the control cycle (controller faults included), if any:
     /// "physics time s: message".
     pub fault: Option<String>,
@@ -124,73 +128,136 @@ pub struct Summary {
     pub wall_s: f64,
 }
 
-impl Summary {
-    /// Computes the summary of `run` on scenario `s`.
-    pub fn new(s: &Scenario, run: &RunResult) -> Self {
-        let tr = &run.trace;
-        let windows: Vec<(f64, f64)> = s
+/// One joint's figures, accumulated row by row (a run of hours is never held in memory).
+#[derive(Debug, Clone)]
+struct JointAcc {
+    cols: JointCols,
+    band: (f64, f64),
+    inside: bool,
+    min_margin: f64,
+    max_fault: Option<f64>,
+    peak: f64,
+    peak_cmd: f64,
+    /// The row before was outside the settled band (true before the first row).
+    unsettled: bool,
+    settle_t: Option<f64>,
+    /// Sum of e^2 and rows since `settle_t`.
+    sum_e2: f64,
+    n: u64,
+    last_lambda: f64,
+    last_h: f64,
+}
+
+/// The figures of merit of a run, fed one trace row at a time: the same numbers whether the rows
+/// are kept (`host_sim::simulate`) or streamed to a file (`host-sim run`).
+#[derive(Debug, Clone)]
+pub struct Figures {
+    windows: Vec<(f64, f64)>,
+    joints: Vec<JointAcc>,
+    rows: usize,
+}
+
+impl Figures {
+    /// Nothing seen yet, for scenario `s` and rows laid out as `layout`'s.
+    pub fn new(s: &Scenario, layout: &Trace) -> Self {
+        let windows = s
             .faults
             .iter()
             .map(|f| (f.start_s, f.end_s.unwrap_or(f64::INFINITY)))
             .collect();
-        let in_fault = |t: f64| windows.iter().any(|(a, b)| t >= *a && t < *b);
-        let joints = (0..tr.joints())
+        let joints = (0..layout.joints())
             .map(|i| {
-                let c = tr.joint(i);
                 let b = &s.controller.joints[i].bounds;
-                let (band_lo, band_hi) = (-b.rho_inf_lo_rad, b.rho_inf_hi_rad);
-                let mut inside = true;
-                let mut min_margin = f64::INFINITY;
-                let mut max_fault: Option<f64> = None;
-                let mut peak = 0.0f64;
-                let mut peak_cmd = 0.0f64;
-                let mut last_out: Option<usize> = None;
-                for (k, r) in tr.iter_rows().enumerate() {
-                    let (e, lo, hi) = (r[c.e()], r[c.lo()], r[c.hi()]);
-                    let margin = (hi - e).min(e - lo);
-                    inside &= margin > 0.0;
-                    min_margin = min_margin.min(margin);
-                    if !(e > band_lo && e < band_hi) {
-                        last_out = Some(k);
-                    }
-                    if in_fault(r[0]) {
-                        max_fault = Some(max_fault.unwrap_or(0.0).max(e.abs()));
-                    }
-                    peak = peak.max(r[c.joint()].abs());
-                    peak_cmd = peak_cmd.max(r[c.cmd()].abs());
-                }
-                let settle_row = match last_out {
-                    None => Some(0),
-                    Some(k) if k + 1 < tr.rows() => Some(k + 1),
-                    Some(_) => None,
-                };
-                let settle_time_s = settle_row.map(|k| tr.row(k)[0]);
-                let rms_e_rad = settle_row.map(|k0| {
-                    let n = (tr.rows() - k0) as f64;
-                    ((k0..tr.rows())
-                        .map(|k| tr.row(k)[c.e()].powi(2))
-                        .sum::<f64>()
-                        / n)
-                        .sqrt()
-                });
-                let last = tr.row(tr.rows().saturating_sub(1));
-                JointSummary {
-                    joint: i + 1,
-                    inside_bounds: inside && min_margin.is_finite(),
-                    min_margin_rad: min_margin,
-                    settle_time_s,
-                    max_abs_e_fault_rad: max_fault,
-                    rms_e_rad,
-                    peak_tau_nm: peak,
-                    peak_tau_cmd_nm: peak_cmd,
-                    final_lambda_hat: last.get(c.lambda_hat()).copied().unwrap_or(f64::NAN),
-                    final_h_hat: last.get(c.h_hat()).copied().unwrap_or(f64::NAN),
-                    saturated_periods: run.saturated_periods[i],
-                    implausible_reports: run.implausible_reports[i],
-                    funnel_reinits: run.funnel_reinits[i],
+                JointAcc {
+                    cols: layout.joint(i),
+                    band: (-b.rho_inf_lo_rad, b.rho_inf_hi_rad),
+                    inside: true,
+                    min_margin: f64::INFINITY,
+                    max_fault: None,
+                    peak: 0.0,
+                    peak_cmd: 0.0,
+                    unsettled: true,
+                    settle_t: None,
+                    sum_e2: 0.0,
+                    n: 0,
+                    last_lambda: f64::NAN,
+                    last_h: f64::NAN,
                 }
             })
             .collect();
+        Self {
+            windows,
+            joints,
+            rows: 0,
+        }
+    }
+
+    /// Takes one trace row.
+    pub fn push(&mut self, r: &[f64]) {
+        let t = r[0];
+        let in_fault = self.windows.iter().any(|(a, b)| t >= *a && t < *b);
+        for j in &mut self.joints {
+            let c = j.cols;
+            let (e, lo, hi) = (r[c.e()], r[c.lo()], r[c.hi()]);
+            let margin = (hi - e).min(e - lo);
+            j.inside &= margin > 0.0;
+            j.min_margin = j.min_margin.min(margin);
+            if e > j.band.0 && e < j.band.1 {
+                if j.unsettled {
+                    j.unsettled = false;
+                    j.settle_t = Some(t);
+                    (j.sum_e2, j.n) = (0.0, 0);
+                }
+                j.sum_e2 += e.powi(2);
+                j.n += 1;
+            } else {
+                j.unsettled = true;
+                j.settle_t = None;
+            }
+            if in_fault {
+                j.max_fault = Some(j.max_fault.unwrap_or(0.0).max(e.abs()));
+            }
+            j.peak = j.peak.max(r[c.joint()].abs());
+            j.peak_cmd = j.peak_cmd.max(r[c.cmd()].abs());
+            j.last_lambda = r[c.lambda_hat()];
+            j.last_h = r[c.h_hat()];
+        }
+        self.rows += 1;
+    }
+
+    /// Rows seen.
+    pub fn rows(&self) -> usize {
+        self.rows
+    }
+
+    /// Per joint, with the cycle's counters of `run`.
+    fn joints(&self, run: &RunResult) -> Vec<JointSummary> {
+        self.joints
+            .iter()
+            .enumerate()
+            .map(|(i, j)| JointSummary {
+                joint: i + 1,
+                inside_bounds: j.inside && j.min_margin.is_finite(),
+                min_margin_rad: j.min_margin,
+                settle_time_s: j.settle_t,
+                max_abs_e_fault_rad: j.max_fault,
+                rms_e_rad: j.settle_t.map(|_| (j.sum_e2 / j.n.max(1) as f64).sqrt()),
+                peak_tau_nm: j.peak,
+                peak_tau_cmd_nm: j.peak_cmd,
+                final_lambda_hat: j.last_lambda,
+                final_h_hat: j.last_h,
+                saturated_periods: run.saturated_periods[i],
+                implausible_reports: run.implausible_reports[i],
+                funnel_reinits: run.funnel_reinits[i],
+            })
+            .collect()
+    }
+}
+
+impl Summary {
+    /// Computes the summary of `run` on scenario `s`.
+    pub fn new(s: &Scenario, run: &RunResult) -> Self {
+        let joints = run.figures.joints(run);
         Summary {
             scenario: s.name.clone(),
             controller: run.controller,
@@ -200,7 +267,8 @@ impl Summary {
             },
             control_hz: s.control_hz,
             plant_hz: s.control_hz * f64::from(s.plant_substeps),
-            steps: tr.rows(),
+            steps: run.figures.rows(),
+            interrupted: run.interrupted,
             fault: run.fault.map(|(t, f)| format!("{t}: {f}")),
             startup_s: run.startup_s,
             bus: BusSummary::new(s.bus.bitrate_bps, &run.bus),
@@ -234,14 +302,21 @@ impl Summary {
         let opt = |v: Option<f64>, unit: &str| {
             v.map_or("never".to_string(), |x| format!("{x:.4} {unit}"))
         };
+        let speed = self.sim_s / self.wall_s.max(1e-9);
+        // A lockstep run over a VM goes slower than real time: 0.16x, not "0x".
+        let digits = if speed >= 10.0 { 0 } else { 2 };
         let mut out = format!(
-            "scenario {} | controller {:?} ({}) | {:.1} s simulated in {:.3} s ({:.0}x real time)\n",
+            "scenario {} | controller {:?} ({}) | {:.1} s simulated in {:.3} s ({speed:.digits$}x real time){}\n",
             self.scenario,
             self.controller,
             self.precision,
             self.sim_s,
             self.wall_s,
-            self.sim_s / self.wall_s.max(1e-9)
+            if self.interrupted {
+                " | INTERRUPTED"
+            } else {
+                ""
+            }
         );
         out += "joint  inside  min margin     settle        max|e| fault   rms e after settle  peak tau\n";
         for j in &self.joints {

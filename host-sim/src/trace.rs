@@ -106,7 +106,20 @@ impl Trace {
             joints,
             drives,
             names,
-            data: Vec::with_capacity(rows * width),
+            // Room is a hint: never more than a 20 s run's worth up front.
+            data: Vec::with_capacity(rows.min(PLOT_ROWS).saturating_mul(width)),
+        }
+    }
+
+    /// Empties the trace (keeps its room).
+    pub fn clear(&mut self) {
+        self.data.clear();
+    }
+
+    /// Appends a row of exactly `width()` cells (a shorter or longer one is ignored).
+    pub fn push(&mut self, cells: &[f64]) {
+        if cells.len() == self.width() {
+            self.data.extend_from_slice(cells);
         }
     }
 
@@ -172,26 +185,74 @@ impl Trace {
     ///
     /// # Errors
     /// I/O errors of `w`.
-    pub fn write_csv<W: Write>(&self, mut w: W) -> io::Result<()> {
-        writeln!(w, "{}", self.names.join(","))?;
-        let mut buf = ryu::Buffer::new();
-        let mut line = Vec::with_capacity(self.width() * 24);
+    pub fn write_csv<W: Write>(&self, w: W) -> io::Result<()> {
+        let mut csv = CsvWriter::new(w, &self.names)?;
         for row in self.iter_rows() {
-            line.clear();
-            for (k, v) in row.iter().enumerate() {
-                if k > 0 {
-                    line.push(b',');
-                }
-                if v.is_finite() {
-                    line.extend_from_slice(buf.format_finite(*v).as_bytes());
-                } else {
-                    line.extend_from_slice(b"nan");
-                }
-            }
-            line.push(b'\n');
-            w.write_all(&line)?;
+            csv.row(row)?;
         }
-        w.flush()
+        csv.finish().map(|_| ())
+    }
+}
+
+/// The most rows kept in memory for the figures: a 20 s run at 1 kHz whole; a longer run is
+/// decimated to this many (every k-th row) while every row goes to the file and the summary.
+pub const PLOT_ROWS: usize = 20_000;
+
+/// The trace as CSV, one row at a time.
+pub struct CsvWriter<W: Write> {
+    w: W,
+    buf: ryu::Buffer,
+    line: Vec<u8>,
+}
+
+impl<W: Write> core::fmt::Debug for CsvWriter<W> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("CsvWriter").finish_non_exhaustive()
+    }
+}
+
+impl<W: Write> CsvWriter<W> {
+    /// Writes the header line of `names`.
+    ///
+    /// # Errors
+    /// I/O errors of `w`.
+    pub fn new(mut w: W, names: &[String]) -> io::Result<Self> {
+        writeln!(w, "{}", names.join(","))?;
+        Ok(Self {
+            w,
+            buf: ryu::Buffer::new(),
+            line: Vec::with_capacity(names.len() * 24),
+        })
+    }
+
+    /// Writes one row.
+    ///
+    /// # Errors
+    /// I/O errors of the writer.
+    pub fn row(&mut self, row: &[f64]) -> io::Result<()> {
+        self.line.clear();
+        for (k, v) in row.iter().enumerate() {
+            if k > 0 {
+                self.line.push(b',');
+            }
+            if v.is_finite() {
+                self.line
+                    .extend_from_slice(self.buf.format_finite(*v).as_bytes());
+            } else {
+                self.line.extend_from_slice(b"nan");
+            }
+        }
+        self.line.push(b'\n');
+        self.w.write_all(&self.line)
+    }
+
+    /// Flushes and gives the writer back.
+    ///
+    /// # Errors
+    /// I/O errors of the flush.
+    pub fn finish(mut self) -> io::Result<W> {
+        self.w.flush()?;
+        Ok(self.w)
     }
 }
 

@@ -181,6 +181,124 @@ fn invalid_values_are_rejected_with_the_field_named() {
     }
 }
 
+/// What can run is checked before anything runs or is allocated: each of these once panicked,
+/// aborted, hung, or wrote outside `out/`.
+#[test]
+fn values_beyond_what_can_run_are_rejected_before_any_work() {
+    let run = |key: &str, v: &str| {
+        let line = match key {
+            "duration_s" => "duration_s = 20.0",
+            "control_hz" => "control_hz = 1000.0",
+            "plant_substeps" => "plant_substeps = 10",
+            _ => unreachable!(),
+        };
+        assert!(PAPER.contains(line));
+        PAPER.replace(line, &format!("{key} = {v}"))
+    };
+    let cases = [
+        (
+            "tiny",
+            run("duration_s", "1e-9"),
+            "run.duration_s = 1e-9 is shorter than one control period",
+        ),
+        (
+            "zero-periods",
+            run("duration_s", "0.0004"),
+            "run.duration_s = 0.0004 is shorter than one control period (0.001 s",
+        ),
+        (
+            "huge",
+            run("duration_s", "1e300"),
+            "run.duration_s = 1e300 must be <= 86400",
+        ),
+        (
+            "day-plus",
+            run("duration_s", "1e5"),
+            "run.duration_s = 100000 must be <= 86400",
+        ),
+        (
+            "substeps",
+            run("plant_substeps", "1000000000"),
+            "run.plant_substeps = 1000000000 must be 1 to 1000",
+        ),
+        (
+            "megahertz",
+            run("control_hz", "1e6"),
+            "run.control_hz = 1000000 must be <= 20000",
+        ),
+        (
+            "plant-rate",
+            run("control_hz", "10000.0").replace("plant_substeps = 10", "plant_substeps = 200"),
+            "2000000 Hz of plant steps must be <= 1000000",
+        ),
+        (
+            "not-whole-us",
+            run("control_hz", "3000.0"),
+            "run.control_hz must give a period of a whole number of microseconds",
+        ),
+        (
+            "dotdot",
+            PAPER.replace("name = \"paper\"", "name = \"../../x\""),
+            "name = \"../../x\" must be 1 to 64 of",
+        ),
+        (
+            "absolute",
+            PAPER.replace("name = \"paper\"", "name = \"/tmp/x\""),
+            "name = \"/tmp/x\" must be",
+        ),
+        (
+            "heartbeat",
+            PAPER.replace("heartbeat_ms = 100", "heartbeat_ms = 100000000000000"),
+            "bus.heartbeat_ms = 100000000000000 must be <= 600000 ms",
+        ),
+        (
+            "bitrate",
+            PAPER.replace("bitrate_bps = 1000000", "bitrate_bps = 8000000"),
+            "bus.bitrate_bps = 8000000 must be 10000 to 1000000",
+        ),
+        (
+            "kp-long",
+            PAPER.replace("kp_nm_rad = [", "kp_nm_rad = [1.0, "),
+            "baseline_pd.kp_nm_rad: 3 entries, must be 2",
+        ),
+    ];
+    for (name, toml, msg) in cases {
+        assert_rejected(&toml, name, &[msg]);
+    }
+}
+
+/// A long value is not echoed whole: the message is cut, and a huge file is refused by its size
+/// before it is read.
+#[test]
+fn long_values_are_cut_in_messages_and_huge_files_refused_unread() {
+    let long = "x".repeat(200_000);
+    let (o, ..) = run_with(
+        &PAPER.replace("name = \"paper\"", &format!("name = \"{long}\"")),
+        "longname",
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(err.len() < 1_000, "{} bytes of message", err.len());
+    assert!(err.contains("(cut) must be 1 to 64"), "{err}");
+    // A syntax error on a long line: the parser quotes the line; the message is cut.
+    let (o, ..) = run_with(&format!("name = \"{long}\n{PAPER}"), "longline");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        err.len() < 1_000 && err.contains("more bytes)"),
+        "{} bytes: {}",
+        err.len(),
+        &err[..err.len().min(400)]
+    );
+    let (o, ..) = run_with(&format!("{PAPER}\n# {}\n", "y".repeat(2 << 20)), "hugefile");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        err.contains("bytes; a scenario file is at most 1048576 bytes"),
+        "{err}"
+    );
+}
+
 #[test]
 fn a_missing_file_is_an_error_naming_it() {
     let o = bin()
@@ -212,4 +330,116 @@ fn an_unwritable_output_is_exit_code_3_naming_the_path() {
     assert_eq!(o.status.code(), Some(3));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains(&*out.to_string_lossy()), "{err}");
+}
+
+/// Only the final names are left: every output went through a temporary one.
+fn no_partial_files(dir: &Path) {
+    for e in std::fs::read_dir(dir).unwrap() {
+        let name = e.unwrap().file_name().to_string_lossy().into_owned();
+        assert!(
+            !name.contains("partial"),
+            "{name} left in {}",
+            dir.display()
+        );
+    }
+}
+
+/// SIGINT ends a long run at the end of a period: the trace is whole lines, the summary says
+/// `"interrupted": true` and covers exactly the periods written, and the exit code is 130.
+#[test]
+fn a_signal_ends_the_run_with_its_outputs_written_and_exit_130() {
+    let dir = tmp("sigint");
+    let file = dir.join("long.toml");
+    std::fs::write(
+        &file,
+        PAPER.replace("duration_s = 20.0", "duration_s = 3600.0"),
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let child = bin()
+        .args(["run", "--no-plots", "--out"])
+        .arg(&out)
+        .arg(&file)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Until the run is under way (the trace file exists and has rows).
+    let partial = out.join("trace.csv.partial");
+    let t0 = std::time::Instant::now();
+    while std::fs::metadata(&partial).map_or(true, |m| m.len() < 4 << 20) {
+        assert!(t0.elapsed().as_secs() < 60, "the run did not start writing");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let kill = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{err}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["interrupted"], true);
+    let steps = summary["steps"].as_u64().unwrap();
+    assert!(steps > 0 && steps < 3_600_000, "{steps} periods");
+    let csv = std::fs::read_to_string(out.join("trace.csv")).unwrap();
+    assert!(csv.ends_with('\n'));
+    let width = csv.lines().next().unwrap().split(',').count();
+    assert!(
+        csv.lines().all(|l| l.split(',').count() == width),
+        "a cut line"
+    );
+    assert_eq!(csv.lines().count() as u64, steps + 1);
+    no_partial_files(&out);
+}
+
+/// `--trace-every N` writes every N-th period; the summary still sees them all.
+#[test]
+fn trace_every_decimates_the_file_not_the_summary() {
+    let dir = tmp("every");
+    let o = bin()
+        .args(["run", "--no-plots", "--trace-every", "10", "--out"])
+        .arg(dir.join("o"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let csv = std::fs::read_to_string(dir.join("o/trace.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 2_000);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("o/summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["steps"], 20_000);
+    assert_eq!(summary["interrupted"], false);
+    no_partial_files(&dir.join("o"));
+    let o = bin()
+        .args(["run", "--no-plots", "--trace-every", "0", "--out"])
+        .arg(dir.join("z"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "--trace-every 0 is refused");
+}
+
+/// An unwritable output is found before the simulation: a 24-hour scenario exits 3 at once.
+#[test]
+fn an_unwritable_output_is_found_before_any_simulation() {
+    let dir = tmp("unwritable-early");
+    let file = dir.join("day.toml");
+    std::fs::write(
+        &file,
+        PAPER.replace("duration_s = 20.0", "duration_s = 86400.0"),
+    )
+    .unwrap();
+    std::fs::write(dir.join("a-file"), "").unwrap();
+    let t0 = std::time::Instant::now();
+    let o = bin()
+        .args(["run", "--no-plots", "--out"])
+        .arg(dir.join("a-file/out"))
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(3));
+    // The simulation alone would take minutes.
+    assert!(t0.elapsed().as_secs() < 20, "{:?}", t0.elapsed());
 }

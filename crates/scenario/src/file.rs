@@ -14,7 +14,7 @@ use serde::Deserialize;
 
 use crate::{
     BusSpec, FaultAction, FaultSpec, FeedbackSpec, FunnelSpec, JOINTS, MAX_CENTRES, MAX_DRIVES,
-    PdGains, Precision, RbfSpec, Scenario, config_error_message,
+    PdGains, Precision, RbfSpec, Scenario, config_error_message, limits,
 };
 
 #[derive(Deserialize)]
@@ -162,11 +162,22 @@ pub(crate) fn check_lengths(doc: &toml::Table) -> Result<(), String> {
     Ok(())
 }
 
+/// A number for a message: plain where it is short, with an exponent where plain would be long
+/// (`{}` prints 1e300 with 301 digits).
+fn num(v: f64) -> String {
+    let a = v.abs();
+    if a == 0.0 || (1e-4..1e15).contains(&a) || !a.is_finite() {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
+    }
+}
+
 fn positive(name: &str, v: f64) -> Result<(), String> {
     if v > 0.0 && v.is_finite() {
         Ok(())
     } else {
-        Err(format!("{name} = {v} must be > 0"))
+        Err(format!("{name} = {} must be > 0", num(v)))
     }
 }
 
@@ -242,8 +253,55 @@ fn check_bus(b: &BusSpec, drives: usize, control_period_s: f64) -> Result<(), St
         *slot = true;
     }
     positive("bus.encoder_hz", b.encoder_hz)?;
+    if b.encoder_hz > limits::MAX_ENCODER_HZ {
+        return Err(format!(
+            "bus.encoder_hz = {} must be <= {}",
+            b.encoder_hz,
+            limits::MAX_ENCODER_HZ
+        ));
+    }
     whole_micros("bus.encoder_hz", 1.0 / b.encoder_hz)?;
     positive("bus.encoder_max_age_ms", b.encoder_max_age_ms)?;
+    if b.encoder_max_age_ms > 1000.0 {
+        return Err(format!(
+            "bus.encoder_max_age_ms = {} must be <= 1000",
+            b.encoder_max_age_ms
+        ));
+    }
+    let (lo, hi) = limits::BITRATE_BPS;
+    if !(lo..=hi).contains(&b.bitrate_bps) {
+        return Err(format!(
+            "bus.bitrate_bps = {} must be {lo} to {hi} (classic CAN)",
+            b.bitrate_bps
+        ));
+    }
+    for (n, v, max, unit) in [
+        ("bus.heartbeat_ms", b.heartbeat_ms, limits::MAX_BUS_MS, "ms"),
+        ("bus.watchdog_ms", b.watchdog_ms, limits::MAX_BUS_MS, "ms"),
+        (
+            "bus.heartbeat_timeout_ms",
+            b.heartbeat_timeout_ms,
+            limits::MAX_BUS_MS,
+            "ms",
+        ),
+        (
+            "bus.startup_timeout_ms",
+            b.startup_timeout_ms,
+            limits::MAX_BUS_MS,
+            "ms",
+        ),
+        (
+            "bus.max_lateness_us",
+            b.max_lateness_us,
+            limits::MAX_BUS_US,
+            "us",
+        ),
+        ("bus.delay_us", b.delay_us, limits::MAX_BUS_US, "us"),
+    ] {
+        if v > max {
+            return Err(format!("{n} = {v} must be <= {max} {unit}"));
+        }
+    }
     if let Some(h) = b.feedback_hold_ms
         && !(h.is_finite() && h >= b.encoder_max_age_ms && h <= 1000.0)
     {
@@ -432,16 +490,79 @@ fn fault(n: usize, ft: &Fault, drives: usize) -> Result<FaultSpec, String> {
     })
 }
 
+/// The name names the default output folder (`out/<name>`): a plain file name, so that no
+/// scenario writes outside `out/`.
+fn check_name(name: &str) -> Result<(), String> {
+    let ok_char = |c: char| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.');
+    let ok = !name.is_empty()
+        && name.chars().count() <= limits::MAX_NAME_CHARS
+        && name.chars().all(ok_char)
+        && !name.starts_with(['.', '-']);
+    if ok {
+        Ok(())
+    } else {
+        let shown: String = name.chars().take(limits::MAX_NAME_CHARS).collect();
+        Err(format!(
+            "name = {shown:?}{} must be 1 to {} of A-Z a-z 0-9 _ - . not starting with . or - (it names the output folder)",
+            if shown.len() < name.len() {
+                " (cut)"
+            } else {
+                ""
+            },
+            limits::MAX_NAME_CHARS
+        ))
+    }
+}
+
+fn check_run(r: &Run) -> Result<(), String> {
+    positive("run.duration_s", r.duration_s)?;
+    positive("run.control_hz", r.control_hz)?;
+    if r.control_hz > limits::MAX_CONTROL_HZ {
+        return Err(format!(
+            "run.control_hz = {} must be <= {}",
+            num(r.control_hz),
+            limits::MAX_CONTROL_HZ
+        ));
+    }
+    whole_micros("run.control_hz", 1.0 / r.control_hz)?;
+    if r.duration_s > limits::MAX_DURATION_S {
+        return Err(format!(
+            "run.duration_s = {} must be <= {} (24 h)",
+            num(r.duration_s),
+            limits::MAX_DURATION_S
+        ));
+    }
+    if (r.duration_s * r.control_hz).round() < 1.0 {
+        return Err(format!(
+            "run.duration_s = {} is shorter than one control period ({} s at run.control_hz = {})",
+            num(r.duration_s),
+            1.0 / r.control_hz,
+            r.control_hz
+        ));
+    }
+    if !(1..=limits::MAX_PLANT_SUBSTEPS).contains(&r.plant_substeps) {
+        return Err(format!(
+            "run.plant_substeps = {} must be 1 to {}",
+            r.plant_substeps,
+            limits::MAX_PLANT_SUBSTEPS
+        ));
+    }
+    if r.control_hz * f64::from(r.plant_substeps) > limits::MAX_PLANT_HZ {
+        return Err(format!(
+            "run.control_hz x run.plant_substeps = {} Hz of plant steps must be <= {}",
+            r.control_hz * f64::from(r.plant_substeps),
+            limits::MAX_PLANT_HZ
+        ));
+    }
+    Ok(())
+}
+
 impl File {
     /// Validates the file and turns it into a scenario.
     pub(crate) fn build(self) -> Result<Scenario, String> {
+        check_name(&self.name)?;
         let r = &self.run;
-        positive("run.duration_s", r.duration_s)?;
-        positive("run.control_hz", r.control_hz)?;
-        whole_micros("run.control_hz", 1.0 / r.control_hz)?;
-        if r.plant_substeps == 0 {
-            return Err("run.plant_substeps = 0 must be >= 1".into());
-        }
+        check_run(r)?;
         finite("initial.q_rad", &self.initial.q_rad)?;
         finite("initial.q_dot_rad_s", &self.initial.q_dot_rad_s)?;
         self.reference

@@ -32,6 +32,46 @@ pub const MAX_DRIVES: usize = 4;
 /// Node capacity for explicit RBF centres.
 pub const MAX_CENTRES: usize = 256;
 
+/// What a run can hold: the bounds every scenario is checked against before anything runs or is
+/// allocated (the README's scenario table states them).
+pub mod limits {
+    /// Longest simulated time, s (24 h; the soaks run 8 h).
+    pub const MAX_DURATION_S: f64 = 86_400.0;
+    /// Highest control rate, Hz (a 50 us period).
+    pub const MAX_CONTROL_HZ: f64 = 20_000.0;
+    /// Most RK4 plant steps per control period.
+    pub const MAX_PLANT_SUBSTEPS: u32 = 1_000;
+    /// Highest plant rate, Hz (control rate x substeps).
+    pub const MAX_PLANT_HZ: f64 = 1_000_000.0;
+    /// Largest scenario file, bytes (the shipped ones are 5-7 KB).
+    pub const MAX_FILE_BYTES: u64 = 1 << 20;
+    /// Longest scenario name (it names the default output folder).
+    pub const MAX_NAME_CHARS: usize = 64;
+    /// Longest time key of `[bus]` and `[funnel]`, ms (10 minutes).
+    pub const MAX_BUS_MS: u64 = 600_000;
+    /// Longest `[bus]` time key in microseconds (1 s).
+    pub const MAX_BUS_US: u64 = 1_000_000;
+    /// Highest encoder report rate, Hz.
+    pub const MAX_ENCODER_HZ: f64 = 20_000.0;
+    /// Bit rate range, bit/s (classic CAN).
+    pub const BITRATE_BPS: (u32, u32) = (10_000, 1_000_000);
+    /// Longest message quoted back from a file (a 100 MB value is not echoed whole).
+    pub const MAX_MESSAGE_CHARS: usize = 300;
+}
+
+/// `message` cut to [`limits::MAX_MESSAGE_CHARS`] characters, saying how much was left out.
+pub fn cut_message(message: &str) -> String {
+    let max = limits::MAX_MESSAGE_CHARS;
+    match message.char_indices().nth(max) {
+        None => message.to_string(),
+        Some((end, _)) => format!(
+            "{} ... ({} more bytes)",
+            &message[..end],
+            message.len() - end
+        ),
+    }
+}
+
 /// A scenario file that cannot be used, with the file it came from.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ScenarioError {
@@ -314,10 +354,21 @@ impl Scenario {
     /// Unreadable file, TOML syntax, unknown or missing keys, invalid values: all name the file.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
         let source = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| ScenarioError {
+        let err = |message: String| ScenarioError {
             source: source.clone(),
-            message: format!("cannot read: {e}"),
-        })?;
+            message,
+        };
+        // The size before the read: a scenario is a few KB, and a huge file is a mistake.
+        let len = std::fs::metadata(path)
+            .map_err(|e| err(format!("cannot read: {e}")))?
+            .len();
+        if len > limits::MAX_FILE_BYTES {
+            return Err(err(format!(
+                "{len} bytes; a scenario file is at most {} bytes",
+                limits::MAX_FILE_BYTES
+            )));
+        }
+        let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
         Self::from_toml_str(&text, &source)
     }
 
@@ -328,7 +379,7 @@ impl Scenario {
     pub fn from_toml_str(text: &str, source: &str) -> Result<Self, ScenarioError> {
         let err = |message: String| ScenarioError {
             source: source.to_string(),
-            message,
+            message: cut_message(&message),
         };
         let table: toml::Table =
             toml::from_str(text).map_err(|e| err(e.to_string().trim_end().to_string()))?;
