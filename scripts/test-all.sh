@@ -96,8 +96,8 @@ target/release/host-sim soak scenarios/soak.toml --duration-s 600 --grid-levels=
 target/release/host-sim soak scenarios/soak-lossy.toml --duration-s 600 --out out/soak-lossy
 target/release/host-sim soak --duration-s 600 --out out/soak-paper
 
-stage "jitter: the real control cycle at 1 kHz for 10 s against cyclictest in the same run"
-target/release/host-sim jitter --seconds 10 --check
+stage "jitter: the real control cycle at 1 kHz against cyclictest, 20 interleaved one-second slices each, decided on the median slice"
+target/release/host-sim jitter --seconds 20 --check
 
 stage "HIL: host-sim drives + host-sim controller as two processes over vcan0 (QEMU-booted kernel)"
 bash scripts/hil-vcan.sh

@@ -34,6 +34,28 @@ pub struct Yardstick {
     pub missed_equiv: u64,
 }
 
+/// One slice of the interleaved measurement: the p99 wake-up latency of cyclictest's slice and
+/// of ours right after it, us.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Slice {
+    /// Ours.
+    pub ours_p99: u64,
+    /// cyclictest's, just before.
+    pub cyclictest_p99: u64,
+}
+
+impl Slice {
+    /// The CI bound on our p99 in this slice: 1.5 x cyclictest's + 50 us.
+    pub fn bound_us(&self) -> f64 {
+        1.5 * self.cyclictest_p99 as f64 + 50.0
+    }
+
+    /// Ours over the bound (<= 1 passes).
+    pub fn ratio(&self) -> f64 {
+        self.ours_p99 as f64 / self.bound_us()
+    }
+}
+
 /// The result: ours and cyclictest's.
 #[derive(Debug)]
 pub struct JitterReport {
@@ -41,6 +63,8 @@ pub struct JitterReport {
     pub ours: Timing,
     /// cyclictest.
     pub cyclictest: Yardstick,
+    /// Slice by slice, in the order they ran.
+    pub slices: Vec<Slice>,
     /// What real-time scheduling was granted.
     pub rt: String,
     /// Period, us.
@@ -126,11 +150,12 @@ pub fn parse_cyclictest(text: &str, period_us: u64) -> Result<Yardstick, String>
 }
 
 /// Seconds per slice of the interleaved measurement.
-const SLICE_S: u64 = 2;
+pub const SLICE_S: u64 = 1;
 
 /// Runs our loop and cyclictest for `seconds` each at `period_us` and SCHED_FIFO `priority`,
-/// interleaved in two-second slices (cyclictest, then ours, and so on): both see the same spells
-/// of host noise, and neither competes with the other for a CPU.
+/// interleaved in one-second slices (cyclictest, then ours, and so on): both see the same spells
+/// of host noise, neither competes with the other for a CPU, and each pair of slices is one
+/// piece of evidence for the check.
 ///
 /// # Errors
 /// cyclictest missing or failing.
@@ -151,6 +176,7 @@ pub fn measure(seconds: u64, period_us: u64, priority: i32) -> Result<JitterRepo
     let mut cl = closed_loop(&s, ccfg, law);
     let mut ours = Timing::default();
     let mut yard = CyclictestHistogram::default();
+    let mut slices = Vec::new();
     // Virtual time of the loop: it stands still while cyclictest has the machine.
     let mut virtual_now = Instant::ZERO;
     for _ in 0..seconds.div_ceil(SLICE_S).max(1) {
@@ -173,9 +199,9 @@ pub fn measure(seconds: u64, period_us: u64, priority: i32) -> Result<JitterRepo
                 String::from_utf8_lossy(&out.stderr)
             ));
         }
-        yard.merge(&CyclictestHistogram::parse(&String::from_utf8_lossy(
-            &out.stdout,
-        ))?);
+        let this = CyclictestHistogram::parse(&String::from_utf8_lossy(&out.stdout))?;
+        let cyclictest_p99 = this.yardstick(period_us)?.p99;
+        yard.merge(&this);
 
         let start = rt::now();
         let base = virtual_now;
@@ -187,6 +213,10 @@ pub fn measure(seconds: u64, period_us: u64, priority: i32) -> Result<JitterRepo
             n += 1;
             n < slice
         });
+        slices.push(Slice {
+            ours_p99: t.latency.quantile(0.99),
+            cyclictest_p99,
+        });
         ours.merge(&t);
         virtual_now += period;
     }
@@ -194,6 +224,7 @@ pub fn measure(seconds: u64, period_us: u64, priority: i32) -> Result<JitterRepo
     Ok(JitterReport {
         ours,
         cyclictest,
+        slices,
         rt: granted,
         period_us,
     })
@@ -217,19 +248,40 @@ impl JitterReport {
         0.01 + self.yardstick_missed_fraction()
     }
 
-    /// The CI bound on our p99 latency: 1.5 x cyclictest's p99 + 50 us.
+    /// The CI bound on our p99 latency over the whole run: 1.5 x cyclictest's p99 + 50 us.
     pub fn p99_bound_us(&self) -> f64 {
         1.5 * self.cyclictest.p99 as f64 + 50.0
     }
 
-    /// Whether the run meets the CI bounds, with the reasons it does not.
+    /// The median over slices of our p99 against its bound in the same slice (<= 1 passes):
+    /// one slice that met a host stall moves it by one place, a loop that got slower moves
+    /// every slice.
+    pub fn median_ratio(&self) -> f64 {
+        let mut r: Vec<f64> = self.slices.iter().map(Slice::ratio).collect();
+        r.sort_by(f64::total_cmp);
+        match r.len() {
+            0 => f64::INFINITY,
+            n if n % 2 == 1 => r[n / 2],
+            n => 0.5 * (r[n / 2 - 1] + r[n / 2]),
+        }
+    }
+
+    /// Whether the run meets the CI bounds, with the reasons it does not: the median over slices
+    /// of our p99 within 1.5 x cyclictest's + 50 us of the same slice, and missed deadlines
+    /// under 1 % beyond cyclictest's over the run.
     pub fn check(&self) -> Result<(), String> {
         let mut why = Vec::new();
-        let p99 = self.ours.latency.quantile(0.99) as f64;
-        if p99 > self.p99_bound_us() {
+        if self.slices.len() < 5 {
             why.push(format!(
-                "p99 latency {p99} us > 1.5 x cyclictest p99 + 50 us = {} us",
-                self.p99_bound_us()
+                "{} slices: at least 5 are needed to decide",
+                self.slices.len()
+            ));
+        }
+        let m = self.median_ratio();
+        if m > 1.0 {
+            why.push(format!(
+                "the median over {} slices of our p99 against 1.5 x cyclictest's p99 + 50 us in the same slice is {m:.2} (over 1)",
+                self.slices.len()
             ));
         }
         if self.missed_fraction() >= self.missed_bound() {
@@ -257,7 +309,9 @@ impl JitterReport {
              {:<22} {:>8} {:>8} {:>8} {:>8} {:>10}\n\
              {:<22} {:>8} {:>8} {:>8} {:>8} {:>10}\n\
              {:<22} {:>8} {:>8} {:>8} {:>8}\n\
-             bound: our p99 <= 1.5 x {} + 50 = {:.0} us; missed < 1 % + cyclictest's {:.3} % (ours {:.3} %)\n",
+             whole run: our p99 {} us, 1.5 x {} + 50 = {:.0} us; missed < 1 % + cyclictest's {:.3} % (ours {:.3} %)\n\
+             slices (ours / cyclictest p99, us): {}\n\
+             check: median over {} slices of our p99 / (1.5 x cyclictest's + 50 us) = {:.2} (pass <= 1); ours / cyclictest's p99, median over slices {:.2}\n",
             self.period_us,
             self.rt,
             o.periods,
@@ -284,11 +338,35 @@ impl JitterReport {
             o.exec.quantile(0.99),
             o.exec.quantile(0.999),
             o.exec.max(),
+            o.latency.quantile(0.99),
             c.p99,
             self.p99_bound_us(),
             self.yardstick_missed_fraction() * 100.0,
-            self.missed_fraction() * 100.0
+            self.missed_fraction() * 100.0,
+            self.slices
+                .iter()
+                .map(|s| format!("{}/{}", s.ours_p99, s.cyclictest_p99))
+                .collect::<Vec<_>>()
+                .join(" "),
+            self.slices.len(),
+            self.median_ratio(),
+            self.median_plain_ratio()
         )
+    }
+
+    /// The median over slices of our p99 / cyclictest's p99 (the figure the loop is tuned on).
+    pub fn median_plain_ratio(&self) -> f64 {
+        let mut r: Vec<f64> = self
+            .slices
+            .iter()
+            .map(|s| s.ours_p99 as f64 / s.cyclictest_p99.max(1) as f64)
+            .collect();
+        r.sort_by(f64::total_cmp);
+        match r.len() {
+            0 => f64::NAN,
+            n if n % 2 == 1 => r[n / 2],
+            n => 0.5 * (r[n / 2 - 1] + r[n / 2]),
+        }
     }
 }
 
@@ -303,16 +381,68 @@ mod tests {
         }
         ours.periods = ours_latency.len() as u64;
         ours.missed = ours_missed;
+        let slices = vec![
+            Slice {
+                ours_p99: ours.latency.quantile(0.99),
+                cyclictest_p99: yard.p99,
+            };
+            5
+        ];
         JitterReport {
             ours,
             cyclictest: yard,
+            slices,
             rt: String::new(),
             period_us: 1000,
         }
     }
 
-    /// The bounds: p99 within 1.5 x the yardstick's + 50 us; missed deadlines under 1 % beyond
-    /// those the yardstick itself missed.
+    /// The decision is the median over slices: one or two slices that met a host stall do not
+    /// fail it; a loop slower in most slices does; too few slices cannot decide.
+    #[test]
+    fn the_p99_check_decides_on_the_median_slice() {
+        let yard = Yardstick {
+            p50: 20,
+            p99: 60,
+            p999: 500,
+            max: 9000,
+            count: 1000,
+            missed_equiv: 5,
+        };
+        let lat = vec![30; 1000];
+        let slice = |ours_p99, cyclictest_p99| Slice {
+            ours_p99,
+            cyclictest_p99,
+        };
+        let mut r = report(&lat, 0, yard);
+        // Bound 1.5 x 60 + 50 = 140 us in every slice.
+        r.slices = vec![
+            slice(120, 60),
+            slice(900, 60),
+            slice(130, 60),
+            slice(5000, 60),
+            slice(100, 60),
+        ];
+        assert!(
+            r.check().is_ok(),
+            "two stalled slices of five: {}",
+            r.median_ratio()
+        );
+        assert!((r.median_ratio() - 130.0 / 140.0).abs() < 1e-12);
+        r.slices = vec![
+            slice(150, 60),
+            slice(900, 60),
+            slice(141, 60),
+            slice(130, 60),
+            slice(100, 60),
+        ];
+        let err = r.check().unwrap_err();
+        assert!(err.contains("median over 5 slices"), "{err}");
+        r.slices.truncate(4);
+        assert!(r.check().unwrap_err().contains("4 slices: at least 5"));
+    }
+
+    /// Missed deadlines: under 1 % beyond those the yardstick itself missed.
     #[test]
     fn check_applies_both_bounds_against_the_yardstick() {
         let yard = Yardstick {
@@ -333,7 +463,7 @@ mod tests {
             report(&slow, 0, yard)
                 .check()
                 .unwrap_err()
-                .contains("p99 latency 141 us")
+                .contains("median over 5 slices")
         );
         let err = report(&lat, 16, yard).check().unwrap_err();
         assert!(err.contains("missed deadlines"), "{err}");

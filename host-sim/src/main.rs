@@ -154,8 +154,9 @@ enum Cmd {
         /// SCHED_FIFO priority of both loops.
         #[arg(long, default_value_t = 80)]
         priority: i32,
-        /// Exit with 1 unless our p99 latency <= 1.5 x cyclictest's + 50 us and missed deadlines
-        /// < 1 % beyond cyclictest's.
+        /// Exit with 1 unless the median over the one-second slices of our p99 latency is within
+        /// 1.5 x cyclictest's + 50 us of the same slice, and missed deadlines are < 1 % beyond
+        /// cyclictest's.
         #[arg(long)]
         check: bool,
     },
