@@ -88,6 +88,15 @@ for f in ["trace.csv", "fig3_tracking.png", "fig4_error.png", "fig5_torque.png",
 print(f"paper scenario: both joints inside their bounds at every step; {s['sim_s'] / s['wall_s']:.0f} simulated s per wall s")
 PY
 
+stage "campaign: scenarios/campaign-stuck.toml (216 cases in parallel, expected verdicts asserted), and the same in two shards merged back, which must give the same results"
+rm -rf out/campaign out/campaign-1 out/campaign-2 out/campaign-merged
+target/release/host-sim campaign scenarios/campaign-stuck.toml --out out/campaign
+target/release/host-sim campaign scenarios/campaign-stuck.toml --shard 1/2 --no-plots --out out/campaign-1
+target/release/host-sim campaign scenarios/campaign-stuck.toml --shard 2/2 --no-plots --out out/campaign-2
+target/release/host-sim campaign merge --out out/campaign-merged out/campaign-1 out/campaign-2
+cmp out/campaign/results.csv out/campaign-merged/results.csv
+test -s out/campaign/heatmap_joint1.png && test -s out/campaign/heatmap_joint2.png
+
 stage "soak, 10 minutes: scenarios/soak.toml (real drives' sensing) with the 256- and 6561-node networks, with 2 % frame loss and delays, and the noiseless paper scenario (the 8-hour runs: scripts/soak.sh)"
 # Each run exits 1 unless both errors stay inside at every period, lambda_hat in its set, the
 # drives clamped in < 0.1 % and the command's sign flips over 5 Nm in < 0.5 % of periods.

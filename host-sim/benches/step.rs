@@ -107,6 +107,7 @@ fn bench_scenario(c: &mut Criterion) {
                 sink_every: 1,
                 keep_rows: Some(host_sim::trace::PLOT_ROWS),
                 stop: None,
+                end_on_fault: false,
             };
             host_sim::sim::run(
                 &s,

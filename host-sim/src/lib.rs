@@ -7,6 +7,7 @@
 //! | [`law`] | the paper's controller (f64/f32), frozen-compensation and PD baselines |
 //! | [`sim`] | the closed loop through the protocol: emulated drives -> in-process bus -> control cycle -> drives -> RK4 plant |
 //! | [`soak`] | long runs with bounded memory: running figures and one CSV row per window |
+//! | [`campaign`] | sweeps of a base scenario, in parallel, sharded and merged; results tables and heat maps |
 //! | [`trace`] | the per-period table and its CSV |
 //! | [`summary`] | figures of merit per joint, `summary.json`, the terminal table |
 //! | [`plot`] | PNG figures like the paper's Figures 3-7 |
@@ -19,6 +20,7 @@
 
 pub use ::scenario;
 
+pub mod campaign;
 pub mod can;
 pub mod error;
 pub mod hil;

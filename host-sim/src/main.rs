@@ -143,6 +143,28 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Sweep a base scenario over the axes of a campaign spec, every case in parallel: results.csv,
+    /// results.json, results.md and heat maps; exit 1 when an expected verdict does not hold.
+    #[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
+    Campaign {
+        #[command(subcommand)]
+        merge: Option<CampaignCmd>,
+        /// Campaign spec file (see the README).
+        #[arg(required = true)]
+        spec: Option<PathBuf>,
+        /// Output directory (default: out/campaign-<name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Run one slice, K/N: cases K-1, K-1+N, ... (join the slices with `campaign merge`).
+        #[arg(long, value_parser = parse_shard)]
+        shard: Option<(usize, usize)>,
+        /// Worker threads (0: every core).
+        #[arg(long, default_value_t = 0)]
+        jobs: usize,
+        /// Skip the heat maps.
+        #[arg(long)]
+        no_plots: bool,
+    },
     /// Measure the control loop's timing jitter against cyclictest in the same run.
     Jitter {
         /// How long, s.
@@ -160,6 +182,32 @@ enum Cmd {
         #[arg(long)]
         check: bool,
     },
+}
+
+#[derive(Subcommand)]
+enum CampaignCmd {
+    /// Join the results of a campaign's shards (each folder's results.json) into one.
+    Merge {
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// The shards' output folders.
+        #[arg(required = true)]
+        shards: Vec<PathBuf>,
+        /// Skip the heat maps.
+        #[arg(long)]
+        no_plots: bool,
+    },
+}
+
+fn parse_shard(s: &str) -> Result<(usize, usize), String> {
+    let bad = || format!("{s:?}: a shard is K/N with 1 <= K <= N, e.g. 2/4");
+    let (k, n) = s.split_once('/').ok_or_else(bad)?;
+    let (k, n): (usize, usize) = (k.parse().map_err(|_| bad())?, n.parse().map_err(|_| bad())?);
+    if k == 0 || k > n {
+        return Err(bad());
+    }
+    Ok((k, n))
 }
 
 fn main() -> ExitCode {
@@ -207,6 +255,23 @@ fn main() -> ExitCode {
             priority,
             check,
         } => jitter(seconds, period_us, priority, check),
+        Cmd::Campaign {
+            merge:
+                Some(CampaignCmd::Merge {
+                    out,
+                    shards,
+                    no_plots,
+                }),
+            ..
+        } => campaign_merge(&out, &shards, !no_plots),
+        Cmd::Campaign {
+            merge: None,
+            spec,
+            out,
+            shard,
+            jobs,
+            no_plots,
+        } => campaign(spec, out, shard.unwrap_or((1, 1)), jobs, !no_plots),
     };
     match done {
         Ok(code) => code,
@@ -411,6 +476,100 @@ fn soak(
     })
 }
 
+/// 0 when every expected verdict holds, 1 when one does not, 130 when a signal cut the run.
+fn campaign_outcome(dir: &Path, r: &host_sim::campaign::CampaignResults) -> ExitCode {
+    let counts = r.counts();
+    let shown: Vec<String> = counts
+        .iter()
+        .map(|(v, n)| format!("{n} {}", format!("{v:?}").to_lowercase()))
+        .collect();
+    outln!(
+        "campaign {}: {} of {} cases (shard {}/{}): {}; outputs in {}",
+        r.campaign.name,
+        r.results.len(),
+        r.cases,
+        r.shard.0,
+        r.shard.1,
+        shown.join(", "),
+        dir.display()
+    );
+    if r.interrupted {
+        eprintln!("interrupted: the outputs hold the cases that ran");
+        return ExitCode::from(130);
+    }
+    let unmet = r.unmet();
+    for (k, case, v) in &unmet {
+        eprintln!("expectation {k} does not hold: case {case} is {v:?}");
+    }
+    if unmet.is_empty() {
+        if !r.campaign.expects.is_empty() {
+            outln!("every expectation holds ({})", r.campaign.expects.len());
+        }
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    }
+}
+
+fn campaign(
+    spec: Option<PathBuf>,
+    out: Option<PathBuf>,
+    shard: (usize, usize),
+    jobs: usize,
+    plots: bool,
+) -> Result<ExitCode, Error> {
+    let Some(spec) = spec else {
+        return Err(Error::Run("campaign needs a spec file".into()));
+    };
+    let c = host_sim::campaign::Campaign::load(&spec)?;
+    let dir = out.unwrap_or_else(|| PathBuf::from("out").join(format!("campaign-{}", c.name)));
+    host_sim::prepare_out(&dir)?;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))
+            .map_err(|e| Error::Run(format!("installing the signal handler: {e}")))?;
+    }
+    let (k, n) = shard;
+    let mine = (k - 1..c.cases()).step_by(n).count() as u64;
+    let bar = if std::io::stderr().is_terminal() {
+        indicatif::ProgressBar::new(mine)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} cases, {elapsed} (eta {eta})",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let started = Instant::now();
+    let r = host_sim::campaign::run(&c, shard, jobs, &stop, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    host_sim::campaign::write(&dir, &r, plots)?;
+    outln!(
+        "{} cases in {:.1} s on {} threads",
+        r.results.len(),
+        started.elapsed().as_secs_f64(),
+        if jobs == 0 {
+            rayon::current_num_threads()
+        } else {
+            jobs
+        }
+    );
+    Ok(campaign_outcome(&dir, &r))
+}
+
+fn campaign_merge(out: &Path, shards: &[PathBuf], plots: bool) -> Result<ExitCode, Error> {
+    let parts = shards
+        .iter()
+        .map(|d| host_sim::campaign::read(d))
+        .collect::<Result<Vec<_>, _>>()?;
+    let r = host_sim::campaign::merge(parts)?;
+    host_sim::prepare_out(out)?;
+    host_sim::campaign::write(out, &r, plots)?;
+    Ok(campaign_outcome(out, &r))
+}
+
 fn jitter(seconds: u64, period_us: u64, priority: i32, check: bool) -> Result<ExitCode, Error> {
     let r = host_sim::jitter::measure(seconds, period_us, priority).map_err(Error::Run)?;
     out!("{}", r.table());
@@ -490,6 +649,7 @@ fn run(
         sink_every: usize::try_from(trace_every).unwrap_or(usize::MAX),
         keep_rows: Some(host_sim::trace::PLOT_ROWS),
         stop: Some(&stop),
+        end_on_fault: false,
     };
     let run = host_sim::sim::run(&s, law, controller, precision, &mut progress, opts)?;
     if shown {

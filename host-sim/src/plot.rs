@@ -268,3 +268,78 @@ pub fn write_all(dir: &Path, s: &Scenario, tr: &Trace, label: &str) -> Res {
     }
     Ok(())
 }
+
+/// Draws a campaign's heat map into `path`: one cell per (x, y) value, coloured by the worst
+/// margin there (green inside, the deeper the safer; red outside), the margin written in it, and
+/// an X where any case failed (grey: only invalid cases).
+///
+/// # Errors
+/// Drawing or writing the file.
+pub fn heatmap(path: &Path, title: &str, g: &crate::campaign::HeatGrid) -> Res {
+    plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
+        .map_err(|_| "embedded font is invalid")?;
+    let (nx, ny) = (g.xs.len().max(1), g.ys.len().max(1));
+    let (cw, ch) = (90i32, 36i32);
+    let (left, top, bottom) = (150i32, 50i32, 70i32);
+    let w = (left + cw * nx as i32 + 20) as u32;
+    let h = (top + ch * ny as i32 + bottom) as u32;
+    let root = BitMapBackend::new(path, (w.max(420), h)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let font = |size| ("sans-serif", size).into_font();
+    root.draw(&Text::new(title.to_string(), (10, 12), font(16)))?;
+    let best = g
+        .cells
+        .iter()
+        .flatten()
+        .filter_map(|c| c.worst_margin_rad)
+        .fold(0.0f64, f64::max)
+        .max(1e-9);
+    for (yi, row) in g.cells.iter().enumerate() {
+        // The first y value at the bottom, as on a plot.
+        let y0 = top + ch * (ny - 1 - yi) as i32;
+        for (xi, c) in row.iter().enumerate() {
+            let x0 = left + cw * xi as i32;
+            let color = match c.worst_margin_rad {
+                None => RGBColor(200, 200, 200),
+                Some(m) if m <= 0.0 || c.failed > 0 => RGBColor(220, 60, 50),
+                Some(m) => {
+                    let f = (m / best).clamp(0.0, 1.0);
+                    RGBColor(
+                        (235.0 - 180.0 * f) as u8,
+                        (245.0 - 60.0 * f) as u8,
+                        (235.0 - 180.0 * f) as u8,
+                    )
+                }
+            };
+            root.draw(&Rectangle::new(
+                [(x0, y0), (x0 + cw - 2, y0 + ch - 2)],
+                color.filled(),
+            ))?;
+            let label = match c.worst_margin_rad {
+                None => "invalid".to_string(),
+                Some(m) => format!("{m:.4}{}", if c.failed > 0 { " X" } else { "" }),
+            };
+            root.draw(&Text::new(label, (x0 + 8, y0 + ch / 2 - 7), font(13)))?;
+        }
+        root.draw(&Text::new(
+            g.ys.get(yi).cloned().unwrap_or_default(),
+            (left - 60, y0 + ch / 2 - 7),
+            font(13),
+        ))?;
+    }
+    for (xi, x) in g.xs.iter().enumerate() {
+        root.draw(&Text::new(
+            x.clone(),
+            (left + cw * xi as i32 + 8, top + ch * ny as i32 + 6),
+            font(13),
+        ))?;
+    }
+    root.draw(&Text::new(
+        g.x.clone(),
+        (left, top + ch * ny as i32 + 30),
+        font(14),
+    ))?;
+    root.draw(&Text::new(g.y.clone(), (6, top - 20), font(14)))?;
+    root.present()?;
+    Ok(())
+}

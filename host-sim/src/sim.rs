@@ -83,6 +83,9 @@ pub struct RunOptions<'a> {
     pub keep_rows: Option<usize>,
     /// Set (by a signal handler): the run ends at the end of the period it is in.
     pub stop: Option<&'a AtomicBool>,
+    /// End the run in the period the cycle latches a fault (a campaign's case: what follows is
+    /// an arm let go, not the controller's doing).
+    pub end_on_fault: bool,
 }
 
 impl core::fmt::Debug for RunOptions<'_> {
@@ -379,6 +382,7 @@ pub fn step_periods<L: ControlLaw<JOINTS>, const M: usize>(
     cl: &mut Loop<L, M>,
     steps: u64,
     stop: Option<&AtomicBool>,
+    end_on_fault: bool,
     mut each: impl FnMut(&Loop<L, M>, &Period<L::Scalar, f64, JOINTS, M>, f64) -> Result<(), String>,
 ) -> Result<Stepped, String> {
     let period = period_of(s);
@@ -407,6 +411,9 @@ pub fn step_periods<L: ControlLaw<JOINTS>, const M: usize>(
             fault = Some((t_s, f));
         }
         each(cl, &p, t_s)?;
+        if end_on_fault && fault.is_some() {
+            break;
+        }
         match p.row {
             Some(_) => rows += 1,
             None if now > startup_limit => {
@@ -447,31 +454,38 @@ fn run_m<S: ctrl::Real, const M: usize>(
     let mut rows = 0usize;
     let mut health = [[DriveHealth::Unknown; M]; JOINTS];
     let mut health_events = Vec::new();
-    let stepped = step_periods(s, &mut cl, steps as u64, opts.stop, |cl, p, t_s| {
-        note_health(&mut health, &p.report.health, t_s, &mut health_events);
-        if let Some(row) = &p.row {
-            let law = p.report.law.map(|_| LawDiag::of(&cl.law));
-            cells.clear();
-            push_row(&mut cells, row, p.report.command_nm, law.as_ref());
-            let r = cells.row(0);
-            figures.push(r);
-            if rows.is_multiple_of(keep_every) {
-                trace.push(r);
+    let stepped = step_periods(
+        s,
+        &mut cl,
+        steps as u64,
+        opts.stop,
+        opts.end_on_fault,
+        |cl, p, t_s| {
+            note_health(&mut health, &p.report.health, t_s, &mut health_events);
+            if let Some(row) = &p.row {
+                let law = p.report.law.map(|_| LawDiag::of(&cl.law));
+                cells.clear();
+                push_row(&mut cells, row, p.report.command_nm, law.as_ref());
+                let r = cells.row(0);
+                figures.push(r);
+                if rows.is_multiple_of(keep_every) {
+                    trace.push(r);
+                }
+                if rows.is_multiple_of(sink_every)
+                    && let Some(k) = sink.as_mut()
+                    && let Err(e) = k.row(r)
+                {
+                    sink_error = Some(e);
+                    return Err(String::new());
+                }
+                rows += 1;
+                if rows.is_multiple_of(1000) {
+                    progress(rows as f64 / steps as f64);
+                }
             }
-            if rows.is_multiple_of(sink_every)
-                && let Some(k) = sink.as_mut()
-                && let Err(e) = k.row(r)
-            {
-                sink_error = Some(e);
-                return Err(String::new());
-            }
-            rows += 1;
-            if rows.is_multiple_of(1000) {
-                progress(rows as f64 / steps as f64);
-            }
-        }
-        Ok(())
-    });
+            Ok(())
+        },
+    );
     if let Some(e) = sink_error {
         return Err(e);
     }

@@ -443,3 +443,94 @@ fn an_unwritable_output_is_found_before_any_simulation() {
     // The simulation alone would take minutes.
     assert!(t0.elapsed().as_secs() < 20, "{:?}", t0.elapsed());
 }
+
+/// A campaign runs its cases, judges them against its expectations (exit 0 when they hold,
+/// 1 when one does not), and two shards merged give the whole campaign's results.
+#[test]
+fn a_campaign_judges_its_cases_and_its_shards_merge_to_the_same_results() {
+    let dir = tmp("campaign");
+    std::fs::write(
+        dir.join("paper.toml"),
+        PAPER.replace("duration_s = 20.0", "duration_s = 8.0"),
+    )
+    .unwrap();
+    let spec = |verdict_at_0: &str| {
+        format!(
+            "name = \"small\"\nbase = \"paper.toml\"\n\
+             [[axis]]\nkey = \"fault.1.torque_nm\"\nvalues = [-45.0, 0.0]\n\
+             [[axis]]\nkey = \"fault.1.drive\"\nvalues = [1, 2]\n\
+             [[expect]]\nwhere = {{ \"fault.1.torque_nm\" = [0.0] }}\nverdict = \"{verdict_at_0}\"\n\
+             [[expect]]\nwhere = {{ \"fault.1.torque_nm\" = [-45.0] }}\nverdict = \"failed\"\n"
+        )
+    };
+    std::fs::write(dir.join("ok.toml"), spec("held")).unwrap();
+    std::fs::write(dir.join("wrong.toml"), spec("failed")).unwrap();
+    let campaign = |args: &[&str]| bin().arg("campaign").args(args).output().unwrap();
+    let p = |name: &str| dir.join(name).display().to_string();
+    let o = campaign(&[&p("ok.toml"), "--out", &p("all")]);
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{out}{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        out.contains("2 held, 2 failed") && out.contains("every expectation holds (2)"),
+        "{out}"
+    );
+    for f in [
+        "results.csv",
+        "results.json",
+        "results.md",
+        "heatmap_joint1.png",
+    ] {
+        assert!(dir.join("all").join(f).exists(), "{f}");
+    }
+    let o = campaign(&[&p("wrong.toml"), "--no-plots", "--out", &p("wrong")]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("expectation 1 does not hold: case 2 is Held"),
+        "{err}"
+    );
+    for k in ["1/2", "2/2"] {
+        let o = campaign(&[
+            &p("ok.toml"),
+            "--no-plots",
+            "--shard",
+            k,
+            "--out",
+            &p(&k.replace('/', "-")),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let o = campaign(&[
+        "merge",
+        "--no-plots",
+        "--out",
+        &p("merged"),
+        &p("1-2"),
+        &p("2-2"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let read = |d: &str| std::fs::read_to_string(dir.join(d).join("results.csv")).unwrap();
+    assert_eq!(read("all"), read("merged"));
+    // One shard alone is not the campaign.
+    let o = campaign(&["merge", "--out", &p("half"), &p("1-2")]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("is in no shard"));
+    // A key the scenario does not have is the spec's error, named.
+    std::fs::write(
+        dir.join("typo.toml"),
+        spec("held").replace("fault.1.drive", "fault.1.drvie"),
+    )
+    .unwrap();
+    let o = campaign(&[&p("typo.toml"), "--out", &p("typo")]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("unknown field `drvie`"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
