@@ -20,6 +20,7 @@ command -v cyclictest
 
 stage "python tools (cantools for the DBC checks)"
 python3 -c "import cantools" 2>/dev/null || pip install --quiet "cantools==45.1.0"
+python3 -c "import mcap, zstandard" 2>/dev/null || pip install --quiet "mcap==1.6.0" "zstandard==0.26.0"
 python3 -c "import cantools; print('cantools', cantools.__version__)"
 
 stage "fmt"
@@ -86,6 +87,41 @@ assert not bad, f"joints {bad} left their bounds"
 for f in ["trace.csv", "fig3_tracking.png", "fig4_error.png", "fig5_torque.png", "fig6_h_hat.png", "fig7_lambda_hat.png"]:
     assert os.path.getsize(os.path.join("out/paper", f)) > 0, f
 print(f"paper scenario: both joints inside their bounds at every step; {s['sim_s'] / s['wall_s']:.0f} simulated s per wall s")
+PY
+
+stage "MCAP: the paper run streamed to trace.mcap (zstd chunks), read back with the Python mcap reader against trace.csv and the bus"
+rm -rf out/paper-mcap
+target/release/host-sim run --mcap --no-plots --out out/paper-mcap
+python3 - <<'PY'
+import csv, json
+from mcap.reader import make_reader
+rows = list(csv.reader(open("out/paper-mcap/trace.csv")))
+names, rows = rows[0], rows[1:]
+trace, can, last = [], {"cmd": {}, "from_drive": 0, "to_drive": 0}, 0
+with open("out/paper-mcap/trace.mcap", "rb") as f:
+    reader = make_reader(f)
+    for schema, channel, msg in reader.iter_messages():
+        assert msg.log_time >= last, "log times go back"
+        last = msg.log_time
+        m = json.loads(msg.data)
+        if channel.topic == "/trace":
+            trace.append(m)
+        else:
+            assert channel.topic == "/can", channel.topic
+            can["cmd"][m["cmd"]] = can["cmd"].get(m["cmd"], 0) + 1
+            can["from_drive" if m["from_drive"] else "to_drive"] += 1
+            assert m["id"] == m["node"] << 5 | m["cmd"] and m["dlc"] == len(m["data"])
+assert len(trace) == len(rows) == 20000, (len(trace), len(rows))
+for k in range(0, len(rows), 997):
+    for n, v in zip(names, rows[k]):
+        got = trace[k][n]
+        assert (got is None and v == "nan") or float(v) == got, (k, n, v, got)
+# Every period the cycle sends Set_Input_Torque (0x0E) to the 4 drives; the drives send heartbeats
+# (0x01) every 100 ms and encoder reports (0x09).
+assert can["cmd"].get(0x0E, 0) >= 4 * 20000, can
+assert can["cmd"].get(0x01, 0) >= 4 * 200 and can["cmd"].get(0x09, 0) >= 2 * 20000, can
+print(f"trace.mcap: {len(trace)} trace rows equal to trace.csv, {sum(can['cmd'].values())} CAN frames "
+      f"({can['to_drive']} to the drives, {can['from_drive']} from them)")
 PY
 
 stage "campaign: scenarios/campaign-stuck.toml (216 cases in parallel, expected verdicts asserted), and the same in two shards merged back, which must give the same results"

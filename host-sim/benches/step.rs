@@ -89,8 +89,8 @@ fn bench_scenario(c: &mut Criterion) {
     // As `host-sim run` does it: every row formatted as CSV as it is made (into a sink, so the
     // disk does not enter the figure) and fed to the running summary.
     struct Csv(host_sim::trace::CsvWriter<std::io::Sink>);
-    impl host_sim::sim::RowSink for Csv {
-        fn row(&mut self, cells: &[f64]) -> Result<(), host_sim::Error> {
+    impl host_sim::sim::RunSink for Csv {
+        fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
             self.0
                 .row(cells)
                 .map_err(|e| host_sim::Error::io("sink", e))

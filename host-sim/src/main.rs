@@ -74,9 +74,14 @@ enum Cmd {
         /// Skip the PNG figures.
         #[arg(long)]
         no_plots: bool,
-        /// Write every N-th period to trace.csv (the summary still sees every period).
+        /// Write every N-th period to trace.csv (and trace.mcap); the summary still sees every
+        /// period.
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
         trace_every: u64,
+        /// Also write trace.mcap: the trace and every CAN frame, zstd-compressed (Foxglove,
+        /// PlotJuggler, ros2 bag).
+        #[arg(long)]
+        mcap: bool,
         /// Run the drives and the controller as two threads over this CAN interface (e.g. vcan0)
         /// instead of the in-process bus.
         #[arg(long)]
@@ -220,10 +225,19 @@ fn main() -> ExitCode {
             precision,
             no_plots,
             trace_every,
+            mcap,
             can,
             mode,
         } => match can {
-            None => run(scenario, out, controller, precision, no_plots, trace_every),
+            None => run(
+                scenario,
+                out,
+                controller,
+                precision,
+                no_plots,
+                trace_every,
+                mcap,
+            ),
             Some(iface) => run_can(scenario, out, controller, precision, no_plots, &iface, mode),
         },
         Cmd::Drives {
@@ -588,9 +602,32 @@ struct CsvSink {
     csv: host_sim::trace::CsvWriter<std::io::BufWriter<std::fs::File>>,
 }
 
-impl host_sim::sim::RowSink for CsvSink {
-    fn row(&mut self, cells: &[f64]) -> Result<(), Error> {
-        self.csv.row(cells).map_err(|e| Error::io(&self.path, e))
+/// What `run` streams to: the CSV always, the MCAP file with `--mcap`.
+struct Outputs {
+    csv: CsvSink,
+    mcap: Option<host_sim::mcap_file::McapSink>,
+}
+
+impl host_sim::sim::RunSink for Outputs {
+    fn row(&mut self, now: seam::Instant, cells: &[f64]) -> Result<(), Error> {
+        self.csv
+            .csv
+            .row(cells)
+            .map_err(|e| Error::io(&self.csv.path, e))?;
+        match self.mcap.as_mut() {
+            Some(m) => m.row(now, cells),
+            None => Ok(()),
+        }
+    }
+
+    fn wants_frames(&self) -> bool {
+        self.mcap.is_some()
+    }
+
+    fn frame(&mut self, now: seam::Instant, from_drives: bool, f: &seam::RawFrame) {
+        if let Some(m) = self.mcap.as_mut() {
+            m.frame(now, from_drives, f);
+        }
     }
 }
 
@@ -601,6 +638,7 @@ fn run(
     precision: Option<PrecisionArg>,
     no_plots: bool,
     trace_every: u64,
+    mcap: bool,
 ) -> Result<ExitCode, Error> {
     let s = load(&scenario)?;
     let precision = precision.map_or(s.precision, Precision::from);
@@ -612,7 +650,7 @@ fn run(
     let tmp = host_sim::partial(&csv_path);
     let file = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
     let layout = host_sim::trace::Trace::new(host_sim::scenario::JOINTS, s.drives_per_joint(), 0);
-    let mut sink = CsvSink {
+    let csv = CsvSink {
         csv: host_sim::trace::CsvWriter::new(
             std::io::BufWriter::with_capacity(1 << 20, file),
             layout.names(),
@@ -620,6 +658,29 @@ fn run(
         .map_err(|e| Error::io(&tmp, e))?,
         path: tmp.clone(),
     };
+    let mcap_path = dir.join("trace.mcap");
+    let mcap_tmp = host_sim::partial(&mcap_path);
+    let mcap = if mcap {
+        let meta = std::collections::BTreeMap::from([
+            ("scenario".to_string(), s.name.clone()),
+            (
+                "controller".to_string(),
+                format!("{controller:?}").to_lowercase(),
+            ),
+            (
+                "precision".to_string(),
+                format!("{precision:?}").to_lowercase(),
+            ),
+        ]);
+        Some(host_sim::mcap_file::McapSink::create(
+            &mcap_tmp,
+            layout.names(),
+            &meta,
+        )?)
+    } else {
+        None
+    };
+    let mut sink = Outputs { csv, mcap };
     // SIGINT and SIGTERM only set a flag; the loop ends at the end of the period it is in.
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -655,8 +716,16 @@ fn run(
     if shown {
         eprintln!();
     }
-    sink.csv.finish().map_err(|e| Error::io(&tmp, e))?;
+    sink.csv.csv.finish().map_err(|e| Error::io(&tmp, e))?;
     std::fs::rename(&tmp, &csv_path).map_err(|e| Error::io(&csv_path, e))?;
+    if let Some(m) = sink.mcap {
+        let (rows, frames) = m.finish()?;
+        std::fs::rename(&mcap_tmp, &mcap_path).map_err(|e| Error::io(&mcap_path, e))?;
+        eprintln!(
+            "trace.mcap: {rows} trace rows, {frames} CAN frames ({:.1} MB)",
+            std::fs::metadata(&mcap_path).map_or(0.0, |m| m.len() as f64 / 1e6)
+        );
+    }
     let summary = Summary::new(&s, &run);
     host_sim::write_summary_and_figures(&dir, &s, &run, &summary, !no_plots)?;
     out!("{}", summary.table());

@@ -62,20 +62,32 @@ pub struct BusStats {
     pub elapsed_s: f64,
 }
 
-/// Where the rows of a run go as it makes them (the streamed `trace.csv` of `host-sim run`).
-pub trait RowSink {
-    /// Takes one row (the [`Trace`] layout).
+/// Where a run's rows (and, if it wants them, its CAN frames) go as it makes them: the streamed
+/// `trace.csv` and `trace.mcap` of `host-sim run`.
+pub trait RunSink {
+    /// Takes one row (the [`Trace`] layout) of the period at virtual time `now`.
     ///
     /// # Errors
     /// The output failed; the run stops with this error.
-    fn row(&mut self, cells: &[f64]) -> Result<(), crate::Error>;
+    fn row(&mut self, now: Instant, cells: &[f64]) -> Result<(), crate::Error>;
+
+    /// Whether [`RunSink::frame`] is wanted (recording frames costs a little per period).
+    fn wants_frames(&self) -> bool {
+        false
+    }
+
+    /// Takes one frame that crossed the bus at virtual time `now` (`from_drives`: towards the
+    /// cycle). A failure is kept by the sink and reported by its owner.
+    fn frame(&mut self, now: Instant, from_drives: bool, frame: &seam::RawFrame) {
+        let _ = (now, from_drives, frame);
+    }
 }
 
 /// How a run keeps and streams its rows, and what may stop it early.
 #[derive(Default)]
 pub struct RunOptions<'a> {
     /// Every `sink_every`-th row (from the first) goes here as it is made.
-    pub sink: Option<&'a mut dyn RowSink>,
+    pub sink: Option<&'a mut dyn RunSink>,
     /// Decimation of the sink (0 or 1: every row).
     pub sink_every: usize,
     /// Rows kept in [`RunResult::trace`]: every row (`None`), or at most this many, every k-th
@@ -358,6 +370,9 @@ pub fn note_health<const M: usize>(
     }
 }
 
+/// Sees every frame that crosses the bus: virtual time, `true` from the drives, the frame.
+pub type FrameTap<'a> = dyn FnMut(Instant, bool, &seam::RawFrame) + 'a;
+
 /// How a stepped run ended: the first fault the cycle latched (physics time s) and the virtual
 /// time after the last period.
 #[derive(Debug)]
@@ -372,7 +387,9 @@ pub struct Stepped {
 
 /// Steps `cl` one period at a time from virtual time zero until `steps` periods of physics
 /// have run, calling `each` with every period (before and after the brakes release) and its
-/// physics time; the one loop of `host-sim run` and `host-sim soak`.
+/// physics time and virtual time; the one loop of `host-sim run`, `host-sim soak` and the
+/// campaigns. It ends early when `stop` is set (`Stepped::interrupted`) and, with
+/// `end_on_fault`, in the period a fault latches; `tap` sees every frame on the bus.
 ///
 /// # Errors
 /// The start-up over the bus failed (the cycle stopped before the law ever ran, or the brakes
@@ -383,7 +400,13 @@ pub fn step_periods<L: ControlLaw<JOINTS>, const M: usize>(
     steps: u64,
     stop: Option<&AtomicBool>,
     end_on_fault: bool,
-    mut each: impl FnMut(&Loop<L, M>, &Period<L::Scalar, f64, JOINTS, M>, f64) -> Result<(), String>,
+    mut tap: Option<&mut FrameTap<'_>>,
+    mut each: impl FnMut(
+        &Loop<L, M>,
+        &Period<L::Scalar, f64, JOINTS, M>,
+        f64,
+        Instant,
+    ) -> Result<(), String>,
 ) -> Result<Stepped, String> {
     let period = period_of(s);
     // Start-up over the bus is bounded by its timeout; after that the cycle has stopped.
@@ -399,7 +422,10 @@ pub fn step_periods<L: ControlLaw<JOINTS>, const M: usize>(
             interrupted = true;
             break;
         }
-        let p = cl.step(now, Duration::ZERO, &mut ());
+        let p = match tap.as_mut() {
+            Some(t) => cl.step_tapped(now, Duration::ZERO, &mut (), |d, f| t(now, d, f)),
+            None => cl.step(now, Duration::ZERO, &mut ()),
+        };
         let t_s = cl.drives.arm().physics_s(now);
         controlled |= p.report.law.is_some();
         if fault.is_none()
@@ -410,7 +436,7 @@ pub fn step_periods<L: ControlLaw<JOINTS>, const M: usize>(
             }
             fault = Some((t_s, f));
         }
-        each(cl, &p, t_s)?;
+        each(cl, &p, t_s, now)?;
         if end_on_fault && fault.is_some() {
             break;
         }
@@ -448,8 +474,15 @@ fn run_m<S: ctrl::Real, const M: usize>(
         .keep_rows
         .map_or(1, |n| steps.div_ceil(n.max(1)).max(1));
     let sink_every = opts.sink_every.max(1);
-    let mut sink = opts.sink;
+    // Rows and frames go to the one sink: shared by the period's closure and the frame tap.
+    let wants_frames = opts.sink.as_ref().is_some_and(|k| k.wants_frames());
+    let sink = std::cell::RefCell::new(opts.sink);
     let mut sink_error = None;
+    let mut record = |now: Instant, from_drives: bool, f: &seam::RawFrame| {
+        if let Some(k) = sink.borrow_mut().as_mut() {
+            k.frame(now, from_drives, f);
+        }
+    };
     let mut cells = Trace::new(JOINTS, M, 0);
     let mut rows = 0usize;
     let mut health = [[DriveHealth::Unknown; M]; JOINTS];
@@ -460,7 +493,12 @@ fn run_m<S: ctrl::Real, const M: usize>(
         steps as u64,
         opts.stop,
         opts.end_on_fault,
-        |cl, p, t_s| {
+        if wants_frames {
+            Some(&mut record)
+        } else {
+            None
+        },
+        |cl, p, t_s, now| {
             note_health(&mut health, &p.report.health, t_s, &mut health_events);
             if let Some(row) = &p.row {
                 let law = p.report.law.map(|_| LawDiag::of(&cl.law));
@@ -472,8 +510,8 @@ fn run_m<S: ctrl::Real, const M: usize>(
                     trace.push(r);
                 }
                 if rows.is_multiple_of(sink_every)
-                    && let Some(k) = sink.as_mut()
-                    && let Err(e) = k.row(r)
+                    && let Some(k) = sink.borrow_mut().as_mut()
+                    && let Err(e) = k.row(now, r)
                 {
                     sink_error = Some(e);
                     return Err(String::new());

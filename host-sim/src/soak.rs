@@ -291,7 +291,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
     let mut next_window = window;
     let per_second = (1e6 / period.as_micros().max(1) as f64) as u64;
     writeln!(csv, "{}", csv_header()).map_err(io)?;
-    let stepped = step_periods(s, &mut cl, steps, None, false, |cl, p, t_s| {
+    let stepped = step_periods(s, &mut cl, steps, None, false, None, |cl, p, t_s, _| {
         let Some(row) = &p.row else {
             return Ok(());
         };

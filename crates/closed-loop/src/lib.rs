@@ -314,4 +314,46 @@ where
             row: self.drives.advance(now),
         }
     }
+
+    /// [`ClosedLoop::step`], showing `tap` every frame that crosses the wire this period (`true`:
+    /// from the drives to the cycle), as a bus capture would see them. Kept apart from `step`
+    /// (the firmware's): routing `step` through this with a no-op tap cost the MCU's cycle 20
+    /// instructions at its maximum, in code generation alone.
+    pub fn step_tapped(
+        &mut self,
+        now: Instant,
+        lateness: Duration,
+        timer: &mut impl CycleTimer,
+        mut tap: impl FnMut(bool, &RawFrame),
+    ) -> Period<L::Scalar, T, J, M> {
+        self.drives.emit(now, &mut self.wire.a());
+        for f in self.wire.queued_for_b() {
+            tap(true, f);
+        }
+        if self.severed {
+            while self.wire.b().try_recv().is_some() {}
+        }
+        let frames_in = self.wire.pending_for_b();
+        timer.start();
+        let report = self
+            .cycle
+            .poll(now, lateness, &mut self.wire.b(), &mut self.law);
+        timer.stop(frames_in, report.law.is_some());
+        if !self.severed {
+            for f in self.wire.queued_for_a() {
+                tap(false, f);
+            }
+        }
+        // Off the bus, the cycle's frames wait in its queue (a full queue refuses more, which the
+        // cycle counts) and go out once it is back.
+        while !self.severed
+            && let Some(f) = self.wire.a().try_recv()
+        {
+            self.drives.receive(now, &f);
+        }
+        Period {
+            report,
+            row: self.drives.advance(now),
+        }
+    }
 }

@@ -153,6 +153,18 @@ impl<const N: usize> Wire<N> {
     pub fn pending_for_b(&self) -> usize {
         self.a_to_b.len()
     }
+
+    /// The frames waiting for end B, oldest first (to record them; they stay queued).
+    #[inline]
+    pub fn queued_for_b(&self) -> impl Iterator<Item = &RawFrame> {
+        self.a_to_b.iter()
+    }
+
+    /// The frames waiting for end A, oldest first.
+    #[inline]
+    pub fn queued_for_a(&self) -> impl Iterator<Item = &RawFrame> {
+        self.b_to_a.iter()
+    }
 }
 
 impl<const N: usize> Bus for QueueEnd<'_, N> {
