@@ -257,13 +257,7 @@ impl JitterReport {
     /// one slice that met a host stall moves it by one place, a loop that got slower moves
     /// every slice.
     pub fn median_ratio(&self) -> f64 {
-        let mut r: Vec<f64> = self.slices.iter().map(Slice::ratio).collect();
-        r.sort_by(f64::total_cmp);
-        match r.len() {
-            0 => f64::INFINITY,
-            n if n % 2 == 1 => r[n / 2],
-            n => 0.5 * (r[n / 2 - 1] + r[n / 2]),
-        }
+        median(self.slices.iter().map(Slice::ratio).collect()).unwrap_or(f64::INFINITY)
     }
 
     /// Whether the run meets the CI bounds, with the reasons it does not: the median over slices
@@ -356,17 +350,24 @@ impl JitterReport {
 
     /// The median over slices of our p99 / cyclictest's p99 (the figure the loop is tuned on).
     pub fn median_plain_ratio(&self) -> f64 {
-        let mut r: Vec<f64> = self
-            .slices
-            .iter()
-            .map(|s| s.ours_p99 as f64 / s.cyclictest_p99.max(1) as f64)
-            .collect();
-        r.sort_by(f64::total_cmp);
-        match r.len() {
-            0 => f64::NAN,
-            n if n % 2 == 1 => r[n / 2],
-            n => 0.5 * (r[n / 2 - 1] + r[n / 2]),
-        }
+        median(
+            self.slices
+                .iter()
+                .map(|s| s.ours_p99 as f64 / s.cyclictest_p99.max(1) as f64)
+                .collect(),
+        )
+        .unwrap_or(f64::NAN)
+    }
+}
+
+/// The median (the mean of the middle two of an even count); `None` when empty.
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(v[n / 2]),
+        _ => Some(0.5 * (v[n / 2 - 1] + v[n / 2])),
     }
 }
 

@@ -490,6 +490,17 @@ fn soak(
     })
 }
 
+/// A flag SIGINT and SIGTERM set (and do nothing else): the long commands look at it and end
+/// cleanly, writing what they have.
+fn stop_on_signals() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>, Error> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))
+            .map_err(|e| Error::Run(format!("installing the signal handler: {e}")))?;
+    }
+    Ok(stop)
+}
+
 /// 0 when every expected verdict holds, 1 when one does not, 130 when a signal cut the run.
 fn campaign_outcome(dir: &Path, r: &host_sim::campaign::CampaignResults) -> ExitCode {
     let counts = r.counts();
@@ -538,11 +549,7 @@ fn campaign(
     let c = host_sim::campaign::Campaign::load(&spec)?;
     let dir = out.unwrap_or_else(|| PathBuf::from("out").join(format!("campaign-{}", c.name)));
     host_sim::prepare_out(&dir)?;
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))
-            .map_err(|e| Error::Run(format!("installing the signal handler: {e}")))?;
-    }
+    let stop = stop_on_signals()?;
     let (k, n) = shard;
     let mine = (k - 1..c.cases()).step_by(n).count() as u64;
     let bar = if std::io::stderr().is_terminal() {
@@ -682,11 +689,7 @@ fn run(
     };
     let mut sink = Outputs { csv, mcap };
     // SIGINT and SIGTERM only set a flag; the loop ends at the end of the period it is in.
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))
-            .map_err(|e| Error::Run(format!("installing the signal handler: {e}")))?;
-    }
+    let stop = stop_on_signals()?;
 
     let started = Instant::now();
     let tty = std::io::stderr().is_terminal();
