@@ -39,10 +39,12 @@ echo "drives exit $d, controller exit $c"
 # send zero torque and Estop to every drive, see them on the bus, and exit 130.
 candump -L -r 268435456 vcan0 > /tmp/hil/sigterm.log &
 dump=$!
-target/release/host-sim controller --can vcan0 --mode lockstep > out/hil/sigterm-controller.log 2>&1 &
+# This run also serves both live views (no client subscribes: the publishing path runs, and the
+# views must not hold the run up; a client is tested against `run --foxglove` on the host).
+target/release/host-sim controller --can vcan0 --mode lockstep --foxglove 0.0.0.0:0 --foxglove-wait-s 0 > out/hil/sigterm-controller.log 2>&1 &
 ctl=$!
 sleep 0.5
-target/release/host-sim drives --can vcan0 --mode lockstep --out /tmp/hil/sigterm-drives --no-plots > /dev/null 2>&1 &
+target/release/host-sim drives --can vcan0 --mode lockstep --out /tmp/hil/sigterm-drives --no-plots --foxglove 0.0.0.0:0 --foxglove-wait-s 0 > /dev/null 2>&1 &
 drv=$!
 sleep 3
 kill -TERM $ctl

@@ -16,11 +16,12 @@ use std::time::Duration as StdDuration;
 use signal_hook::consts::{SIGINT, SIGTERM};
 
 use canproto::{BusMeter, OdriveCanSimple, RawFrame};
-use cycle::{Cycle, CycleFault, DriveHealth, Phase};
+use cycle::{ControlLaw, Cycle, CycleFault, DriveHealth, Phase};
 use seam::{Bus, BusError, Duration, Instant};
 
 use crate::can::{SIM_DONE, SocketBus, lockstep, lockstep_frame};
 use crate::law::{AnyLaw, Boxed, ControllerKind};
+use crate::live::LiveView;
 use crate::rt::{self, Timing};
 use crate::scenario::{JOINTS, Precision, Scenario};
 use crate::sim::{BusStats, RunResult, cycle_config, drive_side, note_health, period_of, push_row};
@@ -44,14 +45,20 @@ const LOCKSTEP_TIMEOUT: StdDuration = StdDuration::from_secs(10);
 ///
 /// # Errors
 /// The controller never released the brakes, or (lockstep) stopped answering.
-pub fn run_drives(s: &Scenario, bus: SocketBus, mode: Mode) -> Result<RunResult, String> {
-    with_drives!(s.drives_per_joint(), drives_m(s, bus, mode))
+pub fn run_drives(
+    s: &Scenario,
+    bus: SocketBus,
+    mode: Mode,
+    live: Option<&mut LiveView>,
+) -> Result<RunResult, String> {
+    with_drives!(s.drives_per_joint(), drives_m(s, bus, mode, live))
 }
 
 fn drives_m<const M: usize>(
     s: &Scenario,
     mut bus: SocketBus,
     mode: Mode,
+    mut live: Option<&mut LiveView>,
 ) -> Result<RunResult, String> {
     let wall = std::time::Instant::now();
     let period = period_of(s);
@@ -71,6 +78,9 @@ fn drives_m<const M: usize>(
             if lockstep(&f).is_none() {
                 host_tx.count(&f);
                 side.receive(now, &f);
+                if let Some(l) = live.as_deref_mut() {
+                    l.frame(now, false, &f);
+                }
             }
         }
         // What the drives took: drive 1 of each joint's setpoint (the cycle sends them all the
@@ -82,6 +92,9 @@ fn drives_m<const M: usize>(
         match side.advance(now) {
             Some(row) => {
                 push_row::<f64, M>(&mut trace, &row, sent, None);
+                if let Some(l) = live.as_deref_mut() {
+                    l.row(now, trace.row(trace.rows() - 1));
+                }
                 rows += 1;
                 Ok(rows < steps)
             }
@@ -251,12 +264,38 @@ pub fn run_controller(
     bus: SocketBus,
     mode: Mode,
     law: AnyLaw,
+    live: Option<&mut LiveView>,
 ) -> Result<ControllerRun, String> {
     let m = s.drives_per_joint();
     match law {
-        AnyLaw::F64(l) => with_drives!(m, controller_m::<f64>(s, bus, mode, l)),
-        AnyLaw::F32(l) => with_drives!(m, controller_m::<f32>(s, bus, mode, l)),
+        AnyLaw::F64(l) => with_drives!(m, controller_m::<f64>(s, bus, mode, l, live)),
+        AnyLaw::F32(l) => with_drives!(m, controller_m::<f32>(s, bus, mode, l, live)),
     }
+}
+
+/// One period of the cycle as `/cycle` shows it.
+fn cycle_json<S: ctrl::Real, const M: usize>(
+    now: Instant,
+    rep: &cycle::CycleReport<S, JOINTS, M>,
+    law: &Boxed<S>,
+) -> serde_json::Value {
+    let phase = match rep.phase {
+        Phase::Starting { .. } => "starting".to_string(),
+        Phase::Running { .. } => "running".to_string(),
+        Phase::Holding { .. } => "holding".to_string(),
+        Phase::Stopped(f) => format!("stopped: {f}"),
+    };
+    let lambda: Vec<f64> = ControlLaw::diagnostics(law)
+        .iter()
+        .map(|d| d.lambda_hat.to_f64())
+        .collect();
+    serde_json::json!({
+        "t_s": now.as_micros() as f64 * 1e-6,
+        "phase": phase,
+        "command_nm": rep.command_nm.map(|c| c.to_vec()),
+        "q_rad": rep.feedback.iter().map(|f| f.map(|(_, q, _)| q)).collect::<Vec<_>>(),
+        "lambda_hat": lambda,
+    })
 }
 
 fn controller_m<S: ctrl::Real, const M: usize>(
@@ -264,6 +303,7 @@ fn controller_m<S: ctrl::Real, const M: usize>(
     mut bus: SocketBus,
     mode: Mode,
     mut law: Boxed<S>,
+    mut live: Option<&mut LiveView>,
 ) -> Result<ControllerRun, String> {
     let period = period_of(s);
     let mut cycle = Cycle::new(
@@ -282,14 +322,24 @@ fn controller_m<S: ctrl::Real, const M: usize>(
     let mut periods = 0u64;
     let mut last_now = Instant::ZERO;
     let run_for = Duration::from_micros((s.duration_s * 1e6).round() as u64);
-    let mut note = |now: Instant, rep: &cycle::CycleReport<S, JOINTS, M>, periods: &mut u64| {
+    let mut note = |now: Instant,
+                    rep: &cycle::CycleReport<S, JOINTS, M>,
+                    law: &Boxed<S>,
+                    periods: &mut u64| {
         *periods += 1;
+        let seen = events.len();
         note_health(
             &mut health,
             &rep.health,
             now.as_micros() as f64 * 1e-6,
             &mut events,
         );
+        if let Some(l) = live.as_deref_mut() {
+            for &(_, i, j, h) in &events[seen..] {
+                l.health(now, i, j, h);
+            }
+            l.cycle(now, &cycle_json(now, rep, law));
+        }
     };
     let done = |now: Instant, phase: Phase| match phase {
         Phase::Running { t0 } => now.saturating_since(t0) >= run_for,
@@ -343,7 +393,7 @@ fn controller_m<S: ctrl::Real, const M: usize>(
                             },
                             &mut law,
                         );
-                        note(now, &rep, &mut periods);
+                        note(now, &rep, &law, &mut periods);
                         bus.try_send(&lockstep_frame(false, k))
                             .map_err(|e| format!("sending Sim_Ack: {e}"))?;
                     }
@@ -361,7 +411,7 @@ fn controller_m<S: ctrl::Real, const M: usize>(
                     return false;
                 }
                 let rep = cycle.poll(now, late, &mut bus, &mut law);
-                note(now, &rep, &mut periods);
+                note(now, &rep, &law, &mut periods);
                 !done(now, rep.phase)
             });
             Ok(Some(t))

@@ -9,6 +9,7 @@
 //! | [`soak`] | long runs with bounded memory: running figures and one CSV row per window |
 //! | [`campaign`] | sweeps of a base scenario, in parallel, sharded and merged; results tables and heat maps |
 //! | [`trace`] | the per-period table and its CSV |
+//! | [`live`] | a live view: Foxglove's WebSocket protocol, served as the run goes |
 //! | [`mcap_file`] | the trace and the CAN frames as an MCAP file (Foxglove, PlotJuggler, ros2 bag) |
 //! | [`summary`] | figures of merit per joint, `summary.json`, the terminal table |
 //! | [`plot`] | PNG figures like the paper's Figures 3-7 |
@@ -27,6 +28,7 @@ pub mod error;
 pub mod hil;
 pub mod jitter;
 pub mod law;
+pub mod live;
 pub mod mcap_file;
 pub mod plot;
 pub mod rt;

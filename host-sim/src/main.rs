@@ -82,6 +82,13 @@ enum Cmd {
         /// PlotJuggler, ros2 bag).
         #[arg(long)]
         mcap: bool,
+        /// Serve a live view on this address (Foxglove's WebSocket protocol, e.g.
+        /// 127.0.0.1:8765): the run waits for a subscriber, then goes at real time.
+        #[arg(long)]
+        foxglove: Option<String>,
+        /// With --foxglove: how long to wait for a subscriber before running anyway, s.
+        #[arg(long, default_value_t = 30)]
+        foxglove_wait_s: u64,
         /// Run the drives and the controller as two threads over this CAN interface (e.g. vcan0)
         /// instead of the in-process bus.
         #[arg(long)]
@@ -106,6 +113,13 @@ enum Cmd {
         /// Skip the PNG figures.
         #[arg(long)]
         no_plots: bool,
+        /// Serve a live view on this address (Foxglove's WebSocket protocol): the trace rows
+        /// and the frames the drives receive.
+        #[arg(long)]
+        foxglove: Option<String>,
+        /// With --foxglove: how long to wait for a subscriber before starting, s.
+        #[arg(long, default_value_t = 30)]
+        foxglove_wait_s: u64,
     },
     /// Run the control cycle on a CAN interface against real or emulated drives.
     Controller {
@@ -126,6 +140,13 @@ enum Cmd {
         /// SCHED_FIFO priority in real-time mode.
         #[arg(long, default_value_t = 80)]
         priority: i32,
+        /// Serve a live view on this address (Foxglove's WebSocket protocol): each period of
+        /// the cycle (phase, commands, feedback, lambda_hat) and drive health.
+        #[arg(long)]
+        foxglove: Option<String>,
+        /// With --foxglove: how long to wait for a subscriber before starting, s.
+        #[arg(long, default_value_t = 30)]
+        foxglove_wait_s: u64,
     },
     /// Run a scenario for hours with bounded memory: running figures, one CSV row per window, and
     /// the soak's acceptance check (exit 1 when it fails).
@@ -226,6 +247,8 @@ fn main() -> ExitCode {
             no_plots,
             trace_every,
             mcap,
+            foxglove,
+            foxglove_wait_s,
             can,
             mode,
         } => match can {
@@ -234,9 +257,13 @@ fn main() -> ExitCode {
                 out,
                 controller,
                 precision,
-                no_plots,
-                trace_every,
-                mcap,
+                RunOutputs {
+                    plots: !no_plots,
+                    trace_every,
+                    mcap,
+                    foxglove,
+                    foxglove_wait_s,
+                },
             ),
             Some(iface) => run_can(scenario, out, controller, precision, no_plots, &iface, mode),
         },
@@ -246,7 +273,16 @@ fn main() -> ExitCode {
             mode,
             out,
             no_plots,
-        } => drives(scenario, &can, mode, out, no_plots),
+            foxglove,
+            foxglove_wait_s,
+        } => drives(
+            scenario,
+            &can,
+            mode,
+            out,
+            no_plots,
+            foxglove.map(|a| (a, foxglove_wait_s)),
+        ),
         Cmd::Controller {
             scenario,
             can,
@@ -254,7 +290,17 @@ fn main() -> ExitCode {
             controller,
             precision,
             priority,
-        } => controller_cmd(scenario, &can, mode, controller, precision, priority),
+            foxglove,
+            foxglove_wait_s,
+        } => controller_cmd(
+            scenario,
+            &can,
+            mode,
+            controller,
+            precision,
+            priority,
+            foxglove.map(|a| (a, foxglove_wait_s)),
+        ),
         Cmd::Soak {
             scenario,
             duration_s,
@@ -355,16 +401,21 @@ fn drives(
     mode: Mode,
     out: Option<PathBuf>,
     no_plots: bool,
+    foxglove: Option<(String, u64)>,
 ) -> Result<ExitCode, Error> {
     let s = load(&scenario)?;
     let bus = SocketBus::open(iface)?;
+    let mut live = live_view(&s, "drives", foxglove)?;
     let dir = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-drives", s.name)));
     eprintln!(
         "drives: {} x {} emulated ODrives on {iface}, {mode:?}",
         host_sim::scenario::JOINTS,
         s.drives_per_joint()
     );
-    let run = hil::run_drives(&s, bus, mode).map_err(Error::Run)?;
+    let run = hil::run_drives(&s, bus, mode, live.as_mut()).map_err(Error::Run)?;
+    if let Some(l) = live {
+        l.close();
+    }
     finish(&dir, &s, &run, !no_plots)
 }
 
@@ -375,14 +426,19 @@ fn controller_cmd(
     kind: ControllerKind,
     precision: Option<PrecisionArg>,
     priority: i32,
+    foxglove: Option<(String, u64)>,
 ) -> Result<ExitCode, Error> {
     let s = load(&scenario)?;
     let law = host_sim::build_law(&s, kind, precision.map_or(s.precision, Precision::from))?;
     let bus = SocketBus::open(iface)?;
+    let mut live = live_view(&s, "controller", foxglove)?;
     if mode == Mode::Realtime {
         eprintln!("controller: {}", host_sim::rt::make_realtime(priority));
     }
-    let r = hil::run_controller(&s, bus, mode, law).map_err(Error::Run)?;
+    let r = hil::run_controller(&s, bus, mode, law, live.as_mut()).map_err(Error::Run)?;
+    if let Some(l) = live {
+        l.close();
+    }
     out!("{}", r.report());
     Ok(outcome(&r))
 }
@@ -401,8 +457,8 @@ fn run_can(
     let (dbus, cbus) = (SocketBus::open(iface)?, SocketBus::open(iface)?);
     let dir = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-can", s.name)));
     let s2 = s.clone();
-    let drives = std::thread::spawn(move || hil::run_drives(&s2, dbus, mode));
-    let ctl = hil::run_controller(&s, cbus, mode, law);
+    let drives = std::thread::spawn(move || hil::run_drives(&s2, dbus, mode, None));
+    let ctl = hil::run_controller(&s, cbus, mode, law, None);
     let run = drives
         .join()
         .unwrap_or_else(|_| Err("the drives thread panicked".into()));
@@ -488,6 +544,26 @@ fn soak(
             ExitCode::FAILURE
         }
     })
+}
+
+/// The live view of `drives` or `controller` (real time or lockstep: not paced).
+fn live_view(
+    s: &Scenario,
+    what: &str,
+    foxglove: Option<(String, u64)>,
+) -> Result<Option<host_sim::live::LiveView>, Error> {
+    let Some((addr, wait_s)) = foxglove else {
+        return Ok(None);
+    };
+    let layout = host_sim::trace::Trace::new(host_sim::scenario::JOINTS, s.drives_per_joint(), 0);
+    host_sim::live::LiveView::serve(
+        &addr,
+        &format!("host-sim {what} {}", s.name),
+        layout.names(),
+        false,
+        wait_s,
+    )
+    .map(Some)
 }
 
 /// A flag SIGINT and SIGTERM set (and do nothing else): the long commands look at it and end
@@ -609,10 +685,21 @@ struct CsvSink {
     csv: host_sim::trace::CsvWriter<std::io::BufWriter<std::fs::File>>,
 }
 
-/// What `run` streams to: the CSV always, the MCAP file with `--mcap`.
+/// What `run` writes and serves, from the command line.
+struct RunOutputs {
+    plots: bool,
+    trace_every: u64,
+    mcap: bool,
+    foxglove: Option<String>,
+    foxglove_wait_s: u64,
+}
+
+/// What `run` streams to: the CSV always, the MCAP file with `--mcap`, the live view with
+/// `--foxglove`.
 struct Outputs {
     csv: CsvSink,
     mcap: Option<host_sim::mcap_file::McapSink>,
+    live: Option<host_sim::live::LiveView>,
 }
 
 impl host_sim::sim::RunSink for Outputs {
@@ -621,6 +708,9 @@ impl host_sim::sim::RunSink for Outputs {
             .csv
             .row(cells)
             .map_err(|e| Error::io(&self.csv.path, e))?;
+        if let Some(l) = self.live.as_mut() {
+            l.row(now, cells);
+        }
         match self.mcap.as_mut() {
             Some(m) => m.row(now, cells),
             None => Ok(()),
@@ -628,12 +718,21 @@ impl host_sim::sim::RunSink for Outputs {
     }
 
     fn wants_frames(&self) -> bool {
-        self.mcap.is_some()
+        self.mcap.is_some() || self.live.is_some()
     }
 
     fn frame(&mut self, now: seam::Instant, from_drives: bool, f: &seam::RawFrame) {
         if let Some(m) = self.mcap.as_mut() {
             m.frame(now, from_drives, f);
+        }
+        if let Some(l) = self.live.as_mut() {
+            l.frame(now, from_drives, f);
+        }
+    }
+
+    fn health(&mut self, now: seam::Instant, joint: usize, drive: usize, h: cycle::DriveHealth) {
+        if let Some(l) = self.live.as_mut() {
+            l.health(now, joint, drive, h);
         }
     }
 }
@@ -643,10 +742,15 @@ fn run(
     out: Option<PathBuf>,
     controller: ControllerKind,
     precision: Option<PrecisionArg>,
-    no_plots: bool,
-    trace_every: u64,
-    mcap: bool,
+    o: RunOutputs,
 ) -> Result<ExitCode, Error> {
+    let RunOutputs {
+        plots,
+        trace_every,
+        mcap,
+        foxglove,
+        foxglove_wait_s,
+    } = o;
     let s = load(&scenario)?;
     let precision = precision.map_or(s.precision, Precision::from);
     // The name is a plain file name (the scenario checks it): out/<name> stays under out/.
@@ -687,7 +791,17 @@ fn run(
     } else {
         None
     };
-    let mut sink = Outputs { csv, mcap };
+    let live = match &foxglove {
+        None => None,
+        Some(addr) => Some(host_sim::live::LiveView::serve(
+            addr,
+            &format!("host-sim run {}", s.name),
+            layout.names(),
+            true,
+            foxglove_wait_s,
+        )?),
+    };
+    let mut sink = Outputs { csv, mcap, live };
     // SIGINT and SIGTERM only set a flag; the loop ends at the end of the period it is in.
     let stop = stop_on_signals()?;
 
@@ -721,6 +835,9 @@ fn run(
     }
     sink.csv.csv.finish().map_err(|e| Error::io(&tmp, e))?;
     std::fs::rename(&tmp, &csv_path).map_err(|e| Error::io(&csv_path, e))?;
+    if let Some(l) = sink.live.take() {
+        l.close();
+    }
     if let Some(m) = sink.mcap {
         let (rows, frames) = m.finish()?;
         std::fs::rename(&mcap_tmp, &mcap_path).map_err(|e| Error::io(&mcap_path, e))?;
@@ -730,7 +847,7 @@ fn run(
         );
     }
     let summary = Summary::new(&s, &run);
-    host_sim::write_summary_and_figures(&dir, &s, &run, &summary, !no_plots)?;
+    host_sim::write_summary_and_figures(&dir, &s, &run, &summary, plots)?;
     out!("{}", summary.table());
     outln!(
         "outputs in {} (total {:.3} s)",

@@ -47,6 +47,58 @@ fn mcap_err(path: &Path, e: mcap::McapError) -> Error {
     Error::io(path, std::io::Error::other(e.to_string()))
 }
 
+/// A trace row as the JSON message of `/trace` (into `buf`, replacing it).
+pub fn json_row(buf: &mut String, num: &mut ryu::Buffer, names: &[String], cells: &[f64]) {
+    buf.clear();
+    buf.push('{');
+    for (k, (n, v)) in names.iter().zip(cells).enumerate() {
+        if k > 0 {
+            buf.push(',');
+        }
+        let _ = write!(buf, "\"{n}\":");
+        if v.is_finite() {
+            buf.push_str(num.format_finite(*v));
+        } else {
+            buf.push_str("null");
+        }
+    }
+    buf.push('}');
+}
+
+/// A CAN frame as the JSON message of `/can` (into `buf`, replacing it).
+pub fn json_frame(buf: &mut String, from_drive: bool, f: &RawFrame) {
+    let id = f.id();
+    buf.clear();
+    let _ = write!(
+        buf,
+        "{{\"id\":{id},\"node\":{},\"cmd\":{},\"dlc\":{},\"data\":[",
+        id >> 5,
+        id & 0x1F,
+        f.len()
+    );
+    for (k, b) in f.data().iter().enumerate() {
+        let _ = write!(buf, "{}{b}", if k > 0 { "," } else { "" });
+    }
+    let _ = write!(buf, "],\"from_drive\":{from_drive}}}");
+}
+
+/// The JSON Schema of `/trace` for the columns `names`.
+pub fn trace_schema(names: &[String]) -> String {
+    let mut props = String::from("{");
+    for (k, n) in names.iter().enumerate() {
+        let _ = write!(
+            props,
+            "{}\"{n}\":{{\"type\":[\"number\",\"null\"]}}",
+            if k > 0 { "," } else { "" }
+        );
+    }
+    props.push('}');
+    format!("{{\"type\":\"object\",\"title\":\"host-sim trace row\",\"properties\":{props}}}")
+}
+
+/// The JSON Schema of `/can`.
+pub const CAN_SCHEMA: &str = r#"{"type":"object","title":"CAN frame (ODrive CAN Simple)","properties":{"id":{"type":"integer"},"node":{"type":"integer"},"cmd":{"type":"integer"},"dlc":{"type":"integer"},"data":{"type":"array","items":{"type":"integer"}},"from_drive":{"type":"boolean"}}}"#;
+
 impl McapSink {
     /// Creates `path` with the trace columns `names`; `meta` goes into the channels' metadata
     /// (scenario, controller, precision).
@@ -66,19 +118,8 @@ impl McapSink {
         let mut w = opts
             .create(BufWriter::with_capacity(1 << 20, f))
             .map_err(|e| mcap_err(path, e))?;
-        let mut props = String::from("{");
-        for (k, n) in names.iter().enumerate() {
-            let _ = write!(
-                props,
-                "{}\"{n}\":{{\"type\":[\"number\",\"null\"]}}",
-                if k > 0 { "," } else { "" }
-            );
-        }
-        props.push('}');
-        let trace_schema = format!(
-            "{{\"type\":\"object\",\"title\":\"host-sim trace row\",\"properties\":{props}}}"
-        );
-        let can_schema = r#"{"type":"object","title":"CAN frame (ODrive CAN Simple)","properties":{"id":{"type":"integer"},"node":{"type":"integer"},"cmd":{"type":"integer"},"dlc":{"type":"integer"},"data":{"type":"array","items":{"type":"integer"}},"from_drive":{"type":"boolean"}}}"#;
+        let trace_schema = trace_schema(names);
+        let can_schema = CAN_SCHEMA;
         let ts = w
             .add_schema("host_sim.TraceRow", "jsonschema", trace_schema.as_bytes())
             .map_err(|e| mcap_err(path, e))?;
@@ -124,20 +165,7 @@ impl McapSink {
     /// # Errors
     /// [`Error::Io`] naming the file.
     pub fn row(&mut self, now: Instant, cells: &[f64]) -> Result<(), Error> {
-        self.buf.clear();
-        self.buf.push('{');
-        for (k, (n, v)) in self.names.iter().zip(cells).enumerate() {
-            if k > 0 {
-                self.buf.push(',');
-            }
-            let _ = write!(self.buf, "\"{n}\":");
-            if v.is_finite() {
-                self.buf.push_str(self.num.format_finite(*v));
-            } else {
-                self.buf.push_str("null");
-            }
-        }
-        self.buf.push('}');
+        json_row(&mut self.buf, &mut self.num, &self.names, cells);
         self.counts.0 += 1;
         self.put(self.trace, now)
     }
@@ -147,19 +175,7 @@ impl McapSink {
         if self.error.is_some() {
             return;
         }
-        let id = f.id();
-        self.buf.clear();
-        let _ = write!(
-            self.buf,
-            "{{\"id\":{id},\"node\":{},\"cmd\":{},\"dlc\":{},\"data\":[",
-            id >> 5,
-            id & 0x1F,
-            f.len()
-        );
-        for (k, b) in f.data().iter().enumerate() {
-            let _ = write!(self.buf, "{}{b}", if k > 0 { "," } else { "" });
-        }
-        let _ = write!(self.buf, "],\"from_drive\":{from_drive}}}");
+        json_frame(&mut self.buf, from_drive, f);
         self.counts.1 += 1;
         if let Err(e) = self.put(self.can, now) {
             self.error = Some(e);

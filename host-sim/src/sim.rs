@@ -81,6 +81,11 @@ pub trait RunSink {
     fn frame(&mut self, now: Instant, from_drives: bool, frame: &seam::RawFrame) {
         let _ = (now, from_drives, frame);
     }
+
+    /// Drive `drive` of joint `joint` (0-based) changed health at virtual time `now`.
+    fn health(&mut self, now: Instant, joint: usize, drive: usize, health: DriveHealth) {
+        let _ = (now, joint, drive, health);
+    }
 }
 
 /// How a run keeps and streams its rows, and what may stop it early.
@@ -499,7 +504,13 @@ fn run_m<S: ctrl::Real, const M: usize>(
             None
         },
         |cl, p, t_s, now| {
+            let seen = health_events.len();
             note_health(&mut health, &p.report.health, t_s, &mut health_events);
+            if let Some(k) = sink.borrow_mut().as_mut() {
+                for &(_, i, j, h) in &health_events[seen..] {
+                    k.health(now, i, j, h);
+                }
+            }
             if let Some(row) = &p.row {
                 let law = p.report.law.map(|_| LawDiag::of(&cl.law));
                 cells.clear();

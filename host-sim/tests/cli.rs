@@ -534,3 +534,131 @@ fn a_campaign_judges_its_cases_and_its_shards_merge_to_the_same_results() {
         String::from_utf8_lossy(&o.stderr)
     );
 }
+
+/// `run --foxglove` serves Foxglove's WebSocket protocol: a client that asks for the subprotocol
+/// gets serverInfo and the channels, subscribes, and receives the run as it goes (at real time)
+/// as MessageData frames; the server closes when the run ends.
+#[test]
+fn the_live_view_serves_a_foxglove_client_the_run_as_it_goes() {
+    use std::io::BufRead;
+    use tungstenite::Message;
+    use tungstenite::client::IntoClientRequest;
+    let dir = tmp("live");
+    let file = dir.join("short.toml");
+    std::fs::write(
+        &file,
+        PAPER.replace("duration_s = 20.0", "duration_s = 1.0"),
+    )
+    .unwrap();
+    let mut child = bin()
+        .args([
+            "run",
+            "--no-plots",
+            "--foxglove",
+            "127.0.0.1:0",
+            "--foxglove-wait-s",
+            "60",
+            "--out",
+        ])
+        .arg(dir.join("o"))
+        .arg(&file)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = std::io::BufReader::new(child.stderr.take().unwrap());
+    let mut line = String::new();
+    while !line.starts_with("foxglove: ws://") {
+        line.clear();
+        assert!(err.read_line(&mut line).unwrap() > 0, "no address printed");
+    }
+    let url = line.split_whitespace().nth(1).unwrap().to_string();
+    let mut req = url.into_client_request().unwrap();
+    req.headers_mut().insert(
+        "Sec-WebSocket-Protocol",
+        "foxglove.websocket.v1".parse().unwrap(),
+    );
+    let (mut ws, resp) = tungstenite::connect(req).unwrap();
+    assert_eq!(
+        resp.headers()["Sec-WebSocket-Protocol"],
+        "foxglove.websocket.v1"
+    );
+    let mut text = || -> serde_json::Value {
+        match ws.read().unwrap() {
+            Message::Text(t) => serde_json::from_str(t.as_str()).unwrap(),
+            other => panic!("expected text, got {other:?}"),
+        }
+    };
+    let info = text();
+    assert_eq!(info["op"], "serverInfo");
+    let adv = text();
+    assert_eq!(adv["op"], "advertise");
+    let topics: Vec<&str> = adv["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["topic"].as_str().unwrap())
+        .collect();
+    assert_eq!(topics, ["/trace", "/can", "/health", "/cycle"]);
+    for c in adv["channels"].as_array().unwrap() {
+        assert_eq!(
+            (c["encoding"].as_str(), c["schemaEncoding"].as_str()),
+            (Some("json"), Some("jsonschema"))
+        );
+        serde_json::from_str::<serde_json::Value>(c["schema"].as_str().unwrap()).unwrap();
+    }
+    let sub = serde_json::json!({"op": "subscribe", "subscriptions": [
+        {"id": 10, "channelId": 1}, {"id": 11, "channelId": 2}, {"id": 12, "channelId": 3}]});
+    ws.send(Message::text(sub.to_string())).unwrap();
+    let t0 = std::time::Instant::now();
+    let (mut counts, mut last_ts) = ([0usize; 3], 0u64);
+    let mut health = Vec::new();
+    loop {
+        match ws.read() {
+            Ok(Message::Binary(b)) => {
+                assert_eq!(b[0], 1, "MessageData");
+                let sub = u32::from_le_bytes(b[1..5].try_into().unwrap());
+                let ts = u64::from_le_bytes(b[5..13].try_into().unwrap());
+                let m: serde_json::Value = serde_json::from_slice(&b[13..]).unwrap();
+                match sub {
+                    10 => {
+                        assert!(ts >= last_ts, "trace times go back");
+                        last_ts = ts;
+                        for k in [
+                            "e1_rad",
+                            "xi_lo1_rad",
+                            "xi_hi1_rad",
+                            "tau_cmd2_nm",
+                            "drive1_2_nm",
+                            "lambda_hat2",
+                        ] {
+                            assert!(m[k].is_number() || m[k].is_null(), "{k} in {m}");
+                        }
+                        counts[0] += 1;
+                    }
+                    11 => {
+                        assert!(m["id"].is_u64() && m["data"].is_array());
+                        counts[1] += 1;
+                    }
+                    12 => {
+                        health.push(m["health"].as_str().unwrap().to_string());
+                        counts[2] += 1;
+                    }
+                    other => panic!("subscription {other}"),
+                }
+            }
+            Ok(Message::Close(_)) | Err(_) => break,
+            Ok(_) => {}
+        }
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    assert!(child.wait().unwrap().success());
+    // 1 s of physics at 1 kHz, at real time; every period 4 torque commands and the reports.
+    assert_eq!(counts[0], 1000, "{counts:?}");
+    assert!(counts[1] >= 5000, "{counts:?}");
+    assert!(
+        health.iter().filter(|h| *h == "Ok").count() >= 4,
+        "{health:?}"
+    );
+    assert!(wall > 0.9, "paced at real time: {wall} s");
+}
