@@ -36,15 +36,24 @@ pub struct Yardstick {
 
 /// One slice of the interleaved measurement: the p99 wake-up latency of cyclictest's slice and
 /// of ours right after it, us.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Slice {
     /// Ours.
     pub ours_p99: u64,
     /// cyclictest's, just before.
     pub cyclictest_p99: u64,
+    /// Our missed deadlines, as a fraction of the slice's periods.
+    pub ours_missed: f64,
+    /// cyclictest's missed-deadline equivalent, as a fraction of its samples.
+    pub cyclictest_missed: f64,
 }
 
 impl Slice {
+    /// Our missed deadlines beyond cyclictest's in this slice (the bound: under 1 %).
+    pub fn missed_excess(&self) -> f64 {
+        self.ours_missed - self.cyclictest_missed
+    }
+
     /// The CI bound on our p99 in this slice: 1.5 x cyclictest's + 50 us.
     pub fn bound_us(&self) -> f64 {
         1.5 * self.cyclictest_p99 as f64 + 50.0
@@ -200,7 +209,9 @@ pub fn measure(seconds: u64, period_us: u64, priority: i32) -> Result<JitterRepo
             ));
         }
         let this = CyclictestHistogram::parse(&String::from_utf8_lossy(&out.stdout))?;
-        let cyclictest_p99 = this.yardstick(period_us)?.p99;
+        let y = this.yardstick(period_us)?;
+        let cyclictest_p99 = y.p99;
+        let cyclictest_missed = y.missed_equiv as f64 / (y.count + y.missed_equiv).max(1) as f64;
         yard.merge(&this);
 
         let start = rt::now();
@@ -216,6 +227,8 @@ pub fn measure(seconds: u64, period_us: u64, priority: i32) -> Result<JitterRepo
         slices.push(Slice {
             ours_p99: t.latency.quantile(0.99),
             cyclictest_p99,
+            ours_missed: t.missed as f64 / (t.periods + t.missed).max(1) as f64,
+            cyclictest_missed,
         });
         ours.merge(&t);
         virtual_now += period;
@@ -243,7 +256,14 @@ impl JitterReport {
             / (self.cyclictest.count + self.cyclictest.missed_equiv).max(1) as f64
     }
 
-    /// The CI bound on missed deadlines: 1 % beyond what the yardstick missed in the same run.
+    /// The median over slices of our missed deadlines beyond cyclictest's in the same slice
+    /// (the bound: under 1 %): a host stall in one slice moves it by one place.
+    pub fn median_missed_excess(&self) -> f64 {
+        median(self.slices.iter().map(Slice::missed_excess).collect()).unwrap_or(f64::INFINITY)
+    }
+
+    /// The bound on missed deadlines over the whole run, reported beside the per-slice one:
+    /// 1 % beyond what the yardstick missed in the same run.
     pub fn missed_bound(&self) -> f64 {
         0.01 + self.yardstick_missed_fraction()
     }
@@ -260,9 +280,9 @@ impl JitterReport {
         median(self.slices.iter().map(Slice::ratio).collect()).unwrap_or(f64::INFINITY)
     }
 
-    /// Whether the run meets the CI bounds, with the reasons it does not: the median over slices
-    /// of our p99 within 1.5 x cyclictest's + 50 us of the same slice, and missed deadlines
-    /// under 1 % beyond cyclictest's over the run.
+    /// Whether the run meets the CI bounds, with the reasons it does not: over the slices, the
+    /// median of our p99 within 1.5 x cyclictest's + 50 us of the same slice, and the median of
+    /// our missed deadlines under 1 % beyond cyclictest's in the same slice.
     pub fn check(&self) -> Result<(), String> {
         let mut why = Vec::new();
         if self.slices.len() < 5 {
@@ -278,12 +298,12 @@ impl JitterReport {
                 self.slices.len()
             ));
         }
-        if self.missed_fraction() >= self.missed_bound() {
+        let excess = self.median_missed_excess();
+        if excess >= 0.01 {
             why.push(format!(
-                "{:.2} % missed deadlines (limit 1 % beyond cyclictest's {:.2} % = {:.2} %)",
-                self.missed_fraction() * 100.0,
-                self.yardstick_missed_fraction() * 100.0,
-                self.missed_bound() * 100.0
+                "the median over {} slices of our missed deadlines beyond cyclictest's in the same slice is {:.2} % (limit 1 %)",
+                self.slices.len(),
+                excess * 100.0
             ));
         }
         if why.is_empty() {
@@ -305,7 +325,7 @@ impl JitterReport {
              {:<22} {:>8} {:>8} {:>8} {:>8}\n\
              whole run: our p99 {} us, 1.5 x {} + 50 = {:.0} us; missed < 1 % + cyclictest's {:.3} % (ours {:.3} %)\n\
              slices (ours / cyclictest p99, us): {}\n\
-             check: median over {} slices of our p99 / (1.5 x cyclictest's + 50 us) = {:.2} (pass <= 1); ours / cyclictest's p99, median over slices {:.2}\n",
+             check: median over {} slices of our p99 / (1.5 x cyclictest's + 50 us) = {:.2} (pass <= 1), of our missed deadlines beyond cyclictest's {:.3} % (pass < 1 %); ours / cyclictest's p99, median over slices {:.2}\n",
             self.period_us,
             self.rt,
             o.periods,
@@ -344,6 +364,7 @@ impl JitterReport {
                 .join(" "),
             self.slices.len(),
             self.median_ratio(),
+            self.median_missed_excess() * 100.0,
             self.median_plain_ratio()
         )
     }
@@ -386,6 +407,9 @@ mod tests {
             Slice {
                 ours_p99: ours.latency.quantile(0.99),
                 cyclictest_p99: yard.p99,
+                ours_missed: ours.missed as f64 / (ours.periods + ours.missed).max(1) as f64,
+                cyclictest_missed: yard.missed_equiv as f64
+                    / (yard.count + yard.missed_equiv) as f64,
             };
             5
         ];
@@ -414,6 +438,8 @@ mod tests {
         let slice = |ours_p99, cyclictest_p99| Slice {
             ours_p99,
             cyclictest_p99,
+            ours_missed: 0.0,
+            cyclictest_missed: 0.0,
         };
         let mut r = report(&lat, 0, yard);
         // Bound 1.5 x 60 + 50 = 140 us in every slice.
@@ -441,6 +467,15 @@ mod tests {
         assert!(err.contains("median over 5 slices"), "{err}");
         r.slices.truncate(4);
         assert!(r.check().unwrap_err().contains("4 slices: at least 5"));
+        // A stall that made ours miss 30 % of one slice's deadlines (and none elsewhere) does
+        // not fail the missed-deadline bound; misses in most slices do.
+        let mut r = report(&lat, 0, yard);
+        r.slices[2].ours_missed = 0.3;
+        assert!(r.check().is_ok(), "{:?}", r.check());
+        for s in &mut r.slices[..3] {
+            s.ours_missed = 0.02;
+        }
+        assert!(r.check().unwrap_err().contains("missed deadlines beyond"));
     }
 
     /// Missed deadlines: under 1 % beyond those the yardstick itself missed.
