@@ -13,11 +13,12 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 secs=${FUZZ_SECONDS:-45}
-CARGO_FUZZ_VERSION=0.12.0
+CARGO_FUZZ_VERSION=0.13.2
 
 rustup toolchain install nightly --profile minimal
 if ! cargo +nightly fuzz --version 2>/dev/null | grep -q "$CARGO_FUZZ_VERSION"; then
-    cargo +nightly install cargo-fuzz --locked --version "$CARGO_FUZZ_VERSION"
+    # Built with the project's stable toolchain: cargo-fuzz itself needs no nightly.
+    cargo install cargo-fuzz --locked --version "$CARGO_FUZZ_VERSION"
 fi
 targets=(codec cycle scenario controller)
 cd fuzz

@@ -150,5 +150,8 @@ bash scripts/hil-vcan.sh
 stage "benchmarks compile and run once (criterion --test)"
 cargo bench -p host-sim --bench step -- --test
 
+stage "fuzzing: the codec, the cycle, the scenario parser and the controller, 45 s each from fuzz/corpus (scripts/fuzz.sh; nightly and cargo-fuzz installed if missing)"
+FUZZ_SECONDS=45 bash scripts/fuzz.sh
+
 echo
 echo "all stages passed"

@@ -1,4 +1,5 @@
-//! The paper's controller (f64, the 256-node grid) fed any measurements, period after period:
+//! The paper's controller (f64, the 256-node grid, behind the cycle's law adapter) fed any
+//! measurements, period after period:
 //! never a panic, and every command finite (a non-finite input latches a fault and the command
 //! is zero).
 #![no_main]
@@ -14,8 +15,9 @@ fuzz_target!(|data: &[u8]| {
         return;
     };
     let mut law = PaperLaw::new(c, &Reference::paper());
-    for (k, chunk) in data.chunks_exact(32).take(2000).enumerate() {
-        let x = |i: usize| f64::from_le_bytes(chunk[8 * i..8 * i + 8].try_into().unwrap_or([0; 8]));
+    // Measurements come off the wire as f32 (16 bytes a period).
+    for (k, chunk) in data.chunks_exact(16).take(2000).enumerate() {
+        let x = |i: usize| f32::from_le_bytes(chunk[4 * i..4 * i + 4].try_into().unwrap_or([0; 4]));
         let out = law.step(Duration::from_micros(k as u64 * 1000), &[x(0), x(1)], &[x(2), x(3)]);
         for v in out.command_nm {
             assert!(v.is_finite(), "period {k}: command {v}");
