@@ -86,9 +86,10 @@ fn bench_scenario(c: &mut Criterion) {
             })
         });
     }
-    // As `host-sim run` does it: every row formatted as CSV as it is made (into a sink, so the
-    // disk does not enter the figure) and fed to the running summary.
-    struct Csv(host_sim::trace::CsvWriter<std::io::Sink>);
+    // As `host-sim run` does it: every row handed to the CSV writer's thread as it is made (into
+    // a sink, so the disk does not enter the figure) and fed to the running summary; timed until
+    // the writer has formatted the last row.
+    struct Csv(host_sim::trace::CsvStream);
     impl host_sim::sim::RunSink for Csv {
         fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
             self.0
@@ -100,7 +101,7 @@ fn bench_scenario(c: &mut Criterion) {
     g.bench_function("f64_streamed", |b| {
         b.iter(|| {
             let law = host_sim::build_law(&s, ControllerKind::Paper, Precision::F64)?;
-            let mut csv = Csv(host_sim::trace::CsvWriter::new(std::io::sink(), &names)
+            let mut csv = Csv(host_sim::trace::CsvStream::spawn(std::io::sink(), &names)
                 .map_err(|e| host_sim::Error::io("sink", e))?);
             let opts = host_sim::sim::RunOptions {
                 sink: Some(&mut csv),
@@ -109,7 +110,7 @@ fn bench_scenario(c: &mut Criterion) {
                 stop: None,
                 end_on_fault: false,
             };
-            host_sim::sim::run(
+            let rows = host_sim::sim::run(
                 &s,
                 law,
                 ControllerKind::Paper,
@@ -117,7 +118,10 @@ fn bench_scenario(c: &mut Criterion) {
                 &mut |_| {},
                 opts,
             )
-            .map(|r| r.figures.rows())
+            .map(|r| r.figures.rows());
+            // Until the last row is formatted: the writer's time counts.
+            csv.0.finish().map_err(|e| host_sim::Error::io("sink", e))?;
+            rows
         })
     });
     g.finish();

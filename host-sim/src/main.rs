@@ -682,7 +682,7 @@ fn jitter(seconds: u64, period_us: u64, priority: i32, check: bool) -> Result<Ex
 /// when the run ends (also when a signal ends it).
 struct CsvSink {
     path: PathBuf,
-    csv: host_sim::trace::CsvWriter<std::io::BufWriter<std::fs::File>>,
+    csv: host_sim::trace::CsvStream,
 }
 
 /// What `run` writes and serves, from the command line.
@@ -762,7 +762,7 @@ fn run(
     let file = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
     let layout = host_sim::trace::Trace::new(host_sim::scenario::JOINTS, s.drives_per_joint(), 0);
     let csv = CsvSink {
-        csv: host_sim::trace::CsvWriter::new(
+        csv: host_sim::trace::CsvStream::spawn(
             std::io::BufWriter::with_capacity(1 << 20, file),
             layout.names(),
         )

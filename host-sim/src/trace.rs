@@ -194,6 +194,90 @@ impl Trace {
     }
 }
 
+/// The CSV written on a thread of its own: the run hands over rows in batches of 1,000 (a copy),
+/// the thread formats and writes them, so formatting (about 0.7 us a row) runs on the other
+/// core instead of in the simulation loop. At most four batches wait (bounded memory; a slow
+/// disk then slows the run, never grows it).
+#[derive(Debug)]
+pub struct CsvStream {
+    tx: Option<std::sync::mpsc::SyncSender<Vec<f64>>>,
+    batch: Vec<f64>,
+    width: usize,
+    writer: Option<std::thread::JoinHandle<io::Result<()>>>,
+}
+
+/// Rows per batch handed to the writing thread.
+const BATCH_ROWS: usize = 1000;
+
+impl CsvStream {
+    /// Starts the thread writing to `w`, header first.
+    ///
+    /// # Errors
+    /// The thread cannot be started.
+    pub fn spawn<W: Write + Send + 'static>(w: W, names: &[String]) -> io::Result<Self> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<f64>>(4);
+        let width = names.len();
+        let names = names.to_vec();
+        let writer = std::thread::Builder::new()
+            .name("trace-csv".into())
+            .spawn(move || {
+                let mut csv = CsvWriter::new(w, &names)?;
+                for batch in rx {
+                    for row in batch.chunks_exact(width.max(1)) {
+                        csv.row(row)?;
+                    }
+                }
+                csv.finish().map(|_| ())
+            })?;
+        Ok(Self {
+            tx: Some(tx),
+            batch: Vec::with_capacity(BATCH_ROWS * width),
+            width,
+            writer: Some(writer),
+        })
+    }
+
+    fn send(&mut self) -> io::Result<()> {
+        let full = std::mem::replace(&mut self.batch, Vec::with_capacity(BATCH_ROWS * self.width));
+        match &self.tx {
+            Some(tx) if tx.send(full).is_ok() => Ok(()),
+            // The thread stopped on an error: `finish` says which.
+            _ => Err(io::Error::other("the trace writer stopped")),
+        }
+    }
+
+    /// Queues one row.
+    ///
+    /// # Errors
+    /// The writing thread stopped (its error comes from [`CsvStream::finish`]).
+    pub fn row(&mut self, cells: &[f64]) -> io::Result<()> {
+        self.batch.extend_from_slice(cells);
+        if self.batch.len() >= BATCH_ROWS * self.width {
+            self.send()?;
+        }
+        Ok(())
+    }
+
+    /// Writes what is queued, flushes, and returns the thread's first error, if any.
+    ///
+    /// # Errors
+    /// The writer's I/O error.
+    pub fn finish(mut self) -> io::Result<()> {
+        let sent = if self.batch.is_empty() {
+            Ok(())
+        } else {
+            self.send()
+        };
+        self.tx = None;
+        let joined = match self.writer.take().map(std::thread::JoinHandle::join) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(io::Error::other("the trace writer panicked")),
+            None => Ok(()),
+        };
+        joined.and(sent)
+    }
+}
+
 /// The most rows kept in memory for the figures: a 20 s run at 1 kHz whole; a longer run is
 /// decimated to this many (every k-th row) while every row goes to the file and the summary.
 pub const PLOT_ROWS: usize = 20_000;
@@ -287,6 +371,34 @@ mod tests {
         );
         assert_eq!(t.drive_col(1, 0), 23);
         assert_eq!(t.joint(1).w_norm(), 20);
+    }
+
+    #[test]
+    fn the_threaded_writer_writes_what_the_direct_one_does() {
+        let mut t = Trace::new(1, 1, 0);
+        for k in 0..2_345 {
+            let row: Vec<f64> = (0..t.width()).map(|c| (k * 31 + c) as f64 * 1e-3).collect();
+            t.push(&row);
+        }
+        let mut direct = Vec::new();
+        t.write_csv(&mut direct).unwrap();
+        let out = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        struct Shared(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+        impl Write for Shared {
+            fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+                self.0.lock().unwrap().extend_from_slice(b);
+                Ok(b.len())
+            }
+            fn flush(&mut self) -> io::Result<()> {
+                Ok(())
+            }
+        }
+        let mut s = CsvStream::spawn(Shared(out.clone()), t.names()).unwrap();
+        for r in t.iter_rows() {
+            s.row(r).unwrap();
+        }
+        s.finish().unwrap();
+        assert_eq!(*out.lock().unwrap(), direct);
     }
 
     #[test]
