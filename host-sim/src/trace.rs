@@ -201,6 +201,9 @@ impl Trace {
 #[derive(Debug)]
 pub struct CsvStream {
     tx: Option<std::sync::mpsc::SyncSender<Vec<f64>>>,
+    /// Emptied batches the writer hands back: the run reuses them instead of allocating (a
+    /// fresh 200 KB batch is fresh pages, faulted in one by one: 6 % of the paper run).
+    spare: std::sync::mpsc::Receiver<Vec<f64>>,
     batch: Vec<f64>,
     width: usize,
     writer: Option<std::thread::JoinHandle<io::Result<()>>>,
@@ -216,21 +219,25 @@ impl CsvStream {
     /// The thread cannot be started.
     pub fn spawn<W: Write + Send + 'static>(w: W, names: &[String]) -> io::Result<Self> {
         let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<f64>>(4);
+        let (back, spare) = std::sync::mpsc::sync_channel::<Vec<f64>>(8);
         let width = names.len();
         let names = names.to_vec();
         let writer = std::thread::Builder::new()
             .name("trace-csv".into())
             .spawn(move || {
                 let mut csv = CsvWriter::new(w, &names)?;
-                for batch in rx {
+                for mut batch in rx {
                     for row in batch.chunks_exact(width.max(1)) {
                         csv.row(row)?;
                     }
+                    batch.clear();
+                    let _ = back.try_send(batch);
                 }
                 csv.finish().map(|_| ())
             })?;
         Ok(Self {
             tx: Some(tx),
+            spare,
             batch: Vec::with_capacity(BATCH_ROWS * width),
             width,
             writer: Some(writer),
@@ -238,7 +245,11 @@ impl CsvStream {
     }
 
     fn send(&mut self) -> io::Result<()> {
-        let full = std::mem::replace(&mut self.batch, Vec::with_capacity(BATCH_ROWS * self.width));
+        let next = self
+            .spare
+            .try_recv()
+            .unwrap_or_else(|_| Vec::with_capacity(BATCH_ROWS * self.width));
+        let full = std::mem::replace(&mut self.batch, next);
         match &self.tx {
             Some(tx) if tx.send(full).is_ok() => Ok(()),
             // The thread stopped on an error: `finish` says which.
