@@ -97,7 +97,8 @@ pub enum Verdict {
 }
 
 impl Verdict {
-    fn as_str(self) -> &'static str {
+    /// As the spec and the results spell it.
+    pub fn as_str(self) -> &'static str {
         match self {
             Self::Held => "held",
             Self::Failed => "failed",
@@ -224,32 +225,31 @@ impl Campaign {
     /// [`Error::Config`] naming the spec file and what is wrong.
     pub fn load(path: &Path) -> Result<Self, Error> {
         let source = path.display().to_string();
-        let len = std::fs::metadata(path)
-            .map_err(|e| spec_err(&source, format!("cannot read: {e}")))?
-            .len();
-        if len > scenario::limits::MAX_FILE_BYTES {
-            return Err(spec_err(
-                &source,
-                format!("{len} bytes; a spec is at most 1 MiB"),
-            ));
-        }
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| spec_err(&source, format!("cannot read: {e}")))?;
+        let text =
+            scenario::read_limited(path, "a campaign spec").map_err(|e| spec_err(&source, e))?;
         let f: SpecFile = toml::from_str(&text).map_err(|e| spec_err(&source, e.to_string()))?;
         let base = match &f.base {
             None => scenario::PAPER_TOML.to_string(),
             Some(b) => {
                 let p = path.parent().unwrap_or(Path::new(".")).join(b);
-                Scenario::load(&p)?;
-                std::fs::read_to_string(&p)
-                    .map_err(|e| spec_err(&source, format!("base {}: {e}", p.display())))?
+                let name = p.display().to_string();
+                let text = scenario::read_limited(&p, "a scenario file").map_err(|message| {
+                    Error::Scenario(scenario::ScenarioError {
+                        source: name.clone(),
+                        message,
+                    })
+                })?;
+                Scenario::from_toml_str(&text, &name)?;
+                text
             }
         };
         if f.axes.is_empty() {
             return Err(spec_err(&source, "at least one [[axis]]"));
         }
         let mut cases = 1usize;
-        let doc: toml::Table =
+        // The base with every axis at its first value: each key must be settable, and one the
+        // scenario does not know (which would make every case invalid) is said once, here.
+        let mut first: toml::Table =
             toml::from_str(&base).map_err(|e| spec_err(&source, e.to_string()))?;
         for (k, a) in f.axes.iter().enumerate() {
             if a.values.is_empty() {
@@ -261,8 +261,7 @@ impl Campaign {
             if f.axes[..k].iter().any(|b| b.key == a.key) {
                 return Err(spec_err(&source, format!("axis {} appears twice", a.key)));
             }
-            let mut d = doc.clone();
-            set(&mut d, &a.key, &a.values[0])
+            set(&mut first, &a.key, &a.values[0])
                 .map_err(|e| spec_err(&source, format!("axis[{}]: {e}", k + 1)))?;
             cases = cases.saturating_mul(a.values.len());
         }
@@ -272,12 +271,7 @@ impl Campaign {
                 format!("{cases} cases; at most {MAX_CASES}"),
             ));
         }
-        // A key the scenario does not know makes every case invalid: say so once, here.
-        let mut d = doc.clone();
-        for a in &f.axes {
-            set(&mut d, &a.key, &a.values[0]).map_err(|e| spec_err(&source, e))?;
-        }
-        let text = toml::to_string(&d).map_err(|e| spec_err(&source, e.to_string()))?;
+        let text = toml::to_string(&first).map_err(|e| spec_err(&source, e.to_string()))?;
         if let Err(e) = Scenario::from_toml_str(&text, &source)
             && e.message.contains("unknown field")
         {
@@ -320,6 +314,11 @@ impl Campaign {
     /// Number of cases (the product of the axes' lengths).
     pub fn cases(&self) -> usize {
         self.axes.iter().map(|a| a.values.len()).product()
+    }
+
+    /// The case numbers of shard `(k, n)` (1-based k): k-1, k-1+n, ...
+    pub fn shard_cases(&self, (k, n): (usize, usize)) -> impl Iterator<Item = usize> {
+        (k.saturating_sub(1)..self.cases()).step_by(n.max(1))
     }
 
     /// The value index on each axis of case `n` (the last axis varies fastest).
@@ -462,8 +461,7 @@ pub fn run(
     stop: &AtomicBool,
     tick: &(dyn Fn() + Sync),
 ) -> Result<CampaignResults, Error> {
-    let (k, n) = shard;
-    let cases: Vec<usize> = (k.saturating_sub(1)..c.cases()).step_by(n.max(1)).collect();
+    let cases: Vec<usize> = c.shard_cases(shard).collect();
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs)
         .build()

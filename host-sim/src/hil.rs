@@ -9,11 +9,8 @@
 //!   physics once the ack is in; deterministic on a slow or emulated machine (see [`crate::can`]).
 
 use std::collections::VecDeque;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::time::Duration as StdDuration;
-
-use signal_hook::consts::{SIGINT, SIGTERM};
 
 use canproto::{BusMeter, OdriveCanSimple, RawFrame};
 use cycle::{ControlLaw, Cycle, CycleFault, DriveHealth, Phase};
@@ -312,11 +309,8 @@ fn controller_m<S: ctrl::Real, const M: usize>(
         Instant::ZERO,
     );
     // SIGINT and SIGTERM only set a flag; the loop looks at it once a period.
-    let interrupted = Arc::new(AtomicBool::new(false));
-    for sig in [SIGINT, SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&interrupted))
-            .map_err(|e| format!("cannot handle signal {sig}: {e}"))?;
-    }
+    let interrupted =
+        rt::stop_on_signals().map_err(|e| format!("cannot handle SIGINT and SIGTERM: {e}"))?;
     let mut health = [[DriveHealth::Unknown; M]; JOINTS];
     let mut events = Vec::new();
     let mut periods = 0u64;

@@ -396,6 +396,16 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
 mod tests {
     use super::*;
 
+    /// The yardstick of the check tests: p99 60 us (so the bound is 140 us), 5 missed in 1,005.
+    const YARD: Yardstick = Yardstick {
+        p50: 20,
+        p99: 60,
+        p999: 500,
+        max: 9000,
+        count: 1000,
+        missed_equiv: 5,
+    };
+
     fn report(ours_latency: &[u64], ours_missed: u64, yard: Yardstick) -> JitterReport {
         let mut ours = Timing::default();
         for us in ours_latency {
@@ -426,14 +436,7 @@ mod tests {
     /// fail it; a loop slower in most slices does; too few slices cannot decide.
     #[test]
     fn the_p99_check_decides_on_the_median_slice() {
-        let yard = Yardstick {
-            p50: 20,
-            p99: 60,
-            p999: 500,
-            max: 9000,
-            count: 1000,
-            missed_equiv: 5,
-        };
+        let yard = YARD;
         let lat = vec![30; 1000];
         let slice = |ours_p99, cyclictest_p99| Slice {
             ours_p99,
@@ -481,14 +484,7 @@ mod tests {
     /// Missed deadlines: under 1 % beyond those the yardstick itself missed.
     #[test]
     fn check_applies_both_bounds_against_the_yardstick() {
-        let yard = Yardstick {
-            p50: 20,
-            p99: 60,
-            p999: 500,
-            max: 9000,
-            count: 1000,
-            missed_equiv: 5,
-        };
+        let yard = YARD;
         let lat: Vec<u64> = (0..1000).map(|k| if k < 985 { 30 } else { 130 }).collect();
         assert!(
             report(&lat, 10, yard).check().is_ok(),

@@ -566,15 +566,10 @@ fn live_view(
     .map(Some)
 }
 
-/// A flag SIGINT and SIGTERM set (and do nothing else): the long commands look at it and end
-/// cleanly, writing what they have.
+/// [`host_sim::rt::stop_on_signals`], as this shell's error.
 fn stop_on_signals() -> Result<std::sync::Arc<std::sync::atomic::AtomicBool>, Error> {
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))
-            .map_err(|e| Error::Run(format!("installing the signal handler: {e}")))?;
-    }
-    Ok(stop)
+    host_sim::rt::stop_on_signals()
+        .map_err(|e| Error::Run(format!("installing the signal handler: {e}")))
 }
 
 /// 0 when every expected verdict holds, 1 when one does not, 130 when a signal cut the run.
@@ -582,7 +577,7 @@ fn campaign_outcome(dir: &Path, r: &host_sim::campaign::CampaignResults) -> Exit
     let counts = r.counts();
     let shown: Vec<String> = counts
         .iter()
-        .map(|(v, n)| format!("{n} {}", format!("{v:?}").to_lowercase()))
+        .map(|(v, n)| format!("{n} {}", v.as_str()))
         .collect();
     outln!(
         "campaign {}: {} of {} cases (shard {}/{}): {}; outputs in {}",
@@ -626,8 +621,7 @@ fn campaign(
     let dir = out.unwrap_or_else(|| PathBuf::from("out").join(format!("campaign-{}", c.name)));
     host_sim::prepare_out(&dir)?;
     let stop = stop_on_signals()?;
-    let (k, n) = shard;
-    let mine = (k - 1..c.cases()).step_by(n).count() as u64;
+    let mine = c.shard_cases(shard).count() as u64;
     let bar = if std::io::stderr().is_terminal() {
         indicatif::ProgressBar::new(mine)
     } else {

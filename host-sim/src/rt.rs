@@ -13,6 +13,20 @@ use thread_priority::{
     set_thread_priority_and_policy, thread_native_id,
 };
 
+/// A flag SIGINT and SIGTERM set (and do nothing else): the long-running commands look at it
+/// once a period and end cleanly (`run` and `campaign` writing what they have, `controller`
+/// after its stop frames).
+///
+/// # Errors
+/// The handlers could not be installed.
+pub fn stop_on_signals() -> std::io::Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&stop))?;
+    }
+    Ok(stop)
+}
+
 /// Microseconds on CLOCK_MONOTONIC.
 pub fn now() -> Instant {
     let ts = clock_gettime(ClockId::Monotonic);

@@ -59,6 +59,24 @@ pub mod limits {
     pub const MAX_MESSAGE_CHARS: usize = 300;
 }
 
+/// The text of a file of at most [`limits::MAX_FILE_BYTES`] (`what`: "a scenario file", "a
+/// campaign spec"), its size checked before the read: a huge file is a mistake, and is not read.
+///
+/// # Errors
+/// The message: unreadable, or too large.
+pub fn read_limited(path: &Path, what: &str) -> Result<String, String> {
+    let len = std::fs::metadata(path)
+        .map_err(|e| format!("cannot read: {e}"))?
+        .len();
+    if len > limits::MAX_FILE_BYTES {
+        return Err(format!(
+            "{len} bytes; {what} is at most {} bytes",
+            limits::MAX_FILE_BYTES
+        ));
+    }
+    std::fs::read_to_string(path).map_err(|e| format!("cannot read: {e}"))
+}
+
 /// `message` cut to [`limits::MAX_MESSAGE_CHARS`] characters, saying how much was left out.
 pub fn cut_message(message: &str) -> String {
     let max = limits::MAX_MESSAGE_CHARS;
@@ -354,21 +372,10 @@ impl Scenario {
     /// Unreadable file, TOML syntax, unknown or missing keys, invalid values: all name the file.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
         let source = path.display().to_string();
-        let err = |message: String| ScenarioError {
+        let text = read_limited(path, "a scenario file").map_err(|message| ScenarioError {
             source: source.clone(),
             message,
-        };
-        // The size before the read: a scenario is a few KB, and a huge file is a mistake.
-        let len = std::fs::metadata(path)
-            .map_err(|e| err(format!("cannot read: {e}")))?
-            .len();
-        if len > limits::MAX_FILE_BYTES {
-            return Err(err(format!(
-                "{len} bytes; a scenario file is at most {} bytes",
-                limits::MAX_FILE_BYTES
-            )));
-        }
-        let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
+        })?;
         Self::from_toml_str(&text, &source)
     }
 
