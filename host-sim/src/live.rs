@@ -116,8 +116,9 @@ fn client(
         .set_write_timeout(Some(StdDuration::from_secs(1)));
     // channel id -> subscription id
     let mut subs: HashMap<u32, u32> = HashMap::new();
+    // Whether this client counts among the subscribed (undone on every way out below).
     let mut counted = false;
-    loop {
+    'session: loop {
         // What the client asked, without waiting.
         loop {
             match ws.read() {
@@ -146,7 +147,7 @@ fn client(
                         _ => {}
                     }
                 }
-                Ok(Message::Close(_)) => return,
+                Ok(Message::Close(_)) => break 'session,
                 Ok(_) => {}
                 Err(tungstenite::Error::Io(e))
                     if matches!(
@@ -156,12 +157,7 @@ fn client(
                 {
                     break;
                 }
-                Err(_) => {
-                    if counted {
-                        subscribed.fetch_sub(1, Ordering::Relaxed);
-                    }
-                    return;
-                }
+                Err(_) => break 'session,
             }
         }
         if !subs.is_empty() && !counted {
@@ -184,11 +180,11 @@ fn client(
                     b.extend_from_slice(&m.ts_ns.to_le_bytes());
                     b.extend_from_slice(&m.data);
                     if ws.write(Message::binary(b)).is_err() {
-                        return;
+                        break 'session;
                     }
                 }
                 if ws.flush().is_err() {
-                    return;
+                    break 'session;
                 }
             }
             Err(RecvTimeoutError::Timeout) => {}
@@ -196,9 +192,12 @@ fn client(
             Err(RecvTimeoutError::Disconnected) => {
                 let _ = ws.close(None);
                 let _ = ws.flush();
-                return;
+                break 'session;
             }
         }
+    }
+    if counted {
+        subscribed.fetch_sub(1, Ordering::Relaxed);
     }
 }
 
