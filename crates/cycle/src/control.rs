@@ -394,12 +394,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
     /// and Estop to every drive, as for a fault, unless the cycle has stopped already (then
     /// it has sent them). Returns how many frames it queued.
     pub fn shutdown(&mut self, bus: &mut impl Bus, now: Instant) -> u64 {
-        if matches!(self.phase, Phase::Stopped(_)) {
-            return 0;
-        }
-        let before = self.tx.frames();
-        self.stop(bus, now, CycleFault::StopRequested);
-        self.tx.frames() - before
+        self.fail(bus, now, CycleFault::StopRequested)
     }
 
     /// A fault the shell found below the cycle (the CAN controller, the MCU's reset): latched and
