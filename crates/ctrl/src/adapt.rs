@@ -115,6 +115,31 @@ pub fn dot_and_add<T: Real>(w: &mut [T], s: &[T], a: T) -> T {
     (f[0] + f[1]) + (f[2] + f[3])
 }
 
+/// [`dot_and_add`] that also returns `|w|^2` of the updated weights: on the host the trace
+/// reads |W_hat| every period, and summing the squares while each weight is in a register
+/// costs a multiplication and an addition instead of a second sweep over the weights.
+#[inline]
+pub fn dot_add_square<T: Real>(w: &mut [T], s: &[T], a: T) -> (T, T) {
+    let mut f = [T::zero(); 4];
+    let mut q = [T::zero(); 4];
+    // Chunks of a compile-time length: no per-element bounds checks in the loop.
+    let (wc, wr) = w.as_chunks_mut::<4>();
+    let (sc, sr) = s.as_chunks::<4>();
+    for (wk, sk) in wc.iter_mut().zip(sc) {
+        for l in 0..4 {
+            f[l] += wk[l] * sk[l];
+            wk[l] += a * sk[l];
+            q[l] += wk[l] * wk[l];
+        }
+    }
+    for (wk, sk) in wr.iter_mut().zip(sr) {
+        f[0] += *wk * *sk;
+        *wk += a * *sk;
+        q[0] += *wk * *wk;
+    }
+    ((f[0] + f[1]) + (f[2] + f[3]), (q[0] + q[2]) + (q[1] + q[3]))
+}
+
 /// The weights of one joint as `W_hat = scale * w`, stepped by \[50\]:
 /// `W_hat <- b W_hat + a S` with `b = 1 - dt Q m`, `a = dt Q z`.
 ///

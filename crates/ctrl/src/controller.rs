@@ -95,6 +95,9 @@ pub struct Controller<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>
     /// factor each period; keeping that factor apart saves a multiplication per weight.
     w: CacheLines<[[T; N]; J]>,
     w_scale: [T; J],
+    /// |W_hat_i| after the last pass, where the pass summed the squares on the way (the host's
+    /// materialised pass); `None` before the first pass, after a reset, and on the MCU.
+    w_norm_last: Option<[T; J]>,
     s: CacheLines<[T; N]>,
     fault: Option<Fault>,
     last: [JointDiag<T>; J],
@@ -135,6 +138,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             h_hat: [T::zero(); J],
             w: CacheLines([[T::zero(); N]; J]),
             w_scale: [T::one(); J],
+            w_norm_last: None,
             s: CacheLines([T::zero(); N]),
             fault: None,
             last: [zero; J],
@@ -172,6 +176,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         }
         self.w.0 = [[T::zero(); N]; J];
         self.w_scale = [T::one(); J];
+        self.w_norm_last = None;
         self.saturated = [T::zero(); J];
         self.funnel = self.cfg.joints.map(|j| j.bounds);
         self.funnel_t0_s = [T::zero(); J];
@@ -252,9 +257,15 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         &self.last
     }
 
-    /// |W_hat_i| per joint. Computed on demand, not in `step`: it is a diagnostic, and a pass
-    /// over the weights costs about 1,000 instructions on the MCU.
+    /// |W_hat_i| per joint: from the last pass where it summed the squares (the host), else
+    /// computed here ([`Controller::w_norm_swept`]; a diagnostic the MCU's step does not pay
+    /// for, about 1,000 instructions a sweep there).
     pub fn w_norm(&self) -> [T; J] {
+        self.w_norm_last.unwrap_or_else(|| self.w_norm_swept())
+    }
+
+    /// |W_hat_i| per joint by a sweep over the weights.
+    pub fn w_norm_swept(&self) -> [T; J] {
         core::array::from_fn(|i| {
             // Partial sums in lanes: independent chains the host vectorises (one left-to-right
             // sum is a 256-long chain of dependent additions). Chunks of a compile-time length
@@ -357,14 +368,18 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             }
             st
         });
-        let raw =
+        let pass =
             self.basis
                 .weights_pass(&zvec, &mut self.s.0, &mut self.w.0, &steps.map(|st| st.add));
         let mut f_hat = [T::zero(); J];
         for i in 0..J {
-            f_hat[i] = steps[i].old_scale * raw[i];
+            f_hat[i] = steps[i].old_scale * pass.dot[i];
             self.w_scale[i] = steps[i].finish(&mut self.w.0[i]);
         }
+        // |W_hat| = |scale| |w|, the same before and after `finish` folds the scale in.
+        self.w_norm_last = pass
+            .w_sq
+            .map(|sq| core::array::from_fn(|i| steps[i].new_scale.abs() * sq[i].sqrt()));
 
         let mut cmd = [T::zero(); J];
         let mut lam = self.lambda_hat;

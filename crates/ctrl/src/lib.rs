@@ -59,7 +59,7 @@ pub use bounds::{BoundParams, BoundSample};
 pub use config::{Config, ConfigError, JointConfig, K3Form};
 pub use controller::{Controller, JointDiag, Output};
 pub use fault::Fault;
-pub use rbf::{AnyBasis, Basis, CentresBasis, GridBasis, MAX_GRID_LEVELS};
+pub use rbf::{AnyBasis, Basis, CentresBasis, GridBasis, MAX_GRID_LEVELS, NnPass};
 pub use reference::{RefSample, Reference, Sinusoid, TickReference};
 
 pub use scalar::{Real, exp_nonpos_f32, root_f32};

@@ -40,21 +40,42 @@ pub trait Basis<T: Real, const J: usize, const N: usize> {
         s: &mut [T; N],
         w: &mut [[T; N]; J],
         add: &[T; J],
-    ) -> [T; J] {
+    ) -> NnPass<T, J> {
         materialised_pass(self, z, s, w, add)
     }
 }
 
-/// The NN pass over a materialised S(Z): S into `s`, then one sweep per joint.
+/// What one NN pass returns.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NnPass<T, const J: usize> {
+    /// `w_i . S(Z)` per joint, with the weights as they were before the update.
+    pub dot: [T; J],
+    /// `|w_i|^2` per joint after the update, where the pass summed it on the way (the
+    /// materialised pass does; the MCU's fused pass does not: the firmware never reads it, and
+    /// it would cost 512 multiply-adds a period).
+    pub w_sq: Option<[T; J]>,
+}
+
+/// The NN pass over a materialised S(Z): S into `s`, then one sweep per joint, which also sums
+/// the squares of the new weights.
 pub fn materialised_pass<T: Real, const J: usize, const N: usize, B: Basis<T, J, N> + ?Sized>(
     basis: &B,
     z: &[[T; J]; 4],
     s: &mut [T; N],
     w: &mut [[T; N]; J],
     add: &[T; J],
-) -> [T; J] {
+) -> NnPass<T, J> {
     basis.eval(z, s);
-    core::array::from_fn(|i| crate::adapt::dot_and_add(&mut w[i], s, add[i]))
+    let mut w_sq = [T::zero(); J];
+    let dot = core::array::from_fn(|i| {
+        let (f, q) = crate::adapt::dot_add_square(&mut w[i], s, add[i]);
+        w_sq[i] = q;
+        f
+    });
+    NnPass {
+        dot,
+        w_sq: Some(w_sq),
+    }
 }
 
 /// Centres on a tensor grid with one width.
@@ -248,9 +269,12 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
         s: &mut [T; N],
         w: &mut [[T; N]; J],
         add: &[T; J],
-    ) -> [T; J] {
+    ) -> NnPass<T, J> {
         if cfg!(target_arch = "arm") {
-            self.weights_pass_fused(z, s, w, add)
+            NnPass {
+                dot: self.weights_pass_fused(z, s, w, add),
+                w_sq: None,
+            }
         } else {
             materialised_pass(self, z, s, w, add)
         }
@@ -282,7 +306,7 @@ impl<T: Real> GridBasis<T> {
         add: &[T; J],
     ) -> [T; J] {
         let Some((p, q)) = self.halves(z, s) else {
-            return materialised_pass(self, z, s, w, add);
+            return materialised_pass(self, z, s, w, add).dot;
         };
         let (head, suffix) = s.split_at(N - q);
         let head = head.get(..p).unwrap_or(&[]);
@@ -474,7 +498,7 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for AnyBasis<T, J, 
         s: &mut [T; N],
         w: &mut [[T; N]; J],
         add: &[T; J],
-    ) -> [T; J] {
+    ) -> NnPass<T, J> {
         match self {
             Self::Grid(g) => g.weights_pass(z, s, w, add),
             Self::Centres(c) => c.weights_pass(z, s, w, add),

@@ -310,6 +310,8 @@ fn arm() -> Arm {
         nodes: app::nodes(),
         heartbeat: Duration::from_millis(HEARTBEAT_MS),
         encoder_period: Duration::from_micros(c::ENCODER_PERIOD_US),
+        torques_period: Duration::from_millis(c::TORQUES_MS),
+        error_period: Duration::from_millis(c::ERROR_MS),
         watchdog: Duration::from_millis(c::WATCHDOG_MS),
         bus_faults: BusFaults {
             drop_rate: c::DROP_RATE,

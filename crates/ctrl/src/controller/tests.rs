@@ -141,9 +141,19 @@ fn weights_follow_equation_50_through_scale_folding() {
                 "period {k} joint {i}: |W| {} vs {norm}",
                 c.w_norm()[i]
             );
+            // The norm the pass summed on the way is the one a sweep finds.
+            let swept = c.w_norm_swept()[i];
+            assert!(
+                (c.w_norm()[i] - swept).abs() <= 1e-13 * swept,
+                "period {k} joint {i}: |W| from the pass {} vs swept {swept}",
+                c.w_norm()[i]
+            );
         }
     }
     assert!(c.w_norm()[0] > 0.0);
+    // A reset forgets the weights and their norm.
+    c.reset();
+    assert_eq!(c.w_norm(), [0.0; 2]);
 }
 
 proptest! {
