@@ -1,8 +1,8 @@
 //! `host-sim odrive-setup`: the odrivetool (Python) commands that configure each real ODrive 0.6
 //! for a scenario, so the drives on the bench are what the control cycle was configured for:
 //! node id, CAN Simple at the scenario's bit rate, torque control with passthrough input, the
-//! cyclic messages at the rates the cycle expects (heartbeat, encoder; the others off to keep
-//! the bus for the cycle), the torque limit of the scenario's `[drives]`, the current limit when
+//! cyclic messages at the scenario's rates (heartbeat, encoder, torques, error; the others off
+//! to keep the bus for the cycle), the torque limit of the scenario's `[drives]`, the current limit when
 //! the motor's torque constant is given, the watchdog on with the scenario's timeout, and the
 //! mechanical brake when the GPIO wired to it is given.
 //!
@@ -87,15 +87,15 @@ pub fn commands(s: &Scenario, bench: Bench) -> Result<String, String> {
                 "axis0.config.can.encoder_msg_rate_ms",
                 format!("{encoder_ms:.0}"),
             );
+            for (name, ms) in [("torques", s.bus.torques_ms), ("error", s.bus.error_ms)] {
+                set(
+                    &mut o,
+                    &format!("axis0.config.can.{name}_msg_rate_ms"),
+                    ms.to_string(),
+                );
+            }
             // Not used by the cycle: off, so the bus carries what it needs.
-            for off in [
-                "torques",
-                "error",
-                "iq",
-                "temperature",
-                "bus_voltage",
-                "version",
-            ] {
+            for off in ["iq", "temperature", "bus_voltage", "version"] {
                 set(
                     &mut o,
                     &format!("axis0.config.can.{off}_msg_rate_ms"),
@@ -195,7 +195,9 @@ mod tests {
                 "odrv.can.config.baud_rate = 1000000",
                 "odrv.axis0.config.can.heartbeat_msg_rate_ms = 100",
                 "odrv.axis0.config.can.encoder_msg_rate_ms = 2",
-                "odrv.axis0.config.can.torques_msg_rate_ms = 0",
+                "odrv.axis0.config.can.torques_msg_rate_ms = 15",
+                "odrv.axis0.config.can.error_msg_rate_ms = 0",
+                "odrv.axis0.config.can.iq_msg_rate_ms = 0",
                 "odrv.axis0.controller.config.control_mode = ControlMode.TORQUE_CONTROL",
                 "odrv.axis0.controller.config.input_mode = InputMode.PASSTHROUGH",
                 "odrv.axis0.config.torque_soft_min = -50.0",

@@ -243,6 +243,8 @@ pub fn emulated_arm<const M: usize>(s: &Scenario) -> EmulatedArm<f64, TwoLinkArm
         nodes: core::array::from_fn(|i| core::array::from_fn(|j| node(b.node_ids[i][j]))),
         heartbeat: Duration::from_millis(b.heartbeat_ms),
         encoder_period: Duration::from_micros((1e6 / b.encoder_hz).round() as u64),
+        torques_period: Duration::from_millis(b.torques_ms),
+        error_period: Duration::from_millis(b.error_ms),
         watchdog: Duration::from_millis(b.watchdog_ms),
         bus_faults: BusFaults {
             drop_rate: b.drop_rate,

@@ -24,6 +24,8 @@ pub enum CmdId {
     Heartbeat = 0x01,
     /// Host -> drive: emergency stop (no data).
     Estop = 0x02,
+    /// Drive -> host, cyclic when `error_msg_rate_ms` is set: active errors, disarm reason.
+    GetError = 0x03,
     /// Host -> drive: requested axis state.
     SetAxisState = 0x07,
     /// Drive -> host, cyclic: position (turns) and velocity (turns/s).
@@ -44,6 +46,7 @@ impl CmdId {
         Some(match raw {
             0x01 => Self::Heartbeat,
             0x02 => Self::Estop,
+            0x03 => Self::GetError,
             0x07 => Self::SetAxisState,
             0x09 => Self::GetEncoderEstimates,
             0x0B => Self::SetControllerMode,

@@ -34,6 +34,6 @@ pub mod protocol;
 
 pub use id::{CmdId, NodeId};
 pub use meter::BusMeter;
-pub use odrive::{AxisState, DecodeError, Message, axis_error};
+pub use odrive::{AxisState, DecodeError, Message, axis_error, procedure_result};
 pub use protocol::{DriveCommand, DriveEvent, DriveProtocol, OdriveCanSimple};
 pub use seam::RawFrame;

@@ -6,6 +6,7 @@
 //! |---|---|---|
 //! | 0x001 | Heartbeat | u32 axis_error, u8 axis_state, u8 procedure_result, u8 trajectory_done, u8 reserved |
 //! | 0x002 | Estop | none |
+//! | 0x003 | Get_Error | u32 active errors, u32 disarm reason |
 //! | 0x007 | Set_Axis_State | u32 requested state |
 //! | 0x009 | Get_Encoder_Estimates | f32 pos (turns), f32 vel (turns/s) |
 //! | 0x00B | Set_Controller_Mode | u32 control mode, u32 input mode |
@@ -79,6 +80,19 @@ pub const CONTROL_MODE_TORQUE: u32 = 1;
 /// Input mode value for passthrough in Set_Controller_Mode.
 pub const INPUT_MODE_PASSTHROUGH: u32 = 1;
 
+/// Procedure results of the 0.6 heartbeat (ODrive `ProcedureResult`), those the emulated drive
+/// reports.
+pub mod procedure_result {
+    /// The last procedure finished (and the value after power-up).
+    pub const SUCCESS: u8 = 0;
+    /// A procedure is running; closed-loop control counts as one while it lasts.
+    pub const BUSY: u8 = 1;
+    /// Ended by a request (IDLE asked for during closed-loop control).
+    pub const CANCELLED: u8 = 2;
+    /// Ended by a disarm (an error): `disarm_reason` says which.
+    pub const DISARMED: u8 = 3;
+}
+
 /// One CAN Simple message.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Message {
@@ -95,6 +109,14 @@ pub enum Message {
     },
     /// Emergency stop.
     Estop,
+    /// The axis' errors: those active now, and what disarmed it last (kept until
+    /// Clear_Errors). The heartbeat's Axis_Error is the two or-ed together.
+    Error {
+        /// Active error bits ([`axis_error`]).
+        active_errors: u32,
+        /// The bits that disarmed the axis last.
+        disarm_reason: u32,
+    },
     /// Request an axis state.
     SetAxisState {
         /// Requested state.
@@ -199,6 +221,7 @@ impl Message {
         match self {
             Self::Heartbeat { .. } => CmdId::Heartbeat,
             Self::Estop => CmdId::Estop,
+            Self::Error { .. } => CmdId::GetError,
             Self::SetAxisState { .. } => CmdId::SetAxisState,
             Self::EncoderEstimates { .. } => CmdId::GetEncoderEstimates,
             Self::SetControllerMode { .. } => CmdId::SetControllerMode,
@@ -218,6 +241,7 @@ impl Message {
     pub const fn len_of(cmd: CmdId) -> u8 {
         match cmd {
             CmdId::Heartbeat
+            | CmdId::GetError
             | CmdId::GetEncoderEstimates
             | CmdId::SetControllerMode
             | CmdId::GetTorques => 8,
@@ -258,6 +282,10 @@ impl Message {
                 trajectory_done: byte(d, 6) & 1 != 0,
             },
             CmdId::Estop => Self::Estop,
+            CmdId::GetError => Self::Error {
+                active_errors: u32_at(d, 0),
+                disarm_reason: u32_at(d, 4),
+            },
             CmdId::SetAxisState => {
                 // A u32 on the wire: a value over 255 is no state (not its low byte).
                 let value = u32_at(d, 0);
@@ -317,6 +345,13 @@ impl Message {
                 );
             }
             Self::Estop => {}
+            Self::Error {
+                active_errors,
+                disarm_reason,
+            } => {
+                put(0, active_errors.to_le_bytes());
+                put(4, disarm_reason.to_le_bytes());
+            }
             Self::SetAxisState { state } => put(0, u32::from(state.as_raw()).to_le_bytes()),
             Self::EncoderEstimates {
                 pos_turns,
@@ -362,7 +397,15 @@ mod tests {
     /// Literal byte fixtures, checked against ODrive's own DBC layout.
     #[test]
     fn byte_fixtures() {
-        let cases: [(Message, u16, &[u8]); 8] = [
+        let cases: [(Message, u16, &[u8]); 9] = [
+            (
+                Message::Error {
+                    active_errors: axis_error::DRV_FAULT,
+                    disarm_reason: axis_error::WATCHDOG_TIMER_EXPIRED,
+                },
+                0x023,
+                &[0x20, 0, 0, 0, 0, 0, 0, 0x01],
+            ),
             (
                 Message::SetInputTorque { torque_nm: 1.0 },
                 0x02E,

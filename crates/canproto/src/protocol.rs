@@ -42,6 +42,13 @@ pub enum DriveEvent {
         /// rad/s.
         vel_rad_s: f32,
     },
+    /// The drive's errors in detail (a Get_Error report).
+    Errors {
+        /// Protocol-specific bits active now.
+        active: u32,
+        /// The bits that disarmed the drive last.
+        disarm_reason: u32,
+    },
     /// Torque the drive reports, Nm.
     Torque {
         /// Setpoint, Nm.
@@ -115,6 +122,13 @@ impl DriveProtocol for OdriveCanSimple {
             } => DriveEvent::Encoder {
                 pos_rad: pos_turns * self.rad_per_turn,
                 vel_rad_s: vel_turns_s * self.rad_per_turn,
+            },
+            Message::Error {
+                active_errors,
+                disarm_reason,
+            } => DriveEvent::Errors {
+                active: active_errors,
+                disarm_reason,
             },
             Message::Torques {
                 target_nm,

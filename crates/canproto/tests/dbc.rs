@@ -28,6 +28,13 @@ fn signals(m: &Message) -> (&'static str, String) {
             ),
         ),
         Message::Estop => ("Estop", String::new()),
+        Message::Error {
+            active_errors,
+            disarm_reason,
+        } => (
+            "Get_Error",
+            format!("Active_Errors={active_errors} Disarm_Reason={disarm_reason}"),
+        ),
         Message::SetAxisState { state } => (
             "Set_Axis_State",
             format!("Axis_Requested_State={}", state.as_raw()),
@@ -115,6 +122,14 @@ fn dbc_round_trip_with_cantools() {
         Message::Torques {
             target_nm: 1.25,
             estimate_nm: -2.0,
+        },
+        Message::Error {
+            active_errors: axis_error::DRV_FAULT | axis_error::MOTOR_OVER_TEMP,
+            disarm_reason: axis_error::WATCHDOG_TIMER_EXPIRED,
+        },
+        Message::Error {
+            active_errors: 0,
+            disarm_reason: u32::MAX,
         },
     ];
     let mut text = String::new();

@@ -54,6 +54,12 @@ pub struct WorldSpec<'a, T, A, const J: usize, const M: usize> {
     /// Each drive's encoder report interval; the drives of a joint take turns, drive j (0-based)
     /// reporting j control periods after the first.
     pub encoder_period: Duration,
+    /// The drives' Get_Torques interval (`torques_msg_rate_ms`; zero: off). The drives take
+    /// turns: drive k of the J M drives (joint-major) reports k/(J M) of the interval after the
+    /// first, rounded down to a control period.
+    pub torques_period: Duration,
+    /// The drives' Get_Error interval (`error_msg_rate_ms`; zero: off), staggered the same way.
+    pub error_period: Duration,
     /// The drives' watchdog timeout.
     pub watchdog: Duration,
     /// Dropped and delayed frames.
@@ -87,6 +93,16 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> WorldSpec<'_, T
         });
         let plant = Plant::new(self.arm, self.initial, drives, self.substeps);
         let enc = self.encoder_period.as_micros().max(1);
+        let period_us = self.period.as_micros().max(1);
+        // Drive k of the J M drives starts k/(J M) of `every` later, on a period boundary.
+        let staggered = |every: Duration, i: usize, j: usize| {
+            let us = every.as_micros();
+            (us > 0).then(|| {
+                let k = (i * M + j) as u64;
+                let phase = us.saturating_mul(k) / (J * M).max(1) as u64;
+                (every, Duration::from_micros(phase / period_us * period_us))
+            })
+        };
         let cfg = ArmConfig {
             drives: core::array::from_fn(|i| {
                 core::array::from_fn(|j| OdriveConfig {
@@ -96,6 +112,8 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> WorldSpec<'_, T
                     encoder_phase: Duration::from_micros(
                         (j as u64).saturating_mul(self.period.as_micros()) % enc,
                     ),
+                    torques: staggered(self.torques_period, i, j),
+                    errors: staggered(self.error_period, i, j),
                     watchdog_timeout: self.watchdog,
                     rad_per_turn: core::f32::consts::TAU,
                 })

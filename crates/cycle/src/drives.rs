@@ -1,5 +1,6 @@
 //! What the cycle knows of each drive: its last encoder report and when it came, its axis state
-//! and error bits from heartbeats, and how many of its frames arrived. Health is derived
+//! and error bits from heartbeats (and from Get_Error where the drive sends it), its last
+//! torque target and estimate (Get_Torques), and how many of its frames arrived. Health is derived
 //! from ages against the caller's `now`, like ODrive's own output ports whose age resets every
 //! cycle so stale values are detected.
 
@@ -78,8 +79,14 @@ pub struct DriveState {
     pub encoder: Option<(Instant, f32, f32)>,
     /// Time of the last heartbeat.
     pub heartbeat_at: Option<Instant>,
-    /// Error bits of the last heartbeat.
+    /// Error bits of the last heartbeat or Get_Error report (active errors or-ed with the
+    /// disarm reason, as the heartbeat carries them).
     pub error_bits: u32,
+    /// What disarmed the drive last, from its last Get_Error report (0: none or not reported).
+    pub disarm_reason: u32,
+    /// Last Get_Torques report: (time received, torque target Nm, torque estimate Nm); a
+    /// report with a non-finite value is counted as implausible and not kept.
+    pub torques: Option<(Instant, f32, f32)>,
     /// Whether the last heartbeat said closed-loop control.
     pub closed_loop: bool,
     /// Frames from this node received.
@@ -105,6 +112,8 @@ impl DriveState {
             encoder: None,
             heartbeat_at: None,
             error_bits: 0,
+            disarm_reason: 0,
+            torques: None,
             closed_loop: false,
             frames: 0,
             implausible: 0,
@@ -136,7 +145,24 @@ impl DriveState {
                     self.implausible = self.implausible.wrapping_add(1);
                 }
             }
-            DriveEvent::Torque { .. } | DriveEvent::HostCommand => {}
+            DriveEvent::Errors {
+                active,
+                disarm_reason,
+            } => {
+                self.error_bits = active | disarm_reason;
+                self.disarm_reason = disarm_reason;
+            }
+            DriveEvent::Torque {
+                target_nm,
+                estimate_nm,
+            } => {
+                if target_nm.is_finite() && estimate_nm.is_finite() {
+                    self.torques = Some((now, target_nm, estimate_nm));
+                } else {
+                    self.implausible = self.implausible.wrapping_add(1);
+                }
+            }
+            DriveEvent::HostCommand => {}
         }
     }
 
@@ -239,6 +265,43 @@ mod tests {
         );
         assert!(d.fresh_encoder(t(333), Duration::from_millis(2)).is_some());
         assert!(d.fresh_encoder(t(334), Duration::from_millis(2)).is_none());
+    }
+
+    /// Get_Torques is kept (finite values only); Get_Error sets the error bits as the heartbeat
+    /// would (the fault is known at the error report's rate, not only the heartbeat's).
+    #[test]
+    fn torques_and_error_reports_enter_the_state() {
+        let mut d = DriveState::new(NodeId::new(1).unwrap());
+        let t = |ms: u64| Instant::from_micros(ms * 1000);
+        let timeout = Duration::from_millis(300);
+        d.apply(
+            t(0),
+            DriveEvent::Status {
+                error_bits: 0,
+                closed_loop: true,
+            },
+            &WIDE,
+        );
+        let torque = |target_nm, estimate_nm| DriveEvent::Torque {
+            target_nm,
+            estimate_nm,
+        };
+        d.apply(t(5), torque(3.0, 1.5), &WIDE);
+        d.apply(t(6), torque(f32::NAN, 1.0), &WIDE);
+        d.apply(t(7), torque(1.0, f32::INFINITY), &WIDE);
+        assert_eq!(d.torques, Some((t(5), 3.0, 1.5)));
+        assert_eq!(d.implausible, 2);
+        assert_eq!(d.health(t(8), t(0), timeout), DriveHealth::Ok);
+        d.apply(
+            t(10),
+            DriveEvent::Errors {
+                active: 0x20,
+                disarm_reason: 0x20,
+            },
+            &WIDE,
+        );
+        assert_eq!((d.error_bits, d.disarm_reason), (0x20, 0x20));
+        assert_eq!(d.health(t(11), t(0), timeout), DriveHealth::Errored);
     }
 
     /// Out of range, too fast, a jump beyond what the top speed allows since the last accepted

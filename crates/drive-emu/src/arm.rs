@@ -48,6 +48,8 @@ pub struct EmulatedArm<T, A, const J: usize, const M: usize> {
     delayed: Vec<(Instant, Dir, RawFrame), MAX_DELAYED>,
     released_at: Option<Instant>,
     sensors: Sensors<T, J, M>,
+    /// What each drive delivered over the last period, Nm (its Torque_Estimate).
+    delivered_nm: [[f32; M]; J],
     /// Frames the drives put on the bus.
     pub tx: BusMeter,
     /// Frames lost to the drop fault (both directions).
@@ -67,6 +69,7 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
             delayed: Vec::new(),
             released_at: None,
             sensors: Sensors::new(cfg.sensing),
+            delivered_nm: [[0.0; M]; J],
             tx: BusMeter::default(),
             dropped: 0,
             delayed_count: 0,
@@ -132,10 +135,10 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
     }
 
     fn deliver(&mut self, now: Instant, frame: &RawFrame) {
-        // A real drive ignores frames it cannot parse and frames for other nodes.
-        let Ok((node, m)) = Message::parse(frame) else {
-            return;
-        };
+        // Every frame with a drive's node id feeds its watchdog; one it cannot decode does
+        // nothing else.
+        let (node, _) = canproto::id::split(frame.id());
+        let m = Message::parse(frame).ok().map(|(_, m)| m);
         let t = self.physics_s(now);
         for i in 0..J {
             for j in 0..M {
@@ -143,7 +146,11 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
                 {
                     continue;
                 }
-                if self.emus[i][j].handle(now, &m) && self.released_at.is_none() {
+                let Some(m) = &m else {
+                    self.emus[i][j].feed(now);
+                    continue;
+                };
+                if self.emus[i][j].handle(now, m) && self.released_at.is_none() {
                     self.released_at = Some(now);
                 }
             }
@@ -177,8 +184,14 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
                     Some(CanFault::Reported { error_bits }) => error_bits,
                     _ => 0,
                 };
-                let silent = fault == Some(CanFault::Gone);
-                self.emus[i][j].poll(now, q, qd, bits, silent, |f| {
+                let x = crate::AxisInputs {
+                    q_rad: q,
+                    q_dot_rad_s: qd,
+                    torque_nm: self.delivered_nm[i][j],
+                    fault_bits: bits,
+                    silent: fault == Some(CanFault::Gone),
+                };
+                self.emus[i][j].poll(now, &x, |f| {
                     let _ = out.push(f);
                 });
             }
@@ -205,6 +218,8 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
             .emus
             .map(|row| row.map(|d| T::lit(f64::from(d.commanded_nm()))));
         let held = self.sensors.actuate(&cmd, dt_s);
-        Some(self.plant.step(t, &held, dt_s))
+        let out = self.plant.step(t, &held, dt_s);
+        self.delivered_nm = out.drive_nm.map(|row| row.map(|x| x.to_f64() as f32));
+        Some(out)
     }
 }

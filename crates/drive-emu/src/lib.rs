@@ -23,5 +23,5 @@ pub mod sensing;
 
 pub use arm::{ArmConfig, EmulatedArm};
 pub use faults::{BusFaults, CanFault, CanFaultWindow, XorShift};
-pub use odrive::{OdriveConfig, OdriveEmu};
+pub use odrive::{AxisInputs, OdriveConfig, OdriveEmu};
 pub use sensing::{Sensing, Sensors};

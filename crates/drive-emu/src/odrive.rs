@@ -3,15 +3,27 @@
 //!
 //! - Set_Axis_State CLOSED_LOOP enters closed-loop control (calibration is assumed done), IDLE
 //!   leaves it; Set_Controller_Mode must select torque control for Set_Input_Torque to act.
-//! - Every frame addressed to the drive feeds its watchdog; in closed loop with no frame for
-//!   `watchdog_timeout` it goes IDLE with WATCHDOG_TIMER_EXPIRED.
-//! - Estop: IDLE with ESTOP_REQUESTED. Clear_Errors clears the error bits (a fault still present
-//!   reasserts them).
-//! - Heartbeat every `heartbeat_period`; encoder estimates every `encoder_period`, offset by
-//!   `encoder_phase` so that the drives of a joint take turns (the bus budget allows one encoder
-//!   report per joint per period, not one per drive).
+//! - Every standard frame with its node id feeds its watchdog, whatever the command and even
+//!   when it cannot be decoded, as ODrive's CAN Simple does (`do_command` feeds it before it
+//!   looks at the command); extended frames never reach it (ODrive compares `is_extended` with
+//!   its configuration first). In closed loop with no frame for `watchdog_timeout` it disarms
+//!   with WATCHDOG_TIMER_EXPIRED.
+//! - Errors as firmware 0.6 keeps them: `active_errors` (a reported fault while it lasts) and
+//!   `disarm_reason` (what disarmed the axis last, kept until Clear_Errors); the heartbeat's
+//!   Axis_Error is the two or-ed, Get_Error carries them apart. Closed loop is refused while
+//!   either is set. Estop disarms with ESTOP_REQUESTED.
+//! - Procedure_Result as 0.6.11 reports it: SUCCESS after power-up, BUSY while in closed loop,
+//!   CANCELLED when IDLE was requested, DISARMED after an error (the odrive 0.6.11 package
+//!   takes CANCELLED or SUCCESS as a clean exit from closed loop, anything else as a failure).
+//!   Trajectory_Done is 1: the controller starts with `trajectory_done_ = true` and only a
+//!   trajectory input mode clears it.
+//! - Cyclic messages at their configured rates: heartbeat, encoder estimates (offset by
+//!   `encoder_phase`, so that the drives of a joint take turns: the bus budget allows one encoder
+//!   report per joint per period, not one per drive), and where set Get_Torques
+//!   (`torques_msg_rate_ms`: the torque target and the drive's estimate of what it delivers)
+//!   and Get_Error (`error_msg_rate_ms`). A rate of zero is off, as on ODrive.
 
-use canproto::{AxisState, Message, NodeId, RawFrame, axis_error};
+use canproto::{AxisState, Message, NodeId, RawFrame, axis_error, procedure_result};
 use seam::{Duration, Instant};
 
 /// Timing and identity of one drive.
@@ -25,10 +37,58 @@ pub struct OdriveConfig {
     pub encoder_period: Duration,
     /// Offset of the first encoder report.
     pub encoder_phase: Duration,
+    /// Get_Torques interval and the offset of the first (None: off, ODrive's default).
+    pub torques: Option<(Duration, Duration)>,
+    /// Get_Error interval and the offset of the first (None: off, ODrive's default).
+    pub errors: Option<(Duration, Duration)>,
     /// Watchdog timeout.
     pub watchdog_timeout: Duration,
     /// Joint radians per motor turn.
     pub rad_per_turn: f32,
+}
+
+/// What the axis senses in one poll.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AxisInputs {
+    /// The joint's position as its encoder gives it, rad.
+    pub q_rad: f32,
+    /// The joint's velocity, rad/s.
+    pub q_dot_rad_s: f32,
+    /// The torque the drive delivered last period, Nm: its Torque_Estimate.
+    pub torque_nm: f32,
+    /// Error bits of a fault the drive reports while it lasts (0: none).
+    pub fault_bits: u32,
+    /// Gone from the bus: it sends nothing.
+    pub silent: bool,
+}
+
+/// A cyclic message's schedule: the next time it is due.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Cyclic {
+    period: Duration,
+    phase: Duration,
+    next: Option<Instant>,
+}
+
+impl Cyclic {
+    const fn new(period: Duration, phase: Duration) -> Self {
+        Self {
+            period,
+            phase,
+            next: None,
+        }
+    }
+
+    /// Whether it is due at `now` (the first poll starts the schedule, `phase` later).
+    fn due(&mut self, now: Instant) -> bool {
+        let at = *self.next.get_or_insert(now + self.phase);
+        if now >= at {
+            self.next = Some(at + self.period);
+            true
+        } else {
+            false
+        }
+    }
 }
 
 /// The emulated axis.
@@ -37,11 +97,15 @@ pub struct OdriveEmu {
     cfg: OdriveConfig,
     state: AxisState,
     torque_mode: bool,
-    error_bits: u32,
+    active_errors: u32,
+    disarm_reason: u32,
+    procedure_result: u8,
     setpoint_nm: f32,
     last_rx: Option<Instant>,
-    next_heartbeat: Option<Instant>,
-    next_encoder: Option<Instant>,
+    heartbeat: Cyclic,
+    encoder: Cyclic,
+    torques: Option<Cyclic>,
+    errors: Option<Cyclic>,
 }
 
 impl OdriveEmu {
@@ -51,11 +115,21 @@ impl OdriveEmu {
             cfg,
             state: AxisState::Idle,
             torque_mode: false,
-            error_bits: 0,
+            active_errors: 0,
+            disarm_reason: 0,
+            procedure_result: procedure_result::SUCCESS,
             setpoint_nm: 0.0,
             last_rx: None,
-            next_heartbeat: None,
-            next_encoder: None,
+            heartbeat: Cyclic::new(cfg.heartbeat_period, Duration::ZERO),
+            encoder: Cyclic::new(cfg.encoder_period, cfg.encoder_phase),
+            torques: match cfg.torques {
+                Some((p, ph)) => Some(Cyclic::new(p, ph)),
+                None => None,
+            },
+            errors: match cfg.errors {
+                Some((p, ph)) => Some(Cyclic::new(p, ph)),
+                None => None,
+            },
         }
     }
 
@@ -69,9 +143,19 @@ impl OdriveEmu {
         self.state
     }
 
-    /// Current error bits.
+    /// The heartbeat's error bits: active errors or-ed with the disarm reason.
     pub fn error_bits(&self) -> u32 {
-        self.error_bits
+        self.active_errors | self.disarm_reason
+    }
+
+    /// What disarmed the axis last (0 after Clear_Errors).
+    pub fn disarm_reason(&self) -> u32 {
+        self.disarm_reason
+    }
+
+    /// The heartbeat's Procedure_Result ([`procedure_result`]).
+    pub fn procedure_result(&self) -> u8 {
+        self.procedure_result
     }
 
     /// The torque the drive is commanding its motor: the setpoint in closed-loop torque control,
@@ -85,22 +169,35 @@ impl OdriveEmu {
     }
 
     fn disarm(&mut self, bits: u32) {
-        self.error_bits |= bits;
+        if self.state == AxisState::ClosedLoopControl {
+            self.procedure_result = procedure_result::DISARMED;
+        }
+        self.disarm_reason |= bits;
         self.state = AxisState::Idle;
         self.setpoint_nm = 0.0;
     }
 
-    /// Handles a message addressed to this drive, received at `now`. Returns true for a torque
-    /// setpoint taken in closed-loop torque control (the brake of the emulated arm releases on the
-    /// first one; a zero torque sent to an idle drive by a safe stop does not release it).
-    pub fn handle(&mut self, now: Instant, m: &Message) -> bool {
+    /// A standard frame with this drive's node id arrived at `now`, decodable or not: it feeds
+    /// the watchdog.
+    pub fn feed(&mut self, now: Instant) {
         self.last_rx = Some(now);
+    }
+
+    /// Handles a message addressed to this drive, received at `now` (and fed to the watchdog
+    /// through [`OdriveEmu::feed`]). Returns true for a torque setpoint taken in closed-loop
+    /// torque control.
+    pub fn handle(&mut self, now: Instant, m: &Message) -> bool {
+        self.feed(now);
         match *m {
             Message::SetAxisState { state } => match state {
-                AxisState::ClosedLoopControl if self.error_bits == 0 => {
-                    self.state = AxisState::ClosedLoopControl
+                AxisState::ClosedLoopControl if self.error_bits() == 0 => {
+                    self.state = AxisState::ClosedLoopControl;
+                    self.procedure_result = procedure_result::BUSY;
                 }
                 AxisState::Idle => {
+                    if self.state == AxisState::ClosedLoopControl {
+                        self.procedure_result = procedure_result::CANCELLED;
+                    }
                     self.state = AxisState::Idle;
                     self.setpoint_nm = 0.0;
                 }
@@ -116,30 +213,22 @@ impl OdriveEmu {
                 return self.state == AxisState::ClosedLoopControl && self.torque_mode;
             }
             Message::Estop => self.disarm(axis_error::ESTOP_REQUESTED),
-            Message::ClearErrors { .. } => self.error_bits = 0,
+            Message::ClearErrors { .. } => self.disarm_reason = 0,
             Message::Heartbeat { .. }
+            | Message::Error { .. }
             | Message::EncoderEstimates { .. }
             | Message::Torques { .. } => {}
         }
         false
     }
 
-    /// Watchdog, a reported fault (`fault_bits` non-zero while active), and the frames due at
-    /// `now` with the joint at `q_rad`, `q_dot_rad_s`; `send` is called for each frame. A drive
-    /// gone from the bus passes `silent` and sends nothing.
-    pub fn poll(
-        &mut self,
-        now: Instant,
-        q_rad: f32,
-        q_dot_rad_s: f32,
-        fault_bits: u32,
-        silent: bool,
-        mut send: impl FnMut(RawFrame),
-    ) {
-        if fault_bits != 0
-            && (self.error_bits & fault_bits != fault_bits || self.state != AxisState::Idle)
-        {
-            self.disarm(fault_bits);
+    /// Watchdog, a reported fault, and the frames due at `now` with what the axis senses;
+    /// `send` is called for each frame. A drive gone from the bus sends nothing.
+    pub fn poll(&mut self, now: Instant, x: &AxisInputs, mut send: impl FnMut(RawFrame)) {
+        // A fault is active while it lasts; in closed loop it disarms the axis.
+        self.active_errors = x.fault_bits;
+        if x.fault_bits != 0 && self.state == AxisState::ClosedLoopControl {
+            self.disarm(x.fault_bits);
         }
         if self.state == AxisState::ClosedLoopControl
             && self
@@ -148,36 +237,38 @@ impl OdriveEmu {
         {
             self.disarm(axis_error::WATCHDOG_TIMER_EXPIRED);
         }
-        let hb = *self.next_heartbeat.get_or_insert(now);
-        if now >= hb {
-            self.next_heartbeat = Some(hb + self.cfg.heartbeat_period);
-            if !silent {
-                send(
-                    Message::Heartbeat {
-                        axis_error: self.error_bits,
-                        axis_state: self.state,
-                        procedure_result: 0,
-                        trajectory_done: false,
-                    }
-                    .emit(self.cfg.node),
-                );
+        let node = self.cfg.node;
+        let mut out = |m: Message| {
+            if !x.silent {
+                send(m.emit(node));
             }
+        };
+        if self.heartbeat.due(now) {
+            out(Message::Heartbeat {
+                axis_error: self.error_bits(),
+                axis_state: self.state,
+                procedure_result: self.procedure_result,
+                trajectory_done: true,
+            });
         }
-        let enc = *self
-            .next_encoder
-            .get_or_insert(now + self.cfg.encoder_phase);
-        if now >= enc {
-            self.next_encoder = Some(enc + self.cfg.encoder_period);
-            if !silent {
-                let k = 1.0 / self.cfg.rad_per_turn;
-                send(
-                    Message::EncoderEstimates {
-                        pos_turns: q_rad * k,
-                        vel_turns_s: q_dot_rad_s * k,
-                    }
-                    .emit(self.cfg.node),
-                );
-            }
+        if self.encoder.due(now) {
+            let k = 1.0 / self.cfg.rad_per_turn;
+            out(Message::EncoderEstimates {
+                pos_turns: x.q_rad * k,
+                vel_turns_s: x.q_dot_rad_s * k,
+            });
+        }
+        if self.torques.as_mut().is_some_and(|c| c.due(now)) {
+            out(Message::Torques {
+                target_nm: self.commanded_nm(),
+                estimate_nm: x.torque_nm,
+            });
+        }
+        if self.errors.as_mut().is_some_and(|c| c.due(now)) {
+            out(Message::Error {
+                active_errors: self.active_errors,
+                disarm_reason: self.disarm_reason,
+            });
         }
     }
 }
@@ -186,19 +277,40 @@ impl OdriveEmu {
 mod tests {
     use super::*;
 
-    fn drive() -> OdriveEmu {
-        OdriveEmu::new(OdriveConfig {
+    fn config() -> OdriveConfig {
+        OdriveConfig {
             node: NodeId::new(1).unwrap(),
             heartbeat_period: Duration::from_millis(100),
             encoder_period: Duration::from_millis(2),
             encoder_phase: Duration::from_millis(1),
+            torques: None,
+            errors: None,
             watchdog_timeout: Duration::from_millis(50),
             rad_per_turn: core::f32::consts::TAU,
-        })
+        }
+    }
+
+    fn drive() -> OdriveEmu {
+        OdriveEmu::new(config())
     }
 
     fn ms(t: u64) -> Instant {
         Instant::from_micros(t * 1000)
+    }
+
+    const QUIET: AxisInputs = AxisInputs {
+        q_rad: 0.0,
+        q_dot_rad_s: 0.0,
+        torque_nm: 0.0,
+        fault_bits: 0,
+        silent: false,
+    };
+
+    fn faulted(bits: u32) -> AxisInputs {
+        AxisInputs {
+            fault_bits: bits,
+            ..QUIET
+        }
     }
 
     fn request_closed_loop(d: &mut OdriveEmu, at: Instant) {
@@ -224,16 +336,27 @@ mod tests {
         d
     }
 
+    fn heartbeats(d: &mut OdriveEmu, at: Instant, x: &AxisInputs) -> Vec<Message> {
+        let mut v = Vec::new();
+        d.poll(at, x, |f| {
+            if let Ok((_, m @ Message::Heartbeat { .. })) = Message::parse(&f) {
+                v.push(m);
+            }
+        });
+        v
+    }
+
     #[test]
     fn state_machine_watchdog_and_estop() {
         let mut d = armed();
         assert!(d.handle(ms(1), &Message::SetInputTorque { torque_nm: 2.0 }));
         assert_eq!(d.commanded_nm(), 2.0);
-        d.poll(ms(40), 0.0, 0.0, 0, false, |_| {});
+        d.poll(ms(40), &QUIET, |_| {});
         assert_eq!(d.state(), AxisState::ClosedLoopControl);
-        d.poll(ms(52), 0.0, 0.0, 0, false, |_| {});
+        d.poll(ms(52), &QUIET, |_| {});
         assert_eq!(d.state(), AxisState::Idle, "watchdog expired");
         assert_eq!(d.error_bits(), axis_error::WATCHDOG_TIMER_EXPIRED);
+        assert_eq!(d.procedure_result(), procedure_result::DISARMED);
         assert_eq!(d.commanded_nm(), 0.0);
         request_closed_loop(&mut d, ms(53));
         assert_eq!(d.state(), AxisState::Idle, "errors must be cleared first");
@@ -247,12 +370,71 @@ mod tests {
         );
     }
 
+    /// Any frame with the drive's node id feeds the watchdog (the arm calls `feed` for frames
+    /// it cannot decode); without one the axis disarms after the timeout.
+    #[test]
+    fn any_frame_to_the_node_feeds_the_watchdog() {
+        let mut d = armed();
+        for t in (10..=200).step_by(10) {
+            d.feed(ms(t));
+            d.poll(ms(t), &QUIET, |_| {});
+        }
+        assert_eq!(d.state(), AxisState::ClosedLoopControl);
+        d.poll(ms(251), &QUIET, |_| {});
+        assert_eq!(d.state(), AxisState::Idle);
+    }
+
+    /// SUCCESS after power-up, BUSY in closed loop, CANCELLED after an IDLE request, DISARMED
+    /// after an error; Trajectory_Done always 1 (no trajectory mode).
+    #[test]
+    fn procedure_result_as_firmware_0_6_11_reports_it() {
+        let result = |d: &mut OdriveEmu, t| match heartbeats(d, ms(t), &QUIET).as_slice() {
+            [
+                Message::Heartbeat {
+                    procedure_result,
+                    trajectory_done,
+                    ..
+                },
+            ] => {
+                assert!(*trajectory_done);
+                *procedure_result
+            }
+            other => panic!("one heartbeat expected at {t} ms, got {other:?}"),
+        };
+        let mut d = drive();
+        assert_eq!(result(&mut d, 0), procedure_result::SUCCESS);
+        d.handle(
+            ms(1),
+            &Message::SetAxisState {
+                state: AxisState::ClosedLoopControl,
+            },
+        );
+        d.feed(ms(99));
+        assert_eq!(result(&mut d, 100), procedure_result::BUSY);
+        d.handle(
+            ms(101),
+            &Message::SetAxisState {
+                state: AxisState::Idle,
+            },
+        );
+        assert_eq!(result(&mut d, 200), procedure_result::CANCELLED);
+        request_closed_loop(&mut d, ms(201));
+        d.feed(ms(290));
+        d.poll(ms(290), &faulted(axis_error::DRV_FAULT), |_| {});
+        assert_eq!(result(&mut d, 300), procedure_result::DISARMED);
+    }
+
     #[test]
     fn heartbeat_and_staggered_encoder_schedule() {
         let mut d = drive();
         let mut frames = Vec::new();
+        let x = AxisInputs {
+            q_rad: 0.5,
+            q_dot_rad_s: -0.1,
+            ..QUIET
+        };
         for t in 0..=200 {
-            d.poll(ms(t), 0.5, -0.1, 0, false, |f| {
+            d.poll(ms(t), &x, |f| {
                 frames.push((t, Message::parse(&f).unwrap().1))
             });
         }
@@ -269,35 +451,109 @@ mod tests {
             .collect();
         assert_eq!(enc.len(), 100);
         assert!(enc.iter().all(|t| t % 2 == 1), "phase 1 ms, period 2 ms");
+        assert_eq!(
+            frames.len(),
+            103,
+            "nothing else when the other rates are off"
+        );
         let mut silent = Vec::new();
-        d.poll(ms(300), 0.0, 0.0, 0, true, |f| silent.push(f));
+        let gone = AxisInputs {
+            silent: true,
+            ..QUIET
+        };
+        d.poll(ms(300), &gone, |f| silent.push(f));
         assert!(silent.is_empty());
+    }
+
+    /// Get_Torques and Get_Error at their own rates and offsets: the target is what the drive
+    /// commands its motor, the estimate what it delivered; Get_Error carries the active errors
+    /// and the disarm reason apart.
+    #[test]
+    fn torques_and_errors_at_their_rates() {
+        let mut d = OdriveEmu::new(OdriveConfig {
+            torques: Some((Duration::from_millis(20), Duration::from_millis(5))),
+            errors: Some((Duration::from_millis(50), Duration::ZERO)),
+            ..config()
+        });
+        d.handle(
+            ms(0),
+            &Message::SetControllerMode {
+                control_mode: 1,
+                input_mode: 1,
+            },
+        );
+        request_closed_loop(&mut d, ms(0));
+        d.handle(ms(0), &Message::SetInputTorque { torque_nm: 3.0 });
+        let mut torques = Vec::new();
+        let mut errors = Vec::new();
+        for t in 0..=100 {
+            d.feed(ms(t));
+            // A stuck drive: it is asked for 3 Nm and delivers 1.5 Nm; from 60 ms a fault.
+            let x = AxisInputs {
+                torque_nm: 1.5,
+                fault_bits: if t >= 60 {
+                    axis_error::MOTOR_OVER_TEMP
+                } else {
+                    0
+                },
+                ..QUIET
+            };
+            d.poll(ms(t), &x, |f| match Message::parse(&f).unwrap().1 {
+                Message::Torques {
+                    target_nm,
+                    estimate_nm,
+                } => torques.push((t, target_nm, estimate_nm)),
+                Message::Error {
+                    active_errors,
+                    disarm_reason,
+                } => errors.push((t, active_errors, disarm_reason)),
+                _ => {}
+            });
+        }
+        assert_eq!(
+            torques,
+            vec![
+                (5, 3.0, 1.5),
+                (25, 3.0, 1.5),
+                (45, 3.0, 1.5),
+                (65, 0.0, 1.5),
+                (85, 0.0, 1.5)
+            ]
+        );
+        let m = axis_error::MOTOR_OVER_TEMP;
+        assert_eq!(errors, vec![(0, 0, 0), (50, 0, 0), (100, m, m)]);
+        // The fault ends: no longer active, but the disarm reason stays until Clear_Errors.
+        d.poll(ms(101), &QUIET, |_| {});
+        assert_eq!((d.error_bits(), d.disarm_reason()), (m, m));
+        d.handle(ms(102), &Message::ClearErrors { identify: false });
+        assert_eq!(d.error_bits(), 0);
     }
 
     #[test]
     fn a_reported_fault_disarms_and_shows_in_the_heartbeat() {
         let mut d = armed();
-        let mut hb = None;
-        d.poll(ms(0), 0.0, 0.0, axis_error::DRV_FAULT, false, |f| {
-            if let Ok((_, m @ Message::Heartbeat { .. })) = Message::parse(&f) {
-                hb = Some(m);
-            }
-        });
+        let hb = heartbeats(&mut d, ms(0), &faulted(axis_error::DRV_FAULT));
         assert_eq!(
             hb,
-            Some(Message::Heartbeat {
+            vec![Message::Heartbeat {
                 axis_error: axis_error::DRV_FAULT,
                 axis_state: AxisState::Idle,
-                procedure_result: 0,
-                trajectory_done: false
-            })
+                procedure_result: procedure_result::DISARMED,
+                trajectory_done: true
+            }]
         );
         d.handle(ms(1), &Message::ClearErrors { identify: false });
-        d.poll(ms(2), 0.0, 0.0, axis_error::DRV_FAULT, false, |_| {});
+        d.poll(ms(2), &faulted(axis_error::DRV_FAULT), |_| {});
         assert_eq!(
             d.error_bits(),
             axis_error::DRV_FAULT,
-            "reasserted while the fault lasts"
+            "active while the fault lasts"
+        );
+        request_closed_loop(&mut d, ms(3));
+        assert_eq!(
+            d.state(),
+            AxisState::Idle,
+            "not armed while a fault is active"
         );
     }
 }

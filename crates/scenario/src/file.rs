@@ -278,6 +278,8 @@ fn check_bus(b: &BusSpec, drives: usize, control_period_s: f64) -> Result<(), St
     for (n, v, max, unit) in [
         ("bus.heartbeat_ms", b.heartbeat_ms, limits::MAX_BUS_MS, "ms"),
         ("bus.watchdog_ms", b.watchdog_ms, limits::MAX_BUS_MS, "ms"),
+        ("bus.torques_ms", b.torques_ms, limits::MAX_BUS_MS, "ms"),
+        ("bus.error_ms", b.error_ms, limits::MAX_BUS_MS, "ms"),
         (
             "bus.heartbeat_timeout_ms",
             b.heartbeat_timeout_ms,

@@ -271,6 +271,13 @@ pub struct BusSpec {
     pub encoder_hz: f64,
     /// Heartbeat interval, ms.
     pub heartbeat_ms: u64,
+    /// Get_Torques interval of each drive, ms (`torques_msg_rate_ms`; default 0: off, as on
+    /// ODrive); the drives take turns.
+    #[serde(default)]
+    pub torques_ms: u64,
+    /// Get_Error interval of each drive, ms (`error_msg_rate_ms`; default 0: off).
+    #[serde(default)]
+    pub error_ms: u64,
     /// Drive watchdog timeout, ms.
     pub watchdog_ms: u64,
     /// Encoder reports older than this are not used by the cycle, ms.
