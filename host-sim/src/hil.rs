@@ -199,6 +199,7 @@ fn drives_m<const M: usize>(
             dropped: arm.dropped,
             delayed: arm.delayed_count,
             elapsed_s,
+            exact: None,
         },
         health_events: Vec::new(),
         saturated_periods: [0; JOINTS],

@@ -23,6 +23,7 @@
 
 pub use ::scenario;
 
+pub mod bus_load;
 pub mod campaign;
 pub mod can;
 pub mod error;

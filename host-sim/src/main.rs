@@ -728,6 +728,7 @@ struct RunOutputs {
 /// `--foxglove`.
 struct Outputs {
     csv: CsvSink,
+    exact: host_sim::bus_load::ExactLoad,
     mcap: Option<host_sim::mcap_file::McapSink>,
     live: Option<host_sim::live::LiveView>,
 }
@@ -748,10 +749,12 @@ impl host_sim::sim::RunSink for Outputs {
     }
 
     fn wants_frames(&self) -> bool {
-        self.mcap.is_some() || self.live.is_some()
+        // The exact-stuffing load counts every frame.
+        true
     }
 
     fn frame(&mut self, now: seam::Instant, from_drives: bool, f: &seam::RawFrame) {
+        self.exact.frame(f);
         if let Some(m) = self.mcap.as_mut() {
             m.frame(now, from_drives, f);
         }
@@ -831,7 +834,14 @@ fn run(
             foxglove_wait_s,
         )?),
     };
-    let mut sink = Outputs { csv, mcap, live };
+    let exact = host_sim::bus_load::ExactLoad::spawn()
+        .map_err(|e| Error::Run(format!("cannot start the bus-load thread: {e}")))?;
+    let mut sink = Outputs {
+        csv,
+        exact,
+        mcap,
+        live,
+    };
     // SIGINT and SIGTERM only set a flag; the loop ends at the end of the period it is in.
     let stop = stop_on_signals()?;
 
@@ -859,7 +869,8 @@ fn run(
         stop: Some(&stop),
         end_on_fault: false,
     };
-    let run = host_sim::sim::run(&s, law, controller, precision, &mut progress, opts)?;
+    let mut run = host_sim::sim::run(&s, law, controller, precision, &mut progress, opts)?;
+    run.bus.exact = sink.exact.finish();
     if shown {
         eprintln!();
     }

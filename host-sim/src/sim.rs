@@ -60,6 +60,9 @@ pub struct BusStats {
     pub delayed: u32,
     /// Bus time the figures cover, s.
     pub elapsed_s: f64,
+    /// The frames that crossed the bus with their exact stuffing, where counted
+    /// ([`crate::bus_load::ExactLoad`]: `host-sim run` does).
+    pub exact: Option<crate::bus_load::ExactBits>,
 }
 
 /// Where a run's rows (and, if it wants them, its CAN frames) go as it makes them: the streamed
@@ -568,6 +571,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
             dropped: arm.dropped,
             delayed: arm.delayed_count,
             elapsed_s: now.saturating_since(Instant::ZERO).as_secs_f64(),
+            exact: None,
         },
         health_events,
         saturated_periods: cl.cycle.saturated_periods,

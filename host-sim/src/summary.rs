@@ -43,13 +43,17 @@ pub struct JointSummary {
     pub funnel_reinits: u32,
 }
 
-/// Bus figures of the run (both directions, worst-case bit stuffing).
+/// Bus figures of the run (both directions, worst-case bit stuffing; exact stuffing where the
+/// run counted it).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct BusSummary {
     /// Bit rate the load is computed against, bit/s.
     pub bitrate_bps: u32,
     /// Worst-case bus load, % of the bit rate, over the whole run.
     pub load_percent: f64,
+    /// The load of the frames as they were, with their actual stuff bits, % of the bit rate
+    /// (null where not counted: the HIL commands).
+    pub exact_load_percent: Option<f64>,
     /// Frames per second by message name.
     pub frames_per_s: BTreeMap<String, f64>,
     /// Frames lost to the drop fault.
@@ -84,6 +88,9 @@ impl BusSummary {
         BusSummary {
             bitrate_bps,
             load_percent: all.load_percent(bitrate_bps, b.elapsed_s),
+            exact_load_percent: b
+                .exact
+                .map(|e| e.bits as f64 / (f64::from(bitrate_bps) * b.elapsed_s).max(1e-9) * 100.0),
             frames_per_s,
             dropped: b.dropped,
             delayed: b.delayed,
@@ -333,8 +340,11 @@ impl Summary {
                 j.peak_tau_nm
             );
         }
+        let exact = self.bus.exact_load_percent.map_or(String::new(), |x| {
+            format!(" ({x:.1} % with exact stuffing)")
+        });
         out += &format!(
-            "bus: {:.1} % worst-case load of {} kbit/s, {} frames dropped, {} rejected; start-up {:.3} s\n",
+            "bus: {:.1} % worst-case load{exact} of {} kbit/s, {} frames dropped, {} rejected; start-up {:.3} s\n",
             self.bus.load_percent,
             self.bus.bitrate_bps / 1000,
             self.bus.dropped,

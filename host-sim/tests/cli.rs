@@ -82,6 +82,19 @@ fn paper_run_writes_trace_summary_and_figures() {
         }
     }
     assert!(summary["sim_s"].as_f64().unwrap() == 20.0 && summary["wall_s"].is_number());
+    // The exact-stuffing load of the frames sent: below the worst case, above the frames
+    // without a single stuff bit (4 x 79 + 2 x 111 bits of torque and encoder frames a ms:
+    // 53.8 %), and printed beside it.
+    let worst = summary["bus"]["load_percent"].as_f64().unwrap();
+    let exact = summary["bus"]["exact_load_percent"].as_f64().unwrap();
+    assert!(
+        exact > 53.8 && exact < worst,
+        "exact {exact} %, worst {worst} %"
+    );
+    assert!(
+        stdout.contains(&format!("({exact:.1} % with exact stuffing)")),
+        "{stdout}"
+    );
     for f in host_sim::plot::FIGURES {
         let bytes = std::fs::read(out.join(f)).unwrap();
         assert!(

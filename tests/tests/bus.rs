@@ -15,15 +15,16 @@ fn bus(f: CanFault) -> FaultAction {
 }
 
 /// 2 joints x 2 drives at 1 kHz on 1 Mbit/s: 4 torque commands per period and one encoder report
-/// per joint (the drives take turns), heartbeats included, computed from the frames really sent
-/// with worst-case bit stuffing: at most 70 %.
+/// per joint (the drives take turns), each drive's Get_Torques every 15 ms, heartbeats included,
+/// computed from the frames really sent with worst-case bit stuffing: at most 70 %.
 #[test]
 fn bus_load_stays_within_budget() {
     let o = run(&Scenario::paper(), ControllerKind::Paper, Precision::F64);
     let b = &o.summary.bus;
     assert!(b.load_percent <= 70.0, "load {} %", b.load_percent);
-    // The figure is real: 4 commands (95 bits) + 2 encoder reports (135 bits) per ms is 65 %.
-    assert!(b.load_percent > 60.0, "load {} %", b.load_percent);
+    // The figure is real: 4 commands (95 bits) + 2 encoder reports (135 bits) per ms is 65 %,
+    // 4 torque reports (135 bits) per 15 ms 3.6 % more.
+    assert!(b.load_percent > 68.0, "load {} %", b.load_percent);
     let fps = |name: &str| b.frames_per_s.get(name).copied().unwrap_or(0.0);
     assert!(
         (fps("SetInputTorque") - 4000.0).abs() < 50.0,
@@ -31,6 +32,11 @@ fn bus_load_stays_within_budget() {
         b.frames_per_s
     );
     assert!((fps("GetEncoderEstimates") - 2000.0).abs() < 10.0);
+    assert!(
+        (fps("GetTorques") - 4000.0 / 15.0).abs() < 5.0,
+        "{:?}",
+        b.frames_per_s
+    );
     assert!((fps("Heartbeat") - 40.0).abs() < 1.0);
     assert_eq!((b.rejected, b.unknown_node, b.dropped), (0, 0, 0));
 }

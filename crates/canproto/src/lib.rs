@@ -7,6 +7,7 @@
 //! | [`odrive`] | [`Message`]: every frame in use, `parse` / `emit`; axis states and error bits |
 //! | [`protocol`] | [`DriveProtocol`]: the protocol-neutral seam (commands out, events in), so CiA 402 can follow |
 //! | [`meter`] | [`BusMeter`]: frames by command id and the worst-case bits they occupy |
+//! | [`stuffing`] | [`exact_bits`]: the bits a frame really occupies (CRC-15 and its stuff bits) |
 //!
 //! Frames are `seam`'s [`RawFrame`] (re-exported here): the codec works on values, never on a bus.
 //!
@@ -31,9 +32,11 @@ pub mod id;
 pub mod meter;
 pub mod odrive;
 pub mod protocol;
+pub mod stuffing;
 
 pub use id::{CmdId, NodeId};
 pub use meter::BusMeter;
 pub use odrive::{AxisState, DecodeError, Message, axis_error, procedure_result};
 pub use protocol::{DriveCommand, DriveEvent, DriveProtocol, OdriveCanSimple};
 pub use seam::RawFrame;
+pub use stuffing::exact_bits;
