@@ -247,3 +247,45 @@ fn a_drive_whose_error_clears_is_readmitted_after_it_settles() {
     let readmit = |e: &&(f64, usize, usize, DriveHealth)| e.1 == 0 && e.2 == 1 && e.0 > 0.0;
     assert!(!o.run.health_events.iter().any(|e| readmit(&e)));
 }
+
+/// A remote request on the bus (another host polling a drive, as odrivetool or a CAN tool may)
+/// is answered by the emulated drive at its next report, and reaches the cycle as another
+/// host's frame, not as feedback.
+#[test]
+fn remote_requests_are_answered_by_the_drive() {
+    use canproto::{CmdId, Message, NodeId};
+    use seam::{Bus, Instant, Wire};
+    let mut arm = host_sim::sim::emulated_arm::<2>(&Scenario::paper());
+    let mut wire = Wire::<64>::default();
+    let t = |us| Instant::from_micros(us);
+    arm.emit(t(0), &mut wire.a());
+    while wire.b().try_recv().is_some() {}
+    let node = NodeId::new(1).unwrap();
+    for cmd in [CmdId::GetTorques, CmdId::GetError] {
+        arm.receive(t(500), &Message::request_frame(node, cmd));
+    }
+    arm.emit(t(1000), &mut wire.a());
+    let mut answers = Vec::new();
+    while let Some(f) = wire.b().try_recv() {
+        if let Ok((n, m)) = Message::parse(&f)
+            && n == node
+            && matches!(m, Message::Torques { .. } | Message::Error { .. })
+        {
+            answers.push(m);
+        }
+    }
+    assert_eq!(
+        answers,
+        vec![
+            Message::Torques {
+                target_nm: 0.0,
+                estimate_nm: 0.0
+            },
+            Message::Error {
+                active_errors: 0,
+                disarm_reason: 0
+            }
+        ],
+        "drive 1 answers both requests at 1 ms (its cyclic Get_Torques starts at 0, the next is at 15 ms)"
+    );
+}

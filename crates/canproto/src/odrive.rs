@@ -172,6 +172,12 @@ pub enum DecodeError {
         /// Actual length.
         got: u8,
     },
+    /// A remote request (RTR) for a command: no message, a request for one
+    /// ([`Message::request`]).
+    RemoteRequest {
+        /// Raw command id (0-31).
+        cmd: u8,
+    },
     /// A field holds a value the message cannot carry (a requested axis state over 255).
     BadValue {
         /// The command.
@@ -185,6 +191,9 @@ impl fmt::Display for DecodeError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
             Self::UnknownCommand { cmd } => write!(f, "unknown CAN Simple command 0x{cmd:02X}"),
+            Self::RemoteRequest { cmd } => {
+                write!(f, "remote request for CAN Simple command 0x{cmd:02X}")
+            }
             Self::BadLength { cmd, expected, got } => {
                 write!(f, "{cmd:?}: {got} data bytes, expected {expected}")?;
                 if Message::accepts_len(cmd, 8) && expected != 8 {
@@ -264,6 +273,9 @@ impl Message {
     /// [`DecodeError`] for a command this product does not use or a payload of the wrong length.
     pub fn parse(frame: &RawFrame) -> Result<(NodeId, Self), DecodeError> {
         let (node, raw) = split(frame.id());
+        if frame.is_remote() {
+            return Err(DecodeError::RemoteRequest { cmd: raw });
+        }
         let cmd = CmdId::from_raw(raw).ok_or(DecodeError::UnknownCommand { cmd: raw })?;
         let d = frame.data();
         if !Self::accepts_len(cmd, d.len()) {
@@ -316,6 +328,23 @@ impl Message {
             },
         };
         Ok((node, m))
+    }
+
+    /// A remote request (RTR) as the node it asks and the command it asks for, if the frame is
+    /// one for a command this product knows.
+    pub fn request(frame: &RawFrame) -> Option<(NodeId, CmdId)> {
+        let (node, raw) = split(frame.id());
+        frame
+            .is_remote()
+            .then_some(())
+            .and_then(|()| CmdId::from_raw(raw))
+            .map(|c| (node, c))
+    }
+
+    /// The remote request (RTR) for `cmd` of `node`, with its message's length code.
+    pub fn request_frame(node: NodeId, cmd: CmdId) -> RawFrame {
+        RawFrame::remote_request(cmd.frame_id(node), Self::len_of(cmd))
+            .unwrap_or_else(|| unreachable!("ids at most 0x7FF, lengths at most 8"))
     }
 
     /// Encodes this message to or from `node`.
@@ -392,6 +421,32 @@ mod tests {
 
     fn node(n: u8) -> NodeId {
         NodeId::new(n).unwrap()
+    }
+
+    /// A remote request is no message: `parse` says so, `request` names the node and command,
+    /// and the protocol sees another host's request, not feedback.
+    #[test]
+    fn remote_requests() {
+        let f = Message::request_frame(node(3), CmdId::GetEncoderEstimates);
+        assert_eq!((f.id(), f.len(), f.is_remote()), (3 << 5 | 0x09, 8, true));
+        assert_eq!(
+            Message::parse(&f),
+            Err(DecodeError::RemoteRequest { cmd: 0x09 })
+        );
+        assert_eq!(
+            Message::request(&f),
+            Some((node(3), CmdId::GetEncoderEstimates))
+        );
+        // A data frame is no request; a request for an unknown command is none either.
+        let data = Message::Estop.emit(node(3));
+        assert_eq!(Message::request(&data), None);
+        let unknown = RawFrame::remote_request(3 << 5 | 0x1F, 0).unwrap();
+        assert_eq!(Message::request(&unknown), None);
+        use crate::{DriveEvent, DriveProtocol, OdriveCanSimple};
+        assert_eq!(
+            OdriveCanSimple::default().decode(&f),
+            Ok((node(3), DriveEvent::HostCommand))
+        );
     }
 
     /// Literal byte fixtures, checked against ODrive's own DBC layout.

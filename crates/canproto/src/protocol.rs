@@ -106,7 +106,16 @@ impl DriveProtocol for OdriveCanSimple {
     }
 
     fn decode(&self, frame: &RawFrame) -> Result<(NodeId, DriveEvent), DecodeError> {
-        let (node, m) = Message::parse(frame)?;
+        let (node, m) = match Message::parse(frame) {
+            Ok(x) => x,
+            // A request for a drive's message (another host polling it) is not feedback.
+            Err(DecodeError::RemoteRequest { .. })
+                if let Some((node, _)) = Message::request(frame) =>
+            {
+                return Ok((node, DriveEvent::HostCommand));
+            }
+            Err(e) => return Err(e),
+        };
         let e = match m {
             Message::Heartbeat {
                 axis_error,

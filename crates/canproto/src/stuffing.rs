@@ -130,8 +130,9 @@ impl Stuffer {
 
 /// Bits the frame occupies on the bus with its actual stuffing, interframe space included.
 pub fn exact_bits(f: &RawFrame) -> u32 {
-    // After SOF: identifier, RTR 0, IDE 0, r0 0, DLC: 18 bits.
-    let header = (u32::from(f.id()) << 7) | (f.len() as u32 & 0xF);
+    // After SOF: identifier, RTR (recessive for a remote request), IDE 0, r0 0, DLC: 18 bits.
+    let rtr = u32::from(f.is_remote()) << 6;
+    let header = (u32::from(f.id()) << 7) | rtr | (f.len() as u32 & 0xF);
     let crc = crc_bits(0, header >> 16, 3);
     let mut crc = crc_byte(crc_byte(crc, (header >> 8) as u8), header as u8);
     let mut st = Stuffer::after_sof();
@@ -141,7 +142,7 @@ pub fn exact_bits(f: &RawFrame) -> u32 {
         st.byte(*b);
     }
     st.bits(u32::from(crc), 15);
-    34 + 8 * f.len() as u32 + st.stuff + 13
+    34 + 8 * f.data().len() as u32 + st.stuff + 13
 }
 
 /// CRC-15/CAN of a byte string (for its check value).
@@ -193,6 +194,12 @@ mod tests {
             let f = RawFrame::new(id, data).unwrap();
             assert_eq!(exact_bits(&f), bits, "id 0x{id:03X} {data:?}");
         }
+        // Remote requests: the RTR bit recessive, the length code of what is asked, no data.
+        for (id, dlc, bits) in [(0x029u16, 8u8, 48u32), (0x003, 8, 50), (0x03C, 8, 48)] {
+            let f = RawFrame::remote_request(id, dlc).unwrap();
+            assert_eq!(exact_bits(&f), bits, "RTR id 0x{id:03X}");
+            assert_eq!(exact_bits(&f), exact_bits_bitwise(&f));
+        }
     }
 
     /// Bit by bit: the frame's bits in order, the CRC one bit at a time, a counter of equal
@@ -201,7 +208,8 @@ mod tests {
         let mut bits = std::vec![false];
         let mut put = |v: u32, w: u32| (0..w).rev().for_each(|b| bits.push((v >> b) & 1 != 0));
         put(u32::from(f.id()), 11);
-        put(0, 3);
+        put(u32::from(f.is_remote()), 1);
+        put(0, 2);
         put(f.len() as u32, 4);
         for b in f.data() {
             put(u32::from(*b), 8);
@@ -234,6 +242,8 @@ mod tests {
         fn runs_equal_bit_by_bit(id in 0u16..0x800, data in proptest::collection::vec(any::<u8>(), 0..=8)) {
             let f = RawFrame::new(id, &data).unwrap();
             prop_assert_eq!(exact_bits(&f), exact_bits_bitwise(&f));
+            let r = RawFrame::remote_request(id, data.len() as u8).unwrap();
+            prop_assert_eq!(exact_bits(&r), exact_bits_bitwise(&r));
         }
 
         /// Never fewer than the unstuffed frame, never more than the worst case.

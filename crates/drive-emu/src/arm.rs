@@ -135,10 +135,11 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
     }
 
     fn deliver(&mut self, now: Instant, frame: &RawFrame) {
-        // Every frame with a drive's node id feeds its watchdog; one it cannot decode does
-        // nothing else.
+        // Every frame with a drive's node id feeds its watchdog; a remote request for a message
+        // it emulates is answered; a frame it cannot decode does nothing else.
         let (node, _) = canproto::id::split(frame.id());
         let m = Message::parse(frame).ok().map(|(_, m)| m);
+        let request = Message::request(frame).map(|(_, c)| c);
         let t = self.physics_s(now);
         for i in 0..J {
             for j in 0..M {
@@ -147,7 +148,12 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
                     continue;
                 }
                 let Some(m) = &m else {
-                    self.emus[i][j].feed(now);
+                    match request {
+                        Some(c) => {
+                            self.emus[i][j].request(now, c);
+                        }
+                        None => self.emus[i][j].feed(now),
+                    }
                     continue;
                 };
                 if self.emus[i][j].handle(now, m) && self.released_at.is_none() {

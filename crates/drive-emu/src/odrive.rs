@@ -22,8 +22,11 @@
 //!   report per joint per period, not one per drive), and where set Get_Torques
 //!   (`torques_msg_rate_ms`: the torque target and the drive's estimate of what it delivers)
 //!   and Get_Error (`error_msg_rate_ms`). A rate of zero is off, as on ODrive.
+//! - A remote request (RTR) for Get_Error, Get_Encoder_Estimates or Get_Torques is answered at
+//!   the next poll, whatever the rates (the other Get_* messages of firmware 0.6, version,
+//!   Iq, temperatures, bus voltage and current, powers, are not emulated).
 
-use canproto::{AxisState, Message, NodeId, RawFrame, axis_error, procedure_result};
+use canproto::{AxisState, CmdId, Message, NodeId, RawFrame, axis_error, procedure_result};
 use seam::{Duration, Instant};
 
 /// Timing and identity of one drive.
@@ -106,6 +109,8 @@ pub struct OdriveEmu {
     encoder: Cyclic,
     torques: Option<Cyclic>,
     errors: Option<Cyclic>,
+    /// Remote requests to answer at the next poll, one bit per command id.
+    requested: u32,
 }
 
 impl OdriveEmu {
@@ -130,6 +135,7 @@ impl OdriveEmu {
                 Some((p, ph)) => Some(Cyclic::new(p, ph)),
                 None => None,
             },
+            requested: 0,
         }
     }
 
@@ -181,6 +187,20 @@ impl OdriveEmu {
     /// the watchdog.
     pub fn feed(&mut self, now: Instant) {
         self.last_rx = Some(now);
+    }
+
+    /// A remote request (RTR) for `cmd` arrived at `now`: it feeds the watchdog, and a Get_*
+    /// message the drive emulates is answered at the next poll. Returns whether it will be.
+    pub fn request(&mut self, now: Instant, cmd: CmdId) -> bool {
+        self.feed(now);
+        let answered = matches!(
+            cmd,
+            CmdId::GetError | CmdId::GetEncoderEstimates | CmdId::GetTorques
+        );
+        if answered {
+            self.requested |= 1 << (cmd as u32);
+        }
+        answered
     }
 
     /// Handles a message addressed to this drive, received at `now` (and fed to the watchdog
@@ -251,20 +271,27 @@ impl OdriveEmu {
                 trajectory_done: true,
             });
         }
-        if self.encoder.due(now) {
+        let asked = |c: CmdId| self.requested & (1 << (c as u32)) != 0;
+        let (ask_encoder, ask_torques, ask_error) = (
+            asked(CmdId::GetEncoderEstimates),
+            asked(CmdId::GetTorques),
+            asked(CmdId::GetError),
+        );
+        self.requested = 0;
+        if self.encoder.due(now) | ask_encoder {
             let k = 1.0 / self.cfg.rad_per_turn;
             out(Message::EncoderEstimates {
                 pos_turns: x.q_rad * k,
                 vel_turns_s: x.q_dot_rad_s * k,
             });
         }
-        if self.torques.as_mut().is_some_and(|c| c.due(now)) {
+        if self.torques.as_mut().is_some_and(|c| c.due(now)) | ask_torques {
             out(Message::Torques {
                 target_nm: self.commanded_nm(),
                 estimate_nm: x.torque_nm,
             });
         }
-        if self.errors.as_mut().is_some_and(|c| c.due(now)) {
+        if self.errors.as_mut().is_some_and(|c| c.due(now)) | ask_error {
             out(Message::Error {
                 active_errors: self.active_errors,
                 disarm_reason: self.disarm_reason,
@@ -527,6 +554,47 @@ mod tests {
         assert_eq!((d.error_bits(), d.disarm_reason()), (m, m));
         d.handle(ms(102), &Message::ClearErrors { identify: false });
         assert_eq!(d.error_bits(), 0);
+    }
+
+    /// A remote request is answered at the next poll, once, with the rates off; one for a
+    /// message the drive does not emulate is not.
+    #[test]
+    fn remote_requests_are_answered_once() {
+        // Slow cyclic messages, so that only the answers go out between 1 and 500 ms.
+        let mut d = OdriveEmu::new(OdriveConfig {
+            heartbeat_period: Duration::from_millis(1000),
+            encoder_period: Duration::from_millis(1000),
+            encoder_phase: Duration::from_millis(500),
+            ..config()
+        });
+        d.poll(ms(0), &QUIET, |_| {});
+        assert!(d.request(ms(10), CmdId::GetTorques));
+        assert!(d.request(ms(10), CmdId::GetError));
+        assert!(!d.request(ms(10), CmdId::Heartbeat));
+        let mut got = Vec::new();
+        d.poll(ms(10), &QUIET, |f| got.push(Message::parse(&f).unwrap().1));
+        assert_eq!(
+            got,
+            vec![
+                Message::Torques {
+                    target_nm: 0.0,
+                    estimate_nm: 0.0
+                },
+                Message::Error {
+                    active_errors: 0,
+                    disarm_reason: 0
+                }
+            ]
+        );
+        got.clear();
+        d.poll(ms(12), &QUIET, |f| got.push(Message::parse(&f).unwrap().1));
+        assert!(got.is_empty(), "answered once: {got:?}");
+        assert!(d.request(ms(12), CmdId::GetEncoderEstimates));
+        d.poll(ms(12), &QUIET, |f| got.push(Message::parse(&f).unwrap().1));
+        assert!(
+            matches!(got[..], [Message::EncoderEstimates { .. }]),
+            "{got:?}"
+        );
     }
 
     #[test]

@@ -1,14 +1,20 @@
-//! A classic CAN frame held by value (11-bit id, 0-8 data bytes), the unit the codec works on.
+//! A classic CAN frame held by value (11-bit id, 0-8 data bytes, or a remote request with its
+//! length code), the unit the codec works on.
 //! Conversions to and from any [`embedded_can::Frame`] let the same codec serve bxCAN on the MCU,
 //! SocketCAN on Linux and the in-process bus of the tests.
 
 use embedded_can::{Frame, Id, StandardId};
 
-/// A classic data frame with a standard (11-bit) identifier.
+/// A classic frame with a standard (11-bit) identifier: a data frame, or a remote request (RTR:
+/// no data, the length code of the data it asks for).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct RawFrame {
     id: u16,
+    /// Data bytes (0 for a remote request).
     len: u8,
+    /// 0 for a data frame; for a remote request 0x80 | its length code. Kept apart from `len`
+    /// so that `data()`, on every frame the cycle decodes, has no branch.
+    rtr: u8,
     data: [u8; 8],
 }
 
@@ -24,8 +30,30 @@ impl RawFrame {
         Some(Self {
             id,
             len: data.len() as u8,
+            rtr: 0,
             data: d,
         })
+    }
+
+    /// A remote request (RTR) for identifier `id` (at most 0x7FF) asking for `dlc` bytes (at
+    /// most 8); None otherwise.
+    #[inline]
+    pub fn remote_request(id: u16, dlc: u8) -> Option<Self> {
+        if id > 0x7FF || dlc > 8 {
+            return None;
+        }
+        Some(Self {
+            id,
+            len: 0,
+            rtr: 0x80 | dlc,
+            data: [0; 8],
+        })
+    }
+
+    /// Whether this is a remote request (RTR).
+    #[inline]
+    pub fn is_remote(&self) -> bool {
+        self.rtr != 0
     }
 
     /// The 11-bit identifier.
@@ -34,38 +62,50 @@ impl RawFrame {
         self.id
     }
 
-    /// The data bytes.
+    /// The data bytes (none for a remote request).
     #[inline]
     pub fn data(&self) -> &[u8] {
         self.data.get(..usize::from(self.len)).unwrap_or(&[])
     }
 
-    /// Data length code.
+    /// Data length code (for a remote request, the length it asks for).
     #[inline]
     pub fn len(&self) -> usize {
-        usize::from(self.len)
+        if self.rtr != 0 {
+            usize::from(self.rtr & 0x0F)
+        } else {
+            usize::from(self.len)
+        }
     }
 
     /// True when the frame carries no data.
     #[inline]
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.data().is_empty()
     }
 
-    /// Converts from any `embedded_can` frame; None for extended ids and remote frames, which
-    /// CAN Simple does not use in this product.
+    /// Converts from any `embedded_can` frame; None for extended ids, which CAN Simple does not
+    /// use.
     #[inline]
     pub fn from_frame<F: Frame>(f: &F) -> Option<Self> {
         match f.id() {
-            Id::Standard(s) if !f.is_remote_frame() => Self::new(s.as_raw(), f.data()),
-            _ => None,
+            Id::Standard(s) if f.is_remote_frame() => {
+                Self::remote_request(s.as_raw(), u8::try_from(f.dlc()).ok()?)
+            }
+            Id::Standard(s) => Self::new(s.as_raw(), f.data()),
+            Id::Extended(_) => None,
         }
     }
 
     /// Converts into any `embedded_can` frame type.
     #[inline]
     pub fn to_frame<F: Frame>(&self) -> Option<F> {
-        F::new(StandardId::new(self.id)?, self.data())
+        let id = StandardId::new(self.id)?;
+        if self.is_remote() {
+            F::new_remote(id, self.len())
+        } else {
+            F::new(id, self.data())
+        }
     }
 
     /// Bits this frame occupies on the bus, worst case with bit stuffing: classic base frame
@@ -91,5 +131,12 @@ mod tests {
         // 8 data bytes: 111 bits nominal, 24 stuff bits worst case = 135 (the usual figure).
         assert_eq!(RawFrame::new(1, &[0; 8]).unwrap().worst_case_bits(), 135);
         assert_eq!(RawFrame::new(1, &[]).unwrap().worst_case_bits(), 55);
+        // A remote request carries no data, whatever length it asks for.
+        let r = RawFrame::remote_request(0x029, 8).unwrap();
+        assert!(r.is_remote() && r.data().is_empty() && r.is_empty());
+        assert_eq!((r.len(), r.worst_case_bits()), (8, 55));
+        assert!(RawFrame::remote_request(0x800, 0).is_none());
+        assert!(RawFrame::remote_request(1, 9).is_none());
+        assert_ne!(r, RawFrame::new(0x029, &[]).unwrap());
     }
 }
