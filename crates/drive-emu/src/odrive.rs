@@ -351,7 +351,11 @@ mod tests {
 
     /// A drive put in torque control and asked for closed loop at t = 0, as the cycle does.
     fn armed() -> OdriveEmu {
-        let mut d = drive();
+        arm(drive())
+    }
+
+    /// `d` put in torque control and asked for closed loop at t = 0.
+    fn arm(mut d: OdriveEmu) -> OdriveEmu {
         d.handle(
             ms(0),
             &Message::SetControllerMode {
@@ -497,19 +501,11 @@ mod tests {
     /// and the disarm reason apart.
     #[test]
     fn torques_and_errors_at_their_rates() {
-        let mut d = OdriveEmu::new(OdriveConfig {
+        let mut d = arm(OdriveEmu::new(OdriveConfig {
             torques: Some((Duration::from_millis(20), Duration::from_millis(5))),
             errors: Some((Duration::from_millis(50), Duration::ZERO)),
             ..config()
-        });
-        d.handle(
-            ms(0),
-            &Message::SetControllerMode {
-                control_mode: 1,
-                input_mode: 1,
-            },
-        );
-        request_closed_loop(&mut d, ms(0));
+        }));
         d.handle(ms(0), &Message::SetInputTorque { torque_nm: 3.0 });
         let mut torques = Vec::new();
         let mut errors = Vec::new();
