@@ -22,7 +22,7 @@ INTENDED = {
     ("Set_Axis_State", "length"): "sent as 4 bytes, as ODrive's own Python CAN example does and "
     "firmware 0.6 takes; the codec takes ODrive's 8-byte form too",
     ("Set_Input_Torque", "length"): "sent as 4 bytes (ODrive's Python example; firmware 0.6 takes "
-    "it): 65.4 % instead of 81.5 % worst-case bus load at 1 kHz with four drives; the codec "
+    "it): 69.0 % instead of 84.9 % worst-case bus load at 1 kHz with four drives and Get_Torques every 15 ms; the codec "
     "takes ODrive's 8-byte form too",
 }
 

@@ -245,7 +245,7 @@ impl Message {
     /// Set_Axis_State and Set_Input_Torque go out as 4 bytes, the length ODrive's own Python CAN
     /// example sends and firmware 0.6 takes; ODrive's DBC (and its Arduino and ros2_control
     /// drivers) give them 8, the last 4 unused. Four torque frames a period of 4 instead of 8
-    /// bytes are 160 kbit/s less: a worst-case bus load of 65.4 % instead of 81.5 % at 1 kHz.
+    /// bytes are 160 kbit/s less: a worst-case bus load of 69.0 % instead of 84.9 % at 1 kHz (Get_Torques every 15 ms included; measured).
     /// Both lengths are taken on receipt ([`Message::accepts_len`]).
     pub const fn len_of(cmd: CmdId) -> u8 {
         match cmd {
