@@ -1,24 +1,20 @@
 //! The bus load with exact bit stuffing, counted on a thread of its own: the run hands over the
 //! frames that crossed the bus in batches, the thread computes each frame's CRC-15 and stuff
-//! bits ([`canproto::exact_bits`], about 300 instructions a frame, which the control loop does
-//! not pay) and sums them.
+//! bits ([`canproto::exact_bits`]; with the thread's own work about 330 instructions a frame in
+//! callgrind, which the control loop does not pay) and sums them.
 
 use std::io;
-use std::sync::mpsc;
 
 use seam::RawFrame;
+
+use crate::batched::Batched;
 
 /// Frames per batch handed to the counting thread.
 const BATCH: usize = 4096;
 
 /// The counting thread and the batch being filled.
 #[derive(Debug)]
-pub struct ExactLoad {
-    tx: Option<mpsc::SyncSender<Vec<RawFrame>>>,
-    spare: mpsc::Receiver<Vec<RawFrame>>,
-    batch: Vec<RawFrame>,
-    counter: Option<std::thread::JoinHandle<(u64, u64)>>,
-}
+pub struct ExactLoad(Batched<RawFrame, ExactBits>);
 
 /// What the thread counted.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -35,59 +31,33 @@ impl ExactLoad {
     /// # Errors
     /// The thread cannot be started.
     pub fn spawn() -> io::Result<Self> {
-        let (tx, rx) = mpsc::sync_channel::<Vec<RawFrame>>(4);
-        let (back, spare) = mpsc::sync_channel::<Vec<RawFrame>>(4);
-        let counter = std::thread::Builder::new()
-            .name("bus-exact".into())
-            .spawn(move || {
-                let (mut frames, mut bits) = (0u64, 0u64);
-                for mut batch in rx {
-                    frames += batch.len() as u64;
-                    bits += batch
-                        .iter()
-                        .map(|f| u64::from(canproto::exact_bits(f)))
-                        .sum::<u64>();
-                    batch.clear();
-                    let _ = back.try_send(batch);
-                }
-                (frames, bits)
-            })?;
-        Ok(Self {
-            tx: Some(tx),
-            spare,
-            batch: Vec::with_capacity(BATCH),
-            counter: Some(counter),
-        })
+        Batched::spawn(
+            "the bus-load counter",
+            "bus-exact",
+            BATCH,
+            ExactBits::default(),
+            |sum: &mut ExactBits, frames: &[RawFrame]| {
+                sum.frames += frames.len() as u64;
+                sum.bits += frames
+                    .iter()
+                    .map(|f| u64::from(canproto::exact_bits(f)))
+                    .sum::<u64>();
+                Ok(())
+            },
+            Ok,
+        )
+        .map(Self)
     }
 
     /// Counts one frame.
     pub fn frame(&mut self, f: &RawFrame) {
-        self.batch.push(*f);
-        if self.batch.len() >= BATCH {
-            self.send();
-        }
-    }
-
-    fn send(&mut self) {
-        let next = self
-            .spare
-            .try_recv()
-            .unwrap_or_else(|_| Vec::with_capacity(BATCH));
-        let full = std::mem::replace(&mut self.batch, next);
-        if let Some(tx) = &self.tx {
-            // The thread only stops when the sender is dropped.
-            let _ = tx.send(full);
-        }
+        // The counter never fails; a panic in it shows as None from `finish`.
+        let _ = self.0.extend(core::slice::from_ref(f));
     }
 
     /// Counts what is queued and returns the totals (None if the thread died).
-    pub fn finish(mut self) -> Option<ExactBits> {
-        if !self.batch.is_empty() {
-            self.send();
-        }
-        self.tx = None;
-        let (frames, bits) = self.counter.take()?.join().ok()?;
-        Some(ExactBits { frames, bits })
+    pub fn finish(self) -> Option<ExactBits> {
+        self.0.finish().ok()
     }
 }
 

@@ -9,6 +9,8 @@
 //! | [`soak`] | long runs with bounded memory: running figures and one CSV row per window |
 //! | [`campaign`] | sweeps of a base scenario, in parallel, sharded and merged; results tables and heat maps |
 //! | [`trace`] | the per-period table and its CSV |
+//! | [`batched`] | a worker thread fed in batches (the CSV writer, the exact bus-load counter) |
+//! | [`bus_load`] | the bus load with exact bit stuffing, counted off the loop |
 //! | [`live`] | a live view: Foxglove's WebSocket protocol, served as the run goes |
 //! | [`mcap_file`] | the trace and the CAN frames as an MCAP file (Foxglove, PlotJuggler, ros2 bag) |
 //! | [`summary`] | figures of merit per joint, `summary.json`, the terminal table |
@@ -23,6 +25,7 @@
 
 pub use ::scenario;
 
+pub mod batched;
 pub mod bus_load;
 pub mod campaign;
 pub mod can;

@@ -194,67 +194,32 @@ impl Trace {
     }
 }
 
-/// The CSV written on a thread of its own: the run hands over rows in batches of 1,000 (a copy),
-/// the thread formats and writes them, so formatting (about 0.6 us a row) runs on the other
-/// core instead of in the simulation loop. At most four batches wait (bounded memory; a slow
-/// disk then slows the run, never grows it).
+/// The CSV written on a thread of its own ([`crate::batched::Batched`]): the run hands over
+/// rows in batches of 1,000 (a copy), the thread formats and writes them, so formatting (about
+/// 0.6 us a row) runs on the other core instead of in the simulation loop.
 #[derive(Debug)]
-pub struct CsvStream {
-    tx: Option<std::sync::mpsc::SyncSender<Vec<f64>>>,
-    /// Emptied batches the writer hands back: the run reuses them instead of allocating (a
-    /// fresh 200 KB batch is fresh pages, faulted in one by one: 6 % of the paper run).
-    spare: std::sync::mpsc::Receiver<Vec<f64>>,
-    batch: Vec<f64>,
-    width: usize,
-    writer: Option<std::thread::JoinHandle<io::Result<()>>>,
-}
+pub struct CsvStream(crate::batched::Batched<f64, ()>);
 
 /// Rows per batch handed to the writing thread.
 const BATCH_ROWS: usize = 1000;
 
 impl CsvStream {
-    /// Starts the thread writing to `w`, header first.
+    /// Writes the header to `w` and starts the thread writing the rows.
     ///
     /// # Errors
-    /// The thread cannot be started.
+    /// The header cannot be written or the thread cannot be started.
     pub fn spawn<W: Write + Send + 'static>(w: W, names: &[String]) -> io::Result<Self> {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<Vec<f64>>(4);
-        let (back, spare) = std::sync::mpsc::sync_channel::<Vec<f64>>(8);
-        let width = names.len();
-        let names = names.to_vec();
-        let writer = std::thread::Builder::new()
-            .name("trace-csv".into())
-            .spawn(move || {
-                let mut csv = CsvWriter::new(w, &names)?;
-                for mut batch in rx {
-                    for row in batch.chunks_exact(width.max(1)) {
-                        csv.row(row)?;
-                    }
-                    batch.clear();
-                    let _ = back.try_send(batch);
-                }
-                csv.finish().map(|_| ())
-            })?;
-        Ok(Self {
-            tx: Some(tx),
-            spare,
-            batch: Vec::with_capacity(BATCH_ROWS * width),
-            width,
-            writer: Some(writer),
-        })
-    }
-
-    fn send(&mut self) -> io::Result<()> {
-        let next = self
-            .spare
-            .try_recv()
-            .unwrap_or_else(|_| Vec::with_capacity(BATCH_ROWS * self.width));
-        let full = std::mem::replace(&mut self.batch, next);
-        match &self.tx {
-            Some(tx) if tx.send(full).is_ok() => Ok(()),
-            // The thread stopped on an error: `finish` says which.
-            _ => Err(io::Error::other("the trace writer stopped")),
-        }
+        let width = names.len().max(1);
+        let csv = CsvWriter::new(w, names)?;
+        crate::batched::Batched::spawn(
+            "the trace writer",
+            "trace-csv",
+            BATCH_ROWS * width,
+            csv,
+            move |csv, cells| cells.chunks_exact(width).try_for_each(|row| csv.row(row)),
+            |csv| csv.finish().map(|_| ()),
+        )
+        .map(Self)
     }
 
     /// Queues one row.
@@ -262,30 +227,15 @@ impl CsvStream {
     /// # Errors
     /// The writing thread stopped (its error comes from [`CsvStream::finish`]).
     pub fn row(&mut self, cells: &[f64]) -> io::Result<()> {
-        self.batch.extend_from_slice(cells);
-        if self.batch.len() >= BATCH_ROWS * self.width {
-            self.send()?;
-        }
-        Ok(())
+        self.0.extend(cells)
     }
 
     /// Writes what is queued, flushes, and returns the thread's first error, if any.
     ///
     /// # Errors
     /// The writer's I/O error.
-    pub fn finish(mut self) -> io::Result<()> {
-        let sent = if self.batch.is_empty() {
-            Ok(())
-        } else {
-            self.send()
-        };
-        self.tx = None;
-        let joined = match self.writer.take().map(std::thread::JoinHandle::join) {
-            Some(Ok(r)) => r,
-            Some(Err(_)) => Err(io::Error::other("the trace writer panicked")),
-            None => Ok(()),
-        };
-        joined.and(sent)
+    pub fn finish(self) -> io::Result<()> {
+        self.0.finish()
     }
 }
 

@@ -610,6 +610,10 @@ mod tests {
                 }
             }),
             Just(Message::Estop),
+            (any::<u32>(), any::<u32>()).prop_map(|(a, d)| Message::Error {
+                active_errors: a,
+                disarm_reason: d
+            }),
             any::<u8>().prop_map(|s| Message::SetAxisState {
                 state: AxisState::from_raw(s)
             }),

@@ -1,5 +1,5 @@
-//! The bits a classic base data frame really occupies on the bus: its CRC-15 computed and its
-//! stuff bits counted, as a bus analyser sees it (`canbusload -e`). The worst case
+//! The bits a classic base frame (data or remote request) really occupies on the bus: its CRC-15
+//! computed and its stuff bits counted, as a bus analyser sees it (`canbusload -e`). The worst case
 //! ([`RawFrame::worst_case_bits`]) bounds it for scheduling; this is what a run actually used.
 //!
 //! ```text
@@ -7,8 +7,9 @@
 //! unstuffed: CRC delimiter 1 | ACK 1 | ACK delimiter 1 | EOF 7 | interframe space 3  (13 bits)
 //! ```
 //! After five equal bits in the stuffed part the transmitter inserts one of the opposite level,
-//! which itself starts the next run. About 100 instructions a frame (two table lookups a byte): the host computes it off
-//! the control loop, the MCU not at all.
+//! which itself starts the next run. Two table lookups a byte (callgrind: about 330 instructions
+//! a frame with the counting thread's own work); the host computes it off the control loop, the
+//! MCU not at all.
 
 use crate::RawFrame;
 
