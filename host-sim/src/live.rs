@@ -298,13 +298,21 @@ fn client(
                 }
             }
             Err(RecvTimeoutError::Timeout) => {}
-            // The run is over: what is buffered, then goodbye, within close_wait.
+            // The run is over: what is buffered, then goodbye, within close_wait. The
+            // connection ends when the client answers the close (RFC 6455 5.5.1), which it does
+            // only after reading everything before it. Closing the socket at once would lose the
+            // tail whenever the client had sent anything not yet read here (a keepalive ping):
+            // the kernel then answers with a reset and discards what is still unsent.
             Err(RecvTimeoutError::Disconnected) => {
                 let t0 = std::time::Instant::now();
                 let _ = ws.close(None);
                 end.how = loop {
-                    match ws.flush() {
-                        Ok(()) => break "closed at the end of the run".into(),
+                    match ws.read() {
+                        // Pings (answered by tungstenite) and anything else until the reply.
+                        Ok(_) => {}
+                        Err(tungstenite::Error::ConnectionClosed) => {
+                            break "closed at the end of the run".into();
+                        }
                         Err(e) if would_block(&e) && t0.elapsed() < limits.close_wait => {}
                         Err(e) if would_block(&e) => {
                             break format!(
@@ -647,6 +655,45 @@ mod tests {
         assert_eq!(ends[0].unsent, 0);
         assert_eq!(ends[0].how, "closed at the end of the run");
         assert_eq!(s.dropped(), 0);
+    }
+
+    /// The connection ends with the closing handshake: the server's close waits for the client's
+    /// reply (which comes only after the client has read everything) instead of closing the
+    /// socket under it, where a frame from the client not yet read (a keepalive ping) makes the
+    /// kernel reset the connection and drop what it has not sent (the HIL stage's live view lost
+    /// its last 36 rows that way).
+    #[test]
+    fn the_close_waits_for_the_clients_reply() {
+        let s = server(ClientLimits::default());
+        let mut ws = subscribed_client(&s);
+        let hold = StdDuration::from_millis(300);
+        let client = std::thread::spawn(move || {
+            let mut n = 0u64;
+            loop {
+                match ws.read().unwrap() {
+                    Message::Binary(_) => n += 1,
+                    Message::Close(_) => break,
+                    _ => {}
+                }
+            }
+            // The reply is queued by the read that returned the close; it goes out with the next
+            // flush, which this client holds back.
+            std::thread::sleep(hold);
+            let _ = ws.flush();
+            n
+        });
+        for k in 0..100u64 {
+            s.publish(1, k, b"x");
+        }
+        let t0 = std::time::Instant::now();
+        let ends = s.close();
+        let took = t0.elapsed();
+        assert_eq!(client.join().unwrap(), 100);
+        assert!(
+            took >= hold,
+            "the server closed {took:?} after the end, before the reply"
+        );
+        assert_eq!(ends[0].how, "closed at the end of the run", "{}", ends[0]);
     }
 
     /// A client that subscribes and then stops reading neither blocks the publisher nor holds
