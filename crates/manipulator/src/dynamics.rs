@@ -55,26 +55,55 @@ pub trait Dynamics<T: Real, const J: usize> {
     }
 }
 
+/// What an RK4 step evaluates at each of its four stage points: `q_ddot` at (q, q_dot).
+///
+/// Closures are one; an arm's own stage type (see [`crate::TwoLinkArm`]) can mark its
+/// evaluation `#[inline(always)]`, which a closure cannot on stable Rust: called four times per
+/// step, a closure body of any size stays an out-of-line call with its arrays passed through
+/// memory.
+pub trait StageAccel<T, const J: usize> {
+    /// q_ddot at the stage point (q, q_dot).
+    fn at(&mut self, q: &[T; J], q_dot: &[T; J]) -> [T; J];
+}
+
+impl<T, const J: usize, F: FnMut(&[T; J], &[T; J]) -> [T; J]> StageAccel<T, J> for F {
+    #[inline(always)]
+    fn at(&mut self, q: &[T; J], q_dot: &[T; J]) -> [T; J] {
+        self(q, q_dot)
+    }
+}
+
 /// Classical RK4 for `q_ddot = accel(q, q_dot)` over one step `h`.
 #[inline(always)]
 pub fn rk4_step_with<T: Real, const J: usize>(
     q: &[T; J],
     v: &[T; J],
     h: T,
-    mut accel: impl FnMut(&[T; J], &[T; J]) -> [T; J],
+    accel: impl FnMut(&[T; J], &[T; J]) -> [T; J],
+) -> ([T; J], [T; J]) {
+    rk4_step_stages(q, v, h, accel)
+}
+
+/// [`rk4_step_with`] for any [`StageAccel`].
+#[inline(always)]
+pub fn rk4_step_stages<T: Real, const J: usize>(
+    q: &[T; J],
+    v: &[T; J],
+    h: T,
+    mut accel: impl StageAccel<T, J>,
 ) -> ([T; J], [T; J]) {
     let half = h * T::lit(0.5);
     let sixth = h / T::lit(6.0);
     let two = T::lit(2.0);
     let add =
         |x: &[T; J], k: &[T; J], s: T| -> [T; J] { core::array::from_fn(|i| x[i] + s * k[i]) };
-    let a1 = accel(q, v);
+    let a1 = accel.at(q, v);
     let (q2, v2) = (add(q, v, half), add(v, &a1, half));
-    let a2 = accel(&q2, &v2);
+    let a2 = accel.at(&q2, &v2);
     let (q3, v3) = (add(q, &v2, half), add(v, &a2, half));
-    let a3 = accel(&q3, &v3);
+    let a3 = accel.at(&q3, &v3);
     let (q4, v4) = (add(q, &v3, h), add(v, &a3, h));
-    let a4 = accel(&q4, &v4);
+    let a4 = accel.at(&q4, &v4);
     (
         core::array::from_fn(|i| q[i] + sixth * (v[i] + two * v2[i] + two * v3[i] + v4[i])),
         core::array::from_fn(|i| v[i] + sixth * (a1[i] + two * a2[i] + two * a3[i] + a4[i])),

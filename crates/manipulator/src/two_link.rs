@@ -229,14 +229,34 @@ impl<T: Real> Dynamics<T, 2> for TwoLinkArm<T> {
         let (mut q, mut v) = (*q, *v);
         for _ in 0..n {
             let q0 = q;
-            (q, v) = crate::dynamics::rk4_step_with(&q0, &v, h, |qs, vs| {
-                let t1 = rotate(base[0], qs[0] - q0[0]);
-                let t2 = rotate(base[1], qs[1] - q0[1]);
-                terms.accel(t1, t2, vs, tau)
-            });
+            let stage = RotatedStage {
+                terms: &terms,
+                base: &base,
+                q0: &q0,
+                tau,
+            };
+            (q, v) = crate::dynamics::rk4_step_stages(&q0, &v, h, stage);
             base = [rotate(base[0], q[0] - q0[0]), rotate(base[1], q[1] - q0[1])];
         }
         (q, v)
+    }
+}
+
+/// The stage evaluation of [`TwoLinkArm::rk4_steps`]: the sines and cosines at a stage point are
+/// those at the step's start rotated by the stage's offset from it.
+struct RotatedStage<'a, T> {
+    terms: &'a TwoLinkTerms<T>,
+    base: &'a [(T, T); 2],
+    q0: &'a [T; 2],
+    tau: &'a [T; 2],
+}
+
+impl<T: Real> crate::dynamics::StageAccel<T, 2> for RotatedStage<'_, T> {
+    #[inline(always)]
+    fn at(&mut self, q: &[T; 2], q_dot: &[T; 2]) -> [T; 2] {
+        let t1 = rotate(self.base[0], q[0] - self.q0[0]);
+        let t2 = rotate(self.base[1], q[1] - self.q0[1]);
+        self.terms.accel(t1, t2, q_dot, self.tau)
     }
 }
 
