@@ -11,6 +11,18 @@ stage "toolchain (rust-toolchain.toml: 1.95.0 + $THUMB, clippy, rustfmt)"
 rustup toolchain install
 rustup target list --installed | grep -qx "$THUMB" || { echo "target $THUMB missing after install" >&2; exit 1; }
 
+stage "host CPU (.cargo/config.toml builds for x86-64-v3: AVX2, FMA, BMI2)"
+# Without them every host binary dies with SIGILL; say so here, once, instead.
+# (RUSTFLAGS, when set, replaces those flags: then the CPU is the caller's choice.)
+if [ -z "${RUSTFLAGS:-}" ]; then
+    for f in avx2 fma bmi2; do
+        grep -qw "$f" /proc/cpuinfo || { echo "this CPU lacks $f: run with RUSTFLAGS=\"-C target-cpu=x86-64\"" >&2; exit 1; }
+    done
+    echo "avx2 fma bmi2: present"
+else
+    echo "RUSTFLAGS set ($RUSTFLAGS): the build's CPU flags are the caller's"
+fi
+
 stage "Debian tools (rt-tests for the jitter yardstick; the vcan VM provisions its own)"
 if ! command -v cyclictest >/dev/null; then
     apt-get update -q
