@@ -7,7 +7,7 @@
 //! releasing, at the first torque setpoint; physics time, which the fault schedules use, counts
 //! from there.
 
-use canproto::{BusMeter, Message, RawFrame};
+use canproto::{BusMeter, CmdId, DecodeError, Message, RawFrame};
 use heapless::Vec;
 use manipulator::{Dynamics, Plant, Real, StepTorques};
 use seam::{Bus, Duration, Instant};
@@ -138,8 +138,12 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
         // Every frame with a drive's node id feeds its watchdog; a remote request for a message
         // it emulates is answered; a frame it cannot decode does nothing else.
         let (node, _) = canproto::id::split(frame.id());
-        let m = Message::parse(frame).ok().map(|(_, m)| m);
-        let request = Message::request(frame).map(|(_, c)| c);
+        // One parse serves both: a remote request is the parse's `RemoteRequest`.
+        let (m, request) = match Message::parse(frame) {
+            Ok((_, m)) => (Some(m), None),
+            Err(DecodeError::RemoteRequest { cmd }) => (None, CmdId::from_raw(cmd)),
+            Err(_) => (None, None),
+        };
         let t = self.physics_s(now);
         for i in 0..J {
             for j in 0..M {
