@@ -745,3 +745,29 @@ fn a_bus_over_capacity_is_said() {
         "{text}"
     );
 }
+
+/// The loop delay each scenario survives, as the README states it: every frame held `delay_us`
+/// in both directions (`delay_rate` 0.999: a frame in a thousand goes through at once).
+fn inside_with_delay(toml: &str, delay_us: u32, name: &str) -> (bool, bool) {
+    let delayed = toml
+        .replace("delay_rate = 0.0 ", "delay_rate = 0.999 ")
+        .replace("delay_us = 0\n", &format!("delay_us = {delay_us}\n"));
+    assert_ne!(delayed, toml, "{name}: the [bus] delay keys moved");
+    let (_, _, out, _dir) = run_with(&delayed, name);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let inside = |j: usize| summary["joints"][j]["inside_bounds"] == true;
+    (inside(0), inside(1))
+}
+
+/// The VM's ODrive peer stage runs `scenarios/peer.toml` through a loop 20-40 ms late: held
+/// 35 ms each way it stays inside its bounds, 45 ms leaves them (so the margin is real). The
+/// paper's own scenario does not survive 4 ms.
+#[test]
+fn the_peer_scenario_survives_the_vms_delay_and_the_paper_scenario_does_not() {
+    const PEER: &str = include_str!("../../scenarios/peer.toml");
+    assert_eq!(inside_with_delay(PEER, 35_000, "peer35"), (true, true));
+    assert_ne!(inside_with_delay(PEER, 45_000, "peer45"), (true, true));
+    assert_eq!(inside_with_delay(PAPER, 3_000, "paper3"), (true, true));
+    assert_ne!(inside_with_delay(PAPER, 4_000, "paper4"), (true, true));
+}
