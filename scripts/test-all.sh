@@ -35,6 +35,8 @@ python3 -c "import cantools" 2>/dev/null || pip install --quiet "cantools==45.1.
 python3 -c "import mcap, zstandard" 2>/dev/null || pip install --quiet "mcap==1.6.0" "zstandard==0.26.0"
 python3 -c "import websockets" 2>/dev/null || pip install --quiet "websockets==15.0.1"
 python3 -c "import odrive_can" 2>/dev/null || pip install --quiet "odrive-can==2.1.0"
+# python-can (a dependency of odrive-can): the ODrive peer's bus.
+python3 -c "import can" 2>/dev/null || pip install --quiet "python-can==4.6.1"
 # ODrive's own package for its enums only (its USB and asyncio dependencies are not needed).
 python3 -c "import importlib.util as u; assert u.find_spec('odrive')" 2>/dev/null || pip install --quiet --no-deps "odrive==0.6.11.post1"
 python3 -c "import cantools; print('cantools', cantools.__version__)"
@@ -170,6 +172,9 @@ target/release/host-sim jitter --seconds 20 --check
 
 stage "HIL: host-sim drives + host-sim controller as two processes over vcan0 (QEMU-booted kernel)"
 bash scripts/hil-vcan.sh
+
+stage "ODrive peer: host-sim controller in real time at 50 Hz over vcan0 against scripts/odrive_peer.py (python-can, ODrive's DBC and enums; start-up, a reported error, a silent drive back, the stop)"
+bash scripts/peer-vcan.sh
 
 stage "benchmarks compile and run once (criterion --test)"
 cargo bench -p host-sim --bench step -- --test
