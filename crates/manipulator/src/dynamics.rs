@@ -37,6 +37,39 @@ pub trait Dynamics<T: Real, const J: usize> {
         }
     }
 
+    /// q_ddot with the joints marked in `held` braked: their q_dot is zero (the caller's state)
+    /// and so is their q_ddot; the free joints follow their rows of D q_ddot = tau - C q_dot - G.
+    /// Zeros if D is singular, as [`Dynamics::accel`].
+    fn accel_held(&self, q: &[T; J], q_dot: &[T; J], tau: &[T; J], held: &[bool; J]) -> [T; J] {
+        // The held joints' rows and columns of D replaced by the identity, their right-hand
+        // side by zero: the solve leaves them at rest and the others as if they were fixed.
+        let dq = self.inertia(q);
+        let d = SMatrix::<T, J, J>::from_fn(|r, c| match (held[r] || held[c], r == c) {
+            (false, _) => dq[r][c],
+            (true, true) => T::one(),
+            (true, false) => T::zero(),
+        });
+        let cm = self.coriolis(q, q_dot);
+        let g = self.gravity(q);
+        let rhs = SVector::<T, J>::from_fn(|r, _| {
+            if held[r] {
+                return T::zero();
+            }
+            let mut cq = T::zero();
+            for (c, qd) in q_dot.iter().enumerate() {
+                cq += cm[r][c] * *qd;
+            }
+            tau[r] - cq - g[r]
+        });
+        match d.cholesky() {
+            Some(ch) => {
+                let x = ch.solve(&rhs);
+                core::array::from_fn(|i| x[i])
+            }
+            None => [T::zero(); J],
+        }
+    }
+
     /// One classical RK4 step of length `h` with the torque `tau` held constant; returns the new
     /// (q, q_dot). Arms whose `accel` is dominated by trigonometry override it (see
     /// [`crate::TwoLinkArm`]).

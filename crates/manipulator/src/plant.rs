@@ -4,7 +4,8 @@
 //! delivers (limit, faults); the joint receives the sum (\[11\], \[16\]: `tau_i = d_i v_i + h_i` when
 //! the drives of a joint get the same command v_i). Those torques are held over the period (zero-
 //! order hold, like a drive between two CAN commands) while the rigid-body dynamics are integrated
-//! with `substeps` RK4 steps.
+//! with `substeps` RK4 steps. A joint may be braked ([`Plant::set_brakes`]): it stands still
+//! whatever its torque, and the others move as if it were fixed.
 
 use crate::{Drive, Dynamics, Real};
 
@@ -41,6 +42,7 @@ pub struct Plant<T, A, const J: usize, const M: usize> {
     state: PlantState<T, J>,
     drives: [[Drive<T>; M]; J],
     substeps: u32,
+    brakes: [bool; J],
 }
 
 impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> Plant<T, A, J, M> {
@@ -51,7 +53,24 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> Plant<T, A, J, 
             state,
             drives,
             substeps: substeps.max(1),
+            brakes: [false; J],
         }
+    }
+
+    /// Engages (true) or releases each joint's brake. An engaging brake stops its joint at once
+    /// (a holding brake's slip and stopping time are not modelled).
+    pub fn set_brakes(&mut self, engaged: [bool; J]) {
+        for (v, on) in self.state.q_dot_rad_s.iter_mut().zip(engaged) {
+            if on {
+                *v = T::zero();
+            }
+        }
+        self.brakes = engaged;
+    }
+
+    /// Which joints are braked.
+    pub fn brakes(&self) -> [bool; J] {
+        self.brakes
     }
 
     /// The current state.
@@ -89,18 +108,37 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> Plant<T, A, J, 
             }
         }
         let h = dt_s / T::lit(f64::from(self.substeps));
-        let (q, v) = self.arm.rk4_steps(
-            &self.state.q_rad,
-            &self.state.q_dot_rad_s,
-            &out.joint_nm,
-            h,
-            self.substeps,
-        );
+        let (q, v) = if self.brakes.contains(&true) {
+            self.braked_steps(&out.joint_nm, h)
+        } else {
+            self.arm.rk4_steps(
+                &self.state.q_rad,
+                &self.state.q_dot_rad_s,
+                &out.joint_nm,
+                h,
+                self.substeps,
+            )
+        };
         self.state = PlantState {
             q_rad: q,
             q_dot_rad_s: v,
         };
         out
+    }
+
+    /// The period's substeps with some joint braked: plain RK4 through
+    /// [`Dynamics::accel_held`]. Rare (a joint with no drive armed, after a stop), so kept out
+    /// of line: on the MCU it costs flash, not the period.
+    #[cold]
+    #[inline(never)]
+    fn braked_steps(&self, tau: &[T; J], h: T) -> ([T; J], [T; J]) {
+        let (arm, held) = (&self.arm, &self.brakes);
+        let (mut q, mut v) = (self.state.q_rad, self.state.q_dot_rad_s);
+        for _ in 0..self.substeps {
+            (q, v) =
+                crate::dynamics::rk4_step_with(&q, &v, h, |q, v| arm.accel_held(q, v, tau, held));
+        }
+        (q, v)
     }
 }
 
@@ -165,6 +203,55 @@ mod tests {
         // [16]: tau_1 = d_1 v_1 + h_1 = 1 * 3 + (-5)
         assert_eq!(stuck.joint_nm, [-2.0, 2.0]);
         assert_eq!(stuck.drive_nm[0], [3.0, -5.0]);
+    }
+
+    /// A braked joint stands still under any torque; the free one moves as the row of the
+    /// model with the braked joint fixed, the same by the closed form and the general solve.
+    #[test]
+    fn a_braked_joint_stands_still_and_the_other_moves_as_if_it_were_fixed() {
+        let mut p = plant(10);
+        p.set_brakes([true, false]);
+        let q0 = p.state().q_rad;
+        for k in 0..200 {
+            p.step(k as f64 * 1e-3, &[[20.0, 20.0], [0.0, 0.0]], 1e-3);
+        }
+        assert_eq!(p.state().q_rad[0], q0[0]);
+        assert_eq!(p.state().q_dot_rad_s[0], 0.0);
+        assert!((p.state().q_rad[1] - q0[1]).abs() > 0.1, "joint 2 falls");
+        let arm = TwoLinkArm::<f64>::paper();
+        struct Generic(TwoLinkArm<f64>);
+        impl Dynamics<f64, 2> for Generic {
+            fn inertia(&self, q: &[f64; 2]) -> [[f64; 2]; 2] {
+                self.0.inertia(q)
+            }
+            fn coriolis(&self, q: &[f64; 2], qd: &[f64; 2]) -> [[f64; 2]; 2] {
+                self.0.coriolis(q, qd)
+            }
+            fn gravity(&self, q: &[f64; 2]) -> [f64; 2] {
+                self.0.gravity(q)
+            }
+        }
+        let g = Generic(arm);
+        for held in [[true, false], [false, true], [true, true], [false, false]] {
+            let qd = [
+                if held[0] { 0.0 } else { 0.7 },
+                if held[1] { 0.0 } else { -1.3 },
+            ];
+            let (a, b) = (
+                arm.accel_held(&[0.4, 1.1], &qd, &[3.0, -2.0], &held),
+                g.accel_held(&[0.4, 1.1], &qd, &[3.0, -2.0], &held),
+            );
+            for i in 0..2 {
+                assert!((a[i] - b[i]).abs() < 1e-12, "{held:?}: {a:?} vs {b:?}");
+                if held[i] {
+                    assert_eq!(a[i], 0.0);
+                }
+            }
+        }
+        // Released, it swings again from rest.
+        p.set_brakes([false, false]);
+        p.step(0.2, &[[0.0; 2]; 2], 1e-3);
+        assert!(p.state().q_dot_rad_s[0] != 0.0);
     }
 
     #[test]

@@ -212,6 +212,22 @@ impl<T: Real> Dynamics<T, 2> for TwoLinkArm<T> {
         self.accel_trig(q[0].sin_cos(), q[1].sin_cos(), q_dot, tau)
     }
 
+    /// Closed form: with one joint braked the other's row is a scalar equation (no solver on
+    /// the MCU).
+    fn accel_held(&self, q: &[T; 2], q_dot: &[T; 2], tau: &[T; 2], held: &[bool; 2]) -> [T; 2] {
+        let free = match *held {
+            [false, false] => return self.accel(q, q_dot, tau),
+            [true, true] => return [T::zero(); 2],
+            [true, false] => 1,
+            [false, true] => 0,
+        };
+        let (d, c, g) = (self.inertia(q), self.coriolis(q, q_dot), self.gravity(q));
+        let r = tau[free] - c[free][0] * q_dot[0] - c[free][1] * q_dot[1] - g[free];
+        let mut a = [T::zero(); 2];
+        a[free] = r / d[free][free];
+        a
+    }
+
     /// RK4 with one `sin_cos` per joint per step: the stage points differ from q by at most
     /// h * |q_dot| (1e-4 rad at 10 kHz and 1 rad/s), so their sines and cosines are rotations of
     /// the base ones by a small angle, evaluated by a Taylor series exact to rounding. This is
