@@ -1,7 +1,8 @@
 //! The closed loop on the host, on virtual time: the scenario turned into the crates' closed loop
 //! (`closed_loop::ClosedLoop`: emulated drives -> wire -> control cycle -> wire -> drives ->
 //! plant), stepped one period at a time, with one trace row per period of physics time, which
-//! starts when the brakes release at the first torque command.
+//! starts at the first arming (start-up arms every drive in the period of the first command, so
+//! the brakes release under torque).
 //!
 //! Nothing here reads a clock except to report `wall_s`; a run is bit-for-bit repeatable.
 
@@ -399,14 +400,14 @@ pub struct Stepped {
 }
 
 /// Steps `cl` one period at a time from virtual time zero until `steps` periods of physics
-/// have run, calling `each` with every period (before and after the brakes release) and its
+/// have run, calling `each` with every period (before and after the first arming) and its
 /// physics time and virtual time; the one loop of `host-sim run`, `host-sim soak` and the
 /// campaigns. It ends early when `stop` is set (`Stepped::interrupted`) and, with
 /// `end_on_fault`, in the period a fault latches; `tap` sees every frame on the bus.
 ///
 /// # Errors
-/// The start-up over the bus failed (the cycle stopped before the law ever ran, or the brakes
-/// never released within the start-up timeout), or `each` failed.
+/// The start-up over the bus failed (the cycle stopped before the law ever ran, or no drive
+/// armed within the start-up timeout), or `each` failed.
 pub fn step_periods<L: ControlLaw<JOINTS>, const M: usize>(
     s: &Scenario,
     cl: &mut Loop<L, M>,
@@ -457,7 +458,7 @@ pub fn step_periods<L: ControlLaw<JOINTS>, const M: usize>(
             Some(_) => rows += 1,
             None if now > startup_limit => {
                 let why = fault.map_or(
-                    "the drives did not release their brakes".to_string(),
+                    "no drive armed (the brakes never released)".to_string(),
                     |(_, f)| f.to_string(),
                 );
                 return Err(format!("start-up over the bus failed: {why}"));

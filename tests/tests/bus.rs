@@ -143,6 +143,86 @@ fn losing_every_drive_of_a_joint_stops_safely() {
             assert_eq!(r[j1.joint()], 0.0, "joint 1 drives' watchdogs at {}", r[0]);
         }
     }
+    // Each joint's brake engages once none of its drives is armed, and holds it where it was:
+    // joint 2 from the Estop, joint 1 once both its drives' watchdogs have disarmed them.
+    let still = |col: usize, from: f64| {
+        let rows: Vec<_> = tr.iter_rows().filter(|r| r[0] > from).collect();
+        assert!(rows.len() > 1000, "rows after {from} s");
+        assert!(
+            rows.iter().all(|r| r[col] == rows[0][col]),
+            "column {col} moves after {from} s"
+        );
+    };
+    still(j2.q(), t + 0.002);
+    still(j1.q(), 5.21);
+    let moving = tr
+        .iter_rows()
+        .filter(|r| r[0] > t + 0.002 && r[0] < 5.2)
+        .map(|r| r[j1.q()])
+        .collect::<Vec<_>>();
+    assert!(
+        moving.first() != moving.last(),
+        "joint 1 is free while its silent drives are armed"
+    );
+}
+
+/// Start-up arms no drive before every drive is ready: with one never heard, the arm stands
+/// still on its brakes for the whole start-up timeout, no closed-loop request goes on the bus,
+/// and the stop names the drive.
+#[test]
+fn start_up_arms_nothing_while_a_drive_is_missing() {
+    use canproto::{AxisState, Message};
+    use ctrl::JointDiag;
+    use cycle::{ControlLaw, LawOutput};
+    use seam::Duration;
+    /// Never asked: start-up must not get as far as the law.
+    struct Unused;
+    impl ControlLaw<2> for Unused {
+        type Scalar = f64;
+        fn step(&mut self, _: Duration, _: &[f32; 2], _: &[f32; 2]) -> LawOutput<f64, 2> {
+            panic!("the law ran with a drive missing")
+        }
+        fn diagnostics(&self) -> [JointDiag<f64>; 2] {
+            [JointDiag::zero(); 2]
+        }
+    }
+    let s = paper_with_faults(&[(1, 1, bus(CanFault::Gone), 0.0, None)]);
+    let mut cl = host_sim::sim::closed_loop::<_, 2>(&s, host_sim::sim::cycle_config(&s), Unused);
+    let mut armed = 0;
+    let mut tap = |_, from_drives: bool, f: &seam::RawFrame| {
+        if !from_drives
+            && let Ok((_, Message::SetAxisState { state })) = Message::parse(f)
+            && state == AxisState::ClosedLoopControl
+        {
+            armed += 1;
+        }
+    };
+    let q0 = s.q0_rad;
+    let mut moved = false;
+    let mut last = seam::Instant::ZERO;
+    let r = host_sim::sim::step_periods(
+        &s,
+        &mut cl,
+        1,
+        None,
+        false,
+        Some(&mut tap),
+        |cl, _, _, now| {
+            moved |= cl.drives.arm().plant().state().q_rad != q0;
+            last = now;
+            Ok(())
+        },
+    );
+    let err = r.expect_err("start-up with a drive missing must fail");
+    assert!(err.contains("drive node 4 not ready"), "{err}");
+    assert_eq!(armed, 0, "closed-loop requests");
+    let waited_ms = last.saturating_since(seam::Instant::ZERO).as_micros() / 1000;
+    assert!(
+        waited_ms >= s.bus.startup_timeout_ms,
+        "stopped after {waited_ms} ms"
+    );
+    assert!(!moved, "the arm moved during start-up");
+    assert_eq!(cl.drives.arm().brakes(), [true, true]);
 }
 
 #[test]
@@ -154,7 +234,7 @@ fn a_drive_missing_at_start_up_is_an_error_naming_it() {
     };
     assert!(
         err.to_string()
-            .contains("drive node 2 did not reach closed-loop control at start-up"),
+            .contains("drive node 2 not ready at start-up"),
         "{err}"
     );
     assert_eq!(err.exit_code(), 1, "a run that failed, not a bad scenario");
@@ -227,8 +307,17 @@ fn a_drive_whose_error_clears_is_readmitted_after_it_settles() {
         .map(|e| e.0)
         .expect("re-admitted");
     assert!((12.0..12.11).contains(&errored), "{ev:?}");
-    // The fault ends at 12.5 s; the request at 12.7 s (the fourth) finds it cleared.
-    assert!((12.5..12.85).contains(&settling), "{ev:?}");
+    // The fault ends at 12.5 s; the first recovery request after that (they go 0, 0.1, 0.3,
+    // 0.7 s after the drop) finds it cleared, and the next heartbeat (100 ms) says closed loop.
+    let request = [0.0, 0.1, 0.3, 0.7, 1.5]
+        .map(|d| errored + d)
+        .into_iter()
+        .find(|t| *t >= 12.5)
+        .unwrap();
+    assert!(
+        (request..request + 0.101).contains(&settling),
+        "request {request}: {ev:?}"
+    );
     assert!((ok - settling - 0.5).abs() < 0.02, "{ev:?}");
     // While dropped and settling it delivers nothing; after re-admission, its share again.
     let tr = &o.run.trace;

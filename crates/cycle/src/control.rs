@@ -1,9 +1,14 @@
 //! The cycle state machine: start-up, running, safe stop.
 //!
-//! - **Starting**: every drive is put in torque control and asked for CLOSED_LOOP, again every
-//!   `retry` until every heartbeat shows closed loop. When all do, the cycle runs; when the start-up
-//!   timeout passes first, it stops with [`CycleFault::StartupTimeout`] naming a drive that did not
-//!   answer.
+//! - **Starting**: every drive is put in torque control (errors cleared), again every `retry`,
+//!   and left disarmed: an arm's brakes release when its drives arm (ODrive's mechanical brake),
+//!   and nothing would hold it between the arming and the first torque. Once every drive is ready
+//!   (heard, without error) and every joint's encoder reports, all are asked for CLOSED_LOOP and given the
+//!   law's first command in the same period, the closed-loop request first, so the brakes
+//!   release under torque. A drive then counts as in control until its heartbeat shows
+//!   closed loop, for up to the heartbeat timeout (a heartbeat may predate the request); an
+//!   error ends that at once. When the start-up timeout passes first, the cycle stops with
+//!   [`CycleFault::StartupTimeout`] naming the drives that were not ready, none of them armed.
 //! - **Running**: each period the law gets q, q_dot of every joint from the freshest encoder report
 //!   of a healthy drive of that joint (failover is implicit: a stale, errored or silent drive is
 //!   simply not a candidate; with none fresh, the last accepted report extrapolated, for up to
@@ -40,9 +45,10 @@ pub enum CycleFault {
         /// The joint.
         joint: usize,
     },
-    /// These drives did not reach closed-loop control within the start-up timeout.
+    /// These drives were not ready (heard, without error, their joint's encoder reporting) within
+    /// the start-up timeout.
     StartupTimeout {
-        /// Bit n set: node n did not answer.
+        /// Bit n set: node n was not ready.
         missing: u64,
     },
     /// The law returned a command that is not a finite `f32` (NaN, infinite, or beyond f32's
@@ -106,7 +112,7 @@ impl core::fmt::Display for CycleFault {
                 for (k, n) in (0..64).filter(|n| missing >> n & 1 == 1).enumerate() {
                     write!(f, "{}{n}", if k == 0 { " " } else { ", " })?;
                 }
-                f.write_str(" did not reach closed-loop control at start-up")
+                f.write_str(" not ready at start-up (a heartbeat without error, the joint's encoder reports)")
             }
             Self::NonFiniteCommand { joint } => write!(
                 f,
@@ -134,7 +140,8 @@ impl core::fmt::Display for CycleFault {
 /// Where the cycle is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Phase {
-    /// Bringing the drives to closed loop, since the given time.
+    /// Bringing the drives to torque mode, disarmed, until every one is ready; since the given
+    /// time.
     Starting {
         /// When start-up began.
         since: Instant,
@@ -456,11 +463,19 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         }
         match self.phase {
             Phase::Starting { since } => {
-                let ready = self
-                    .drives
-                    .iter()
-                    .flatten()
-                    .all(|d| d.closed_loop && d.error_bits == 0);
+                // Every drive heard lately without error, and every joint with a fresh encoder
+                // report for the law's first period.
+                let age = self.cfg.encoder_max_age;
+                let mut not_ready = 0u64;
+                for (row, h) in self.drives.iter().zip(&report.health) {
+                    let fed = row.iter().any(|d| d.fresh_encoder(now, age).is_some());
+                    for (d, h) in row.iter().zip(h) {
+                        if !(fed && matches!(h, DriveHealth::Idle | DriveHealth::Ok)) {
+                            not_ready |= 1 << d.node.as_raw();
+                        }
+                    }
+                }
+                let ready = not_ready == 0 && self.last_retry.is_some_and(|t| t < now);
                 // The law learns its limits in a start-up period, which runs no law: the period
                 // in which control starts is the longest on the MCU already.
                 if !self.limits_given {
@@ -474,20 +489,26 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                 if ready {
                     // No arguments: this runs inside the control period, and formatting one
                     // costs a few hundred instructions on the MCU.
-                    log::info!("every drive in closed-loop control; control starts");
+                    log::info!("every drive ready; closed loop requested, control starts");
+                    // Closed loop, then the first command in this period: the brakes release
+                    // under the law's torque, not under none.
+                    self.send_all(bus, |_, _| DriveCommand::Enable);
+                    for (row, h) in self.drives.iter_mut().zip(&mut report.health) {
+                        for (d, h) in row.iter_mut().zip(h) {
+                            if *h == DriveHealth::Idle {
+                                d.arming_since = Some(now);
+                                *h = DriveHealth::Ok;
+                            }
+                        }
+                    }
                     self.phase = Phase::Running { t0: now };
                     self.run_period(now, bus, law, &mut report);
                 } else if now.saturating_since(since) > self.cfg.startup_timeout {
-                    let missing = self
-                        .drives
-                        .iter()
-                        .flatten()
-                        .filter(|d| !(d.closed_loop && d.error_bits == 0))
-                        .fold(0u64, |m, d| m | 1 << d.node.as_raw());
+                    let missing = not_ready;
                     self.stop(bus, now, CycleFault::StartupTimeout { missing });
                 } else if self.retry_due(now) {
-                    // Every drive, ready or not: the requests also feed the watchdogs of the
-                    // drives already in closed loop while the others are awaited.
+                    // Every drive, ready or not: the requests also feed the watchdog of a drive
+                    // that is in closed loop already (armed by someone else).
                     self.last_retry = Some(now);
                     for i in 0..J {
                         for j in 0..M {
@@ -496,7 +517,6 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                                 self.send(bus, d.node, DriveCommand::ClearErrors);
                             }
                             self.send(bus, d.node, DriveCommand::TorqueMode);
-                            self.send(bus, d.node, DriveCommand::Enable);
                         }
                     }
                 }

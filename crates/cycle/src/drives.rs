@@ -100,6 +100,10 @@ pub struct DriveState {
     pub ok_since: Option<Instant>,
     /// Recovery requests (Clear_Errors, torque mode, closed loop) sent since it was dropped.
     pub recovery_attempts: u8,
+    /// When start-up asked it for closed loop, until a heartbeat shows closed loop or an error:
+    /// meanwhile a heartbeat saying IDLE may have been sent before the request, and the drive
+    /// counts as in control for up to the heartbeat timeout.
+    pub arming_since: Option<Instant>,
     /// When the last one was sent.
     pub recovery_at: Option<Instant>,
 }
@@ -120,6 +124,7 @@ impl DriveState {
             admitted: true,
             ok_since: None,
             recovery_attempts: 0,
+            arming_since: None,
             recovery_at: None,
         }
     }
@@ -135,6 +140,9 @@ impl DriveState {
                 self.heartbeat_at = Some(now);
                 self.error_bits = error_bits;
                 self.closed_loop = closed_loop;
+                if closed_loop || error_bits != 0 {
+                    self.arming_since = None;
+                }
             }
             DriveEvent::Encoder { pos_rad, vel_rad_s } => {
                 // An implausible report (NaN included) is not feedback; it must never reach
@@ -174,8 +182,11 @@ impl DriveState {
             None => DriveHealth::Unknown,
             Some(at) if now.saturating_since(at) > heartbeat_timeout => DriveHealth::Silent,
             Some(_) if self.error_bits != 0 => DriveHealth::Errored,
-            Some(_) if !self.closed_loop => DriveHealth::Idle,
-            Some(_) => DriveHealth::Ok,
+            Some(_) if self.closed_loop => DriveHealth::Ok,
+            Some(_) => match self.arming_since {
+                Some(asked) if now.saturating_since(asked) <= heartbeat_timeout => DriveHealth::Ok,
+                _ => DriveHealth::Idle,
+            },
         }
     }
 

@@ -3,9 +3,10 @@
 //! Per period the shell calls, in this order: [`EmulatedArm::emit`] (frames due now: heartbeats,
 //! encoder reports of the state as the sensors give it ([`crate::sensing`]), delayed frames that came due), then delivers the host's
 //! frames with [`EmulatedArm::receive`], then [`EmulatedArm::advance`] (each drive's motor torque
-//! through its physical fault model, RK4 over the period). The physics starts, like a brake
-//! releasing, at the first torque setpoint; physics time, which the fault schedules use, counts
-//! from there.
+//! through its physical fault model, RK4 over the period). Each joint has a mechanical brake, as
+//! ODrive drives one: released while any drive of the joint is in closed loop, engaged while
+//! none is (IDLE, an error, the watchdog, Estop). Physics time, which the fault schedules use,
+//! counts from the first arming; the arm stands still before it.
 
 use canproto::{BusMeter, CmdId, DecodeError, Message, RawFrame};
 use heapless::Vec;
@@ -160,7 +161,10 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
                     }
                     continue;
                 };
-                if self.emus[i][j].handle(now, m) && self.released_at.is_none() {
+                self.emus[i][j].handle(now, m);
+                if self.released_at.is_none()
+                    && self.emus[i][j].state() == canproto::AxisState::ClosedLoopControl
+                {
                     self.released_at = Some(now);
                 }
             }
@@ -219,10 +223,22 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
         }
     }
 
-    /// Integrates one period of `dt_s` from `now` if the brakes have released; returns the torques
-    /// the drives delivered.
+    /// Which joints' brakes are engaged: those with no drive in closed loop.
+    pub fn brakes(&self) -> [bool; J] {
+        self.emus.each_ref().map(|row| {
+            !row.iter()
+                .any(|d| d.state() == canproto::AxisState::ClosedLoopControl)
+        })
+    }
+
+    /// Integrates one period of `dt_s` from `now` once a drive has first armed, each joint
+    /// braked while none of its drives is armed; returns the torques the drives delivered.
     pub fn advance(&mut self, now: Instant, dt_s: T) -> Option<StepTorques<T, J, M>> {
         self.released_at?;
+        let brakes = self.brakes();
+        if brakes != self.plant.brakes() {
+            self.plant.set_brakes(brakes);
+        }
         let t = T::lit(self.physics_s(now));
         let cmd = self
             .emus

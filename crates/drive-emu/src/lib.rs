@@ -11,7 +11,8 @@
 //! while its torque is frozen. That is the physical `Stuck` fault of `manipulator`, which the
 //! emulated drive does not reveal. The faults here are the ones a drive does reveal.
 //!
-//! Time is the caller's `now`; the physics starts (brakes release) at the first torque command.
+//! Time is the caller's `now`; physics time starts at the first arming, and each joint is braked
+//! while none of its drives is armed ([`EmulatedArm::brakes`]).
 #![cfg_attr(not(test), no_std)]
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]

@@ -118,23 +118,50 @@ fn running() -> (Cycle<OdriveCanSimple, 1, 2>, Loopback) {
     let mut c = Cycle::new(cfg(), OdriveCanSimple::default(), ms(0));
     let mut bus = Loopback::default();
     c.poll(ms(0), Duration::ZERO, &mut bus, &mut Echo);
-    // Torque mode and closed loop requested from both drives.
+    // Torque mode asked of both drives, and nothing that arms one: the brakes would release
+    // with nothing holding the arm.
     let sent: Vec<_> = bus
         .tx
         .drain(..)
-        .map(|f| Message::parse(&f).unwrap())
+        .map(|f| Message::parse(&f).unwrap().1)
         .collect();
-    assert!(sent.contains(&(
-        n(2),
-        Message::SetAxisState {
-            state: AxisState::ClosedLoopControl
-        }
-    )));
-    bus.rx
-        .extend([heartbeat(1), heartbeat(2), encoder(1, 0.25)]);
+    assert_eq!(sent.len(), 2, "{sent:?}");
+    assert!(
+        sent.iter()
+            .all(|m| matches!(m, Message::SetControllerMode { .. })),
+        "{sent:?}"
+    );
+    bus.rx.extend([
+        heartbeat_in(1, AxisState::Idle),
+        heartbeat_in(2, AxisState::Idle),
+        encoder(1, 0.25),
+        encoder(2, 0.25),
+    ]);
     let rep = c.poll(ms(1), Duration::ZERO, &mut bus, &mut Echo);
     assert_eq!(rep.phase, Phase::Running { t0: ms(1) });
+    // Every drive ready: closed loop asked of both, then (below, the callers) the first
+    // command in the same period; both count as in control before their heartbeats say so.
+    let armed: Vec<_> = bus
+        .tx
+        .drain(..2)
+        .map(|f| Message::parse(&f).unwrap())
+        .collect();
+    let enable = Message::SetAxisState {
+        state: AxisState::ClosedLoopControl,
+    };
+    assert_eq!(armed, vec![(n(1), enable), (n(2), enable)]);
+    assert_eq!(rep.health, [[DriveHealth::Ok; 2]]);
     (c, bus)
+}
+
+fn heartbeat_in(node: u8, axis_state: AxisState) -> RawFrame {
+    Message::Heartbeat {
+        axis_error: 0,
+        axis_state,
+        procedure_result: 0,
+        trajectory_done: false,
+    }
+    .emit(n(node))
 }
 
 #[test]
@@ -193,12 +220,19 @@ fn run_periods(
         bus.tx.clear();
         bus.rx.push_back(encoder(node, turns));
         c.poll(ms(1 + k as u64), Duration::ZERO, &mut bus, law);
-        periods.push(
-            bus.tx
-                .iter()
-                .map(|f| Message::parse(f).unwrap().1)
-                .collect(),
-        );
+        let mut sent: Vec<Message> = bus
+            .tx
+            .iter()
+            .map(|f| Message::parse(f).unwrap().1)
+            .collect();
+        if k == 0 {
+            // Start-up's last act, before the first command: closed loop for both drives.
+            let enable = Message::SetAxisState {
+                state: AxisState::ClosedLoopControl,
+            };
+            assert_eq!(sent.drain(..2).collect::<Vec<_>>(), vec![enable; 2]);
+        }
+        periods.push(sent);
     }
     (periods, c)
 }
@@ -312,7 +346,7 @@ fn bad_frames_and_unknown_nodes_are_counted_and_ignored() {
 fn feedback_fails_over_and_a_joint_without_feedback_stops_safely() {
     let (mut c, mut bus) = running();
     // Drive 1's reports stop; drive 2's take over.
-    bus.rx.push_back(encoder(2, 0.5));
+    bus.rx.push_back(encoder(2, 0.251));
     let rep = c.poll(ms(2), Duration::ZERO, &mut bus, &mut Echo);
     assert_eq!(rep.feedback[0].map(|f| f.0), Some(1));
     // NaN reports are not feedback: once the last good one is more than 3 ms old, the cycle stops.
@@ -339,8 +373,15 @@ fn start_up_timeout_names_the_drive_that_did_not_answer() {
     let mut c = Cycle::new(cfg(), OdriveCanSimple::default(), ms(0));
     let mut bus = Loopback::default();
     for t in (0..=1050).step_by(50) {
-        bus.rx.push_back(heartbeat(1));
+        bus.rx
+            .extend([heartbeat_in(1, AxisState::Idle), encoder(1, 0.0)]);
         c.poll(ms(t), Duration::ZERO, &mut bus, &mut Echo);
+        // Not one drive armed while another is awaited.
+        assert!(
+            bus.tx
+                .drain(..)
+                .all(|f| !matches!(Message::parse(&f).unwrap().1, Message::SetAxisState { .. }))
+        );
     }
     assert_eq!(
         c.phase(),
@@ -348,7 +389,7 @@ fn start_up_timeout_names_the_drive_that_did_not_answer() {
     );
     assert_eq!(
         format!("{}", CycleFault::StartupTimeout { missing: 1 << 2 }),
-        "drive node 2 did not reach closed-loop control at start-up"
+        "drive node 2 not ready at start-up (a heartbeat without error, the joint's encoder reports)"
     );
     assert_eq!(
         format!(
@@ -357,7 +398,7 @@ fn start_up_timeout_names_the_drive_that_did_not_answer() {
                 missing: 1 << 2 | 1 << 4
             }
         ),
-        "drive nodes 2, 4 did not reach closed-loop control at start-up"
+        "drive nodes 2, 4 not ready at start-up (a heartbeat without error, the joint's encoder reports)"
     );
 }
 
@@ -628,4 +669,54 @@ fn a_fault_of_the_board_stops_like_the_cycles_own_and_every_stop_frame_is_marked
         "latched"
     );
     assert_eq!((fault.code(), CycleFault::UnexpectedReset.code()), (54, 55));
+}
+
+/// After start-up asks for closed loop, a drive counts as in control until a heartbeat says
+/// closed loop (then as any drive), an error (at once out), or the heartbeat timeout passes with
+/// its heartbeats still saying IDLE (a drive that did not arm: out, and recovery asks again).
+#[test]
+fn a_drive_is_in_control_while_arming_until_it_says_otherwise_or_the_timeout_passes() {
+    let (mut c, mut bus) = running();
+    let feed = |bus: &mut Loopback| bus.rx.extend([encoder(1, 0.25), encoder(2, 0.25)]);
+    // Heartbeats sent before the request still say IDLE: both stay in control.
+    feed(&mut bus);
+    bus.rx.extend([
+        heartbeat_in(1, AxisState::Idle),
+        heartbeat_in(2, AxisState::Idle),
+    ]);
+    let rep = c.poll(ms(100), Duration::ZERO, &mut bus, &mut Echo);
+    assert_eq!(rep.health, [[DriveHealth::Ok; 2]]);
+    // Drive 1 arms; drive 2 never does. At 351 ms (the 350 ms timeout after the request at
+    // 1 ms) drive 2 is out; drive 1, in closed loop, goes on.
+    feed(&mut bus);
+    bus.rx
+        .extend([heartbeat(1), heartbeat_in(2, AxisState::Idle)]);
+    let rep = c.poll(ms(200), Duration::ZERO, &mut bus, &mut Echo);
+    assert_eq!(rep.health, [[DriveHealth::Ok; 2]]);
+    feed(&mut bus);
+    let rep = c.poll(ms(351), Duration::ZERO, &mut bus, &mut Echo);
+    assert_eq!(rep.health, [[DriveHealth::Ok, DriveHealth::Ok]]);
+    feed(&mut bus);
+    bus.tx.clear();
+    let rep = c.poll(ms(352), Duration::ZERO, &mut bus, &mut Echo);
+    assert_eq!(rep.health, [[DriveHealth::Ok, DriveHealth::Idle]]);
+    let sent: Vec<_> = bus.tx.iter().map(|f| Message::parse(f).unwrap()).collect();
+    assert!(
+        sent.contains(&(n(2), Message::SetInputTorque { torque_nm: 0.0 })),
+        "{sent:?}"
+    );
+    // An error while arming is out at once.
+    let (mut c, mut bus) = running();
+    feed(&mut bus);
+    bus.rx.push_back(
+        Message::Heartbeat {
+            axis_error: 0x800,
+            axis_state: AxisState::Idle,
+            procedure_result: 0,
+            trajectory_done: false,
+        }
+        .emit(n(1)),
+    );
+    let rep = c.poll(ms(2), Duration::ZERO, &mut bus, &mut Echo);
+    assert_eq!(rep.health[0][0], DriveHealth::Errored);
 }
