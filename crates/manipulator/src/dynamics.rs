@@ -18,23 +18,7 @@ pub trait Dynamics<T: Real, const J: usize> {
     /// q_ddot = D^-1 (tau - C q_dot - G). Returns zeros if D is singular (never for a physical
     /// arm): the plant then coasts rather than panicking.
     fn accel(&self, q: &[T; J], q_dot: &[T; J], tau: &[T; J]) -> [T; J] {
-        let d = SMatrix::<T, J, J>::from_fn(|r, c| self.inertia(q)[r][c]);
-        let cm = self.coriolis(q, q_dot);
-        let g = self.gravity(q);
-        let rhs = SVector::<T, J>::from_fn(|r, _| {
-            let mut cq = T::zero();
-            for (c, qd) in q_dot.iter().enumerate() {
-                cq += cm[r][c] * *qd;
-            }
-            tau[r] - cq - g[r]
-        });
-        match d.cholesky() {
-            Some(ch) => {
-                let x = ch.solve(&rhs);
-                core::array::from_fn(|i| x[i])
-            }
-            None => [T::zero(); J],
-        }
+        self.accel_held(q, q_dot, tau, &[false; J])
     }
 
     /// q_ddot with the joints marked in `held` braked: their q_dot is zero (the caller's state)

@@ -205,8 +205,8 @@ mod tests {
         assert_eq!(stuck.drive_nm[0], [3.0, -5.0]);
     }
 
-    /// A braked joint stands still under any torque; the free one moves as the row of the
-    /// model with the braked joint fixed, the same by the closed form and the general solve.
+    /// A braked joint stands still under any torque while the free one moves; released, it
+    /// swings again (the closed form against the general solve: `two_link`'s tests).
     #[test]
     fn a_braked_joint_stands_still_and_the_other_moves_as_if_it_were_fixed() {
         let mut p = plant(10);
@@ -218,36 +218,6 @@ mod tests {
         assert_eq!(p.state().q_rad[0], q0[0]);
         assert_eq!(p.state().q_dot_rad_s[0], 0.0);
         assert!((p.state().q_rad[1] - q0[1]).abs() > 0.1, "joint 2 falls");
-        let arm = TwoLinkArm::<f64>::paper();
-        struct Generic(TwoLinkArm<f64>);
-        impl Dynamics<f64, 2> for Generic {
-            fn inertia(&self, q: &[f64; 2]) -> [[f64; 2]; 2] {
-                self.0.inertia(q)
-            }
-            fn coriolis(&self, q: &[f64; 2], qd: &[f64; 2]) -> [[f64; 2]; 2] {
-                self.0.coriolis(q, qd)
-            }
-            fn gravity(&self, q: &[f64; 2]) -> [f64; 2] {
-                self.0.gravity(q)
-            }
-        }
-        let g = Generic(arm);
-        for held in [[true, false], [false, true], [true, true], [false, false]] {
-            let qd = [
-                if held[0] { 0.0 } else { 0.7 },
-                if held[1] { 0.0 } else { -1.3 },
-            ];
-            let (a, b) = (
-                arm.accel_held(&[0.4, 1.1], &qd, &[3.0, -2.0], &held),
-                g.accel_held(&[0.4, 1.1], &qd, &[3.0, -2.0], &held),
-            );
-            for i in 0..2 {
-                assert!((a[i] - b[i]).abs() < 1e-12, "{held:?}: {a:?} vs {b:?}");
-                if held[i] {
-                    assert_eq!(a[i], 0.0);
-                }
-            }
-        }
         // Released, it swings again from rest.
         p.set_brakes([false, false]);
         p.step(0.2, &[[0.0; 2]; 2], 1e-3);

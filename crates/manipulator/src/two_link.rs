@@ -397,5 +397,23 @@ mod tests {
         let fast = a.accel(&q, &qd, &tau);
         let slow = Generic(a).accel(&q, &qd, &tau);
         assert!((fast[0] - slow[0]).abs() < 1e-12 && (fast[1] - slow[1]).abs() < 1e-12);
+        // With a joint braked: its q_ddot zero, the other's its row with the braked one fixed.
+        let (arm, g) = (TwoLinkArm::<f64>::paper(), Generic(TwoLinkArm::paper()));
+        for held in [[true, false], [false, true], [true, true], [false, false]] {
+            let qd = [
+                if held[0] { 0.0 } else { 0.7 },
+                if held[1] { 0.0 } else { -1.3 },
+            ];
+            let (x, y) = (
+                arm.accel_held(&[0.4, 1.1], &qd, &[3.0, -2.0], &held),
+                g.accel_held(&[0.4, 1.1], &qd, &[3.0, -2.0], &held),
+            );
+            for k in 0..2 {
+                assert!((x[k] - y[k]).abs() < 1e-12, "{held:?}: {x:?} vs {y:?}");
+                if held[k] {
+                    assert_eq!(x[k], 0.0);
+                }
+            }
+        }
     }
 }
