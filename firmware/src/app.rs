@@ -74,5 +74,6 @@ pub fn cycle_config() -> CycleConfig<J, M> {
         feedback_hold: Duration::from_micros(config::FEEDBACK_HOLD_US),
         encoder_latency: Duration::from_micros(config::ENCODER_LATENCY_US),
         recovery: config::RECOVERY,
+        isolation: cycle::IsolationConfig::DEFAULT,
     }
 }

@@ -202,6 +202,7 @@ fn drives_m<const M: usize>(
             exact: None,
         },
         health_events: Vec::new(),
+        isolation_events: Vec::new(),
         saturated_periods: [0; JOINTS],
         implausible_reports: [0; JOINTS],
         funnel_reinits: [0; JOINTS],

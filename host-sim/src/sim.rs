@@ -14,7 +14,7 @@ use closed_loop::{ClosedLoop, DriveSide, Period, Row, WorldSpec};
 use ctrl::JointDiag;
 use cycle::{
     ControlLaw, Cycle, CycleConfig, CycleFault, DriveHealth, FeedbackLimits, FunnelPolicy,
-    OnOutside, Recovery,
+    IsolationEvent, OnOutside, Recovery,
 };
 use drive_emu::{BusFaults, EmulatedArm, XorShift};
 use manipulator::{PlantState, TwoLinkArm};
@@ -145,6 +145,8 @@ pub struct RunResult {
     pub bus: BusStats,
     /// Changes of drive health the cycle saw: (physics time s, joint, drive, new health), 0-based.
     pub health_events: Vec<(f64, usize, usize, DriveHealth)>,
+    /// What the cycle's torque monitors found: (physics time s, joint, drive, event), 0-based.
+    pub isolation_events: Vec<(f64, usize, usize, IsolationEvent)>,
     /// Periods in which joint i's command exceeded a drive's limit and the cycle clamped it
     /// (zero where the cycle ran on the other side of a CAN interface).
     pub saturated_periods: [u32; JOINTS],
@@ -194,6 +196,7 @@ pub fn cycle_config<const M: usize>(s: &Scenario) -> CycleConfig<JOINTS, M> {
             max_attempts: b.recovery_attempts,
             settle: Duration::from_millis(b.recovery_settle_ms),
         },
+        isolation: cycle::IsolationConfig::DEFAULT,
     }
 }
 
@@ -364,6 +367,38 @@ pub fn run(
     Ok(r)
 }
 
+/// A period's isolation events, appended to `events` at time `t_s`.
+pub fn note_isolation<const M: usize>(
+    now: &[[Option<IsolationEvent>; M]; JOINTS],
+    t_s: f64,
+    events: &mut Vec<(f64, usize, usize, IsolationEvent)>,
+) {
+    for (i, row) in now.iter().enumerate() {
+        for (j, e) in row.iter().enumerate() {
+            if let Some(e) = e {
+                events.push((t_s, i, j, *e));
+            }
+        }
+    }
+}
+
+/// One isolation event as a line: "joint i drive j (node n): flagged: stuck at -5.00 Nm".
+pub fn isolation_line(s: &Scenario, i: usize, j: usize, e: &IsolationEvent) -> String {
+    let node = s
+        .bus
+        .node_ids
+        .get(i)
+        .and_then(|r| r.get(j))
+        .copied()
+        .unwrap_or(0);
+    let what = match e {
+        IsolationEvent::Flagged(k) => format!("departs from its commands: {k}"),
+        IsolationEvent::Reclassified(k) => format!("looks, with more reports, {k}"),
+        IsolationEvent::Cleared => "follows its commands again".to_string(),
+    };
+    format!("joint {} drive {} (node {node}): {what}", i + 1, j + 1)
+}
+
 /// Health changes between two periods' reports, appended to `events` at time `t_s`; returns
 /// the ones just appended (for a live view or a sink).
 pub fn note_health<'e, const M: usize>(
@@ -501,6 +536,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
     let mut rows = 0usize;
     let mut health = [[DriveHealth::Unknown; M]; JOINTS];
     let mut health_events = Vec::new();
+    let mut isolation_events = Vec::new();
     let stepped = step_periods(
         s,
         &mut cl,
@@ -514,6 +550,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
         },
         |cl, p, t_s, now| {
             let changed = note_health(&mut health, &p.report.health, t_s, &mut health_events);
+            note_isolation(&p.report.isolation, t_s, &mut isolation_events);
             if let Some(k) = sink.borrow_mut().as_mut() {
                 for &(_, i, j, h) in changed {
                     k.health(now, i, j, h);
@@ -575,6 +612,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
             exact: None,
         },
         health_events,
+        isolation_events,
         saturated_periods: cl.cycle.saturated_periods,
         funnel_reinits: cl.cycle.funnel_reinits,
         implausible_reports: cl

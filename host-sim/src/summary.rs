@@ -127,6 +127,8 @@ pub struct Summary {
     pub bus: BusSummary,
     /// Drive health changes the cycle saw, after start-up: "t s: joint i drive j (node n): health".
     pub drive_events: Vec<String>,
+    /// What the torque monitors found (`cycle::isolation`): "t s: joint i drive j (node n): ...".
+    pub isolation_events: Vec<String>,
     /// Per joint.
     pub joints: Vec<JointSummary>,
     /// Simulated seconds.
@@ -298,6 +300,13 @@ impl Summary {
                     )
                 })
                 .collect(),
+            isolation_events: run
+                .isolation_events
+                .iter()
+                .map(|(t, i, j, e)| {
+                    format!("{t:.3} s: {}", crate::sim::isolation_line(s, *i, *j, e))
+                })
+                .collect(),
             joints,
             sim_s: run.sim_s,
             wall_s: run.wall_s,
@@ -362,6 +371,9 @@ impl Summary {
         }
         for e in &self.drive_events {
             out += &format!("drive: {e}\n");
+        }
+        for e in &self.isolation_events {
+            out += &format!("isolation: {e}\n");
         }
         if let Some(f) = &self.fault {
             out += &format!("fault latched at t = {f}\n");

@@ -29,6 +29,7 @@ use ctrl::{Fault, Real};
 use seam::{Bus, Duration, Instant};
 
 use crate::drives::{DriveHealth, DriveState, FeedbackLimits};
+use crate::isolation::{IsolationConfig, IsolationEvent, TorqueMonitor};
 use crate::law::{ControlLaw, LawOutput};
 
 /// Faults of the cycle. Codes travel in logs and telemetry; they are explicit and never reused
@@ -231,6 +232,8 @@ pub struct CycleConfig<const J: usize, const M: usize> {
     pub encoder_latency: Duration,
     /// Re-admission of a drive that left control.
     pub recovery: Recovery,
+    /// Which drive failed, from its Get_Torques reports ([`crate::isolation`]).
+    pub isolation: IsolationConfig,
 }
 
 /// Re-admission of a drive that was dropped (it reported an error, left closed loop or went
@@ -265,6 +268,8 @@ pub struct CycleReport<T, const J: usize, const M: usize> {
     pub health: [[DriveHealth; M]; J],
     /// The first joint whose error was outside its bounds this period, if any.
     pub outside: Option<usize>,
+    /// What drive j of joint i's Get_Torques report of this period changed in its isolation.
+    pub isolation: [[Option<IsolationEvent>; M]; J],
 }
 
 /// The control cycle.
@@ -300,7 +305,20 @@ pub struct Cycle<P, const J: usize, const M: usize> {
     last_inside_nm: [f32; J],
     /// The position the controlled stop holds, rad.
     hold_q_rad: [f32; J],
+    /// Each drive's torque monitor, and the time of the Get_Torques report it saw last.
+    monitors: [[(TorqueMonitor, Option<Instant>); M]; J],
+    /// Each joint's commands of the last [`RESPONSE_PERIODS`] periods, the newest at
+    /// `recent_at`, Nm.
+    recent_command_nm: [[f32; RESPONSE_PERIODS]; J],
+    recent_at: usize,
 }
+
+/// Periods over which a drive's torque may still be following the cycle's commands: ODrive's
+/// current loop at its default 1000 rad/s bandwidth (95 % after 3 ms), the report's estimate a
+/// period behind its target, and, where frames are lost or late, a setpoint that trails the
+/// cycle and a report that arrives late (`scenarios/soak-lossy.toml`: 2 % of frames lost, 2 %
+/// delayed 2 ms; with 4 periods, 10 single-report flags in 30 simulated minutes without a fault).
+pub const RESPONSE_PERIODS: usize = 8;
 
 impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
     /// A cycle that starts bringing the drives up at `now`.
@@ -323,7 +341,15 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             stale_feedback_periods: [0; J],
             last_inside_nm: [0.0; J],
             hold_q_rad: [0.0; J],
+            monitors: [[(TorqueMonitor::new(), None); M]; J],
+            recent_command_nm: [[0.0; RESPONSE_PERIODS]; J],
+            recent_at: 0,
         }
+    }
+
+    /// What each drive looks like, if its torque monitor has flagged it.
+    pub fn flagged(&self) -> [[Option<crate::isolation::FailureKind>; M]; J] {
+        core::array::from_fn(|i| core::array::from_fn(|j| self.monitors[i][j].0.flagged()))
     }
 
     /// The phase.
@@ -450,6 +476,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             law: None,
             health,
             outside: None,
+            isolation: [[None; M]; J],
         };
 
         if lateness > self.cfg.max_lateness && !matches!(self.phase, Phase::Stopped(_)) {
@@ -690,10 +717,53 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         }
         self.send_torques(bus, &command_nm);
         report.command_nm = Some(command_nm);
+        // From the second period: the first has no command before it to bound the slew.
+        if t > Duration::ZERO {
+            self.monitor(&command_nm, report);
+        }
+        self.recent_at = (self.recent_at + 1) % RESPONSE_PERIODS;
+        for (r, c) in self.recent_command_nm.iter_mut().zip(command_nm) {
+            r[self.recent_at] = c;
+        }
         log::trace!(
             "t = {} us: q = {q:?}, command = {command_nm:?} Nm",
             t.as_micros()
         );
+    }
+
+    /// Each new Get_Torques report of a drive in control through its monitor. The report's
+    /// target is the setpoint the drive took (the previous period's command, clamped to its
+    /// limit), and its estimate what it delivered since, behind it by the drive's response: the
+    /// threshold widens by the command's largest change over [`RESPONSE_PERIODS`].
+    fn monitor<T>(&mut self, command_nm: &[f32; J], report: &mut CycleReport<T, J, M>) {
+        let cfg = self.cfg.isolation;
+        for i in 0..J {
+            // The range the drive's setpoint covered over its response time, once a report
+            // needs it (one period in four here); by comparison: `f32::min` is a call on the M4F.
+            let mut range = None;
+            let mut range_of = |recent: &[f32; RESPONSE_PERIODS]| {
+                *range.get_or_insert_with(|| {
+                    recent
+                        .iter()
+                        .fold((command_nm[i], command_nm[i]), |(l, h), &c| {
+                            (if c < l { c } else { l }, if c > h { c } else { h })
+                        })
+                })
+            };
+            for j in 0..M {
+                let d = &self.drives[i][j];
+                let Some((at, target_nm, estimate_nm)) = d.torques else {
+                    continue;
+                };
+                let (m, seen) = &mut self.monitors[i][j];
+                if *seen == Some(at) || !d.admitted || report.health[i][j] != DriveHealth::Ok {
+                    continue;
+                }
+                *seen = Some(at);
+                let lo_hi = range_of(&self.recent_command_nm[i]);
+                report.isolation[i][j] = m.report(&cfg, target_nm, estimate_nm, lo_hi);
+            }
+        }
     }
 
     /// One period of the controlled stop: the hold command until the hold time is over, then

@@ -15,6 +15,7 @@
 //! |---|---|
 //! | [`law`] | the one adapter from the controllers to the cycle: [`ControlLaw`], [`PaperLaw`], [`PdLaw`], [`Funnel`] |
 //! | [`drives`] | per-drive feedback state and health |
+//! | [`isolation`] | which drive failed, from its Get_Torques reports: [`TorqueMonitor`] |
 //! | [`control`] | the [`Cycle`] state machine: start-up, running, safe stop |
 //!
 //! Time ([`Instant`], [`Duration`]) and the bus ([`Bus`]) are `seam`'s.
@@ -28,11 +29,13 @@
 
 pub mod control;
 pub mod drives;
+pub mod isolation;
 pub mod law;
 
 pub use control::{
     Cycle, CycleConfig, CycleFault, CycleReport, FunnelPolicy, OnOutside, Phase, Recovery,
 };
 pub use drives::{DriveHealth, DriveState, FeedbackLimits};
+pub use isolation::{FailureKind, IsolationConfig, IsolationEvent, TorqueMonitor};
 pub use law::{ControlLaw, Funnel, GravityModel, LawOutput, PaperLaw, PdLaw};
 pub use seam::{Bus, Duration, Instant};

@@ -79,6 +79,7 @@ fn cfg() -> CycleConfig<1, 2> {
             max_attempts: 0,
             settle: Duration::from_millis(500),
         },
+        isolation: crate::isolation::IsolationConfig::DEFAULT,
     }
 }
 
