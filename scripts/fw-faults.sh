@@ -100,7 +100,7 @@ check(rc != 0 and re.search(r"^fault=CAN bus-off too often \(3 since start\)", l
 check(field(log, "drives_stopped") == "4/4", "flapping: the Estop repeats reached every drive once the bus was back")
 
 log, rc = load("deadbus")
-check(rc != 0 and re.search(r"^fault=drive nodes .* did not reach closed-loop control at start-up", log, re.M), "a dead bus from power-on: start-up times out naming the drives")
+check(rc != 0 and re.search(r"^fault=drive nodes .* not ready at start-up", log, re.M), "a dead bus from power-on: start-up times out naming the drives")
 
 log, rc = load("badarg")
 check(rc != 0 and "error: bad inject= argument" in log, "a malformed inject= argument is refused")
