@@ -80,6 +80,7 @@ fuzz_target!(|data: &[u8]| {
             max_attempts: 2,
             settle: Duration::from_millis(5),
         },
+        isolation: cycle::IsolationConfig::DEFAULT,
     };
     let mut c = Cycle::new(cfg, OdriveCanSimple::default(), Instant::ZERO);
     let mut bus = Wire::default();

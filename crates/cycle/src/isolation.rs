@@ -79,6 +79,19 @@ pub enum FailureKind {
     },
 }
 
+impl FailureKind {
+    /// Whether a drive of this kind would have reported `estimate_nm` for `target_nm`, within
+    /// `floor_nm`.
+    pub fn explains(&self, target_nm: f32, estimate_nm: f32, floor_nm: f32) -> bool {
+        let expected = match *self {
+            Self::Idle => 0.0,
+            Self::Frozen { torque_nm } | Self::Stuck { torque_nm } => torque_nm,
+            Self::Loss { effectiveness } => effectiveness * target_nm,
+        };
+        (estimate_nm - expected).abs() < floor_nm
+    }
+}
+
 impl core::fmt::Display for FailureKind {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match *self {
@@ -192,6 +205,11 @@ impl TorqueMonitor {
             (Some(was), true) => {
                 self.run = 0;
                 self.push(target_nm, estimate_nm);
+                // Named again only when the report contradicts the name: the classification is
+                // the longest part of a period on the MCU.
+                if was.explains(target_nm, estimate_nm, cfg.floor_nm) {
+                    return None;
+                }
                 let kind = self.classify(cfg);
                 self.flagged = Some(kind);
                 (core::mem::discriminant(&kind) != core::mem::discriminant(&was))
