@@ -347,11 +347,6 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         }
     }
 
-    /// What each drive looks like, if its torque monitor has flagged it.
-    pub fn flagged(&self) -> [[Option<crate::isolation::FailureKind>; M]; J] {
-        core::array::from_fn(|i| core::array::from_fn(|j| self.monitors[i][j].0.flagged()))
-    }
-
     /// The phase.
     pub fn phase(&self) -> Phase {
         self.phase
@@ -717,7 +712,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         }
         self.send_torques(bus, &command_nm);
         report.command_nm = Some(command_nm);
-        // From the second period: the first has no command before it to bound the slew.
+        // From the second period: the first has no commands before it to give the range.
         if t > Duration::ZERO {
             self.monitor(&command_nm, report);
         }
@@ -734,7 +729,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
     /// Each new Get_Torques report of a drive in control through its monitor. The report's
     /// target is the setpoint the drive took (the previous period's command, clamped to its
     /// limit), and its estimate what it delivered since, behind it by the drive's response: the
-    /// threshold widens by the command's largest change over [`RESPONSE_PERIODS`].
+    /// departure is measured from the range of the joint's commands over [`RESPONSE_PERIODS`].
     fn monitor<T>(&mut self, command_nm: &[f32; J], report: &mut CycleReport<T, J, M>) {
         let cfg = self.cfg.isolation;
         for i in 0..J {
