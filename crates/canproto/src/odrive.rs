@@ -407,9 +407,8 @@ impl Message {
             }
         }
         let cmd = self.cmd();
-        let len = usize::from(Self::len_of(cmd));
         // Lengths are at most 8 and ids at most 0x7FF by construction.
-        RawFrame::new(cmd.frame_id(node), d.get(..len).unwrap_or(&[]))
+        RawFrame::from_array(cmd.frame_id(node), d, Self::len_of(cmd))
             .unwrap_or_else(|| unreachable!())
     }
 }

@@ -315,7 +315,9 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
 
         let cfg = &self.cfg;
         let dt = cfg.dt_s;
-        let mut d = self.last;
+        // Every field is written below: starting from `self.last` would copy it in as well as
+        // out (two 88-byte copies a period on the M4F, for J = 2).
+        let mut d = [JointDiag::zero(); J];
         let mut zvec = [[T::zero(); J]; 4];
         let mut z = [T::zero(); J];
         let mut zeta = [T::zero(); J];

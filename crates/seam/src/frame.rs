@@ -35,6 +35,24 @@ impl RawFrame {
         })
     }
 
+    /// A frame with identifier `id` (at most 0x7FF) and the first `len` (at most 8) bytes of
+    /// `data`, the rest zeroed; None otherwise. [`RawFrame::new`] without a copy of run-time
+    /// length (a `memcpy` call per frame on the M4F).
+    #[inline]
+    pub fn from_array(id: u16, data: [u8; 8], len: u8) -> Option<Self> {
+        if id > 0x7FF || len > 8 {
+            return None;
+        }
+        // Bytes past `len` are zero, as `new` leaves them: frames compare equal by value.
+        let keep = u64::MAX.checked_shr(64 - 8 * u32::from(len)).unwrap_or(0);
+        Some(Self {
+            id,
+            len,
+            rtr: 0,
+            data: (u64::from_le_bytes(data) & keep).to_le_bytes(),
+        })
+    }
+
     /// A remote request (RTR) for identifier `id` (at most 0x7FF) asking for `dlc` bytes (at
     /// most 8); None otherwise.
     #[inline]
@@ -138,5 +156,16 @@ mod tests {
         assert!(RawFrame::remote_request(0x800, 0).is_none());
         assert!(RawFrame::remote_request(1, 9).is_none());
         assert_ne!(r, RawFrame::new(0x029, &[]).unwrap());
+    }
+
+    #[test]
+    fn a_frame_from_an_array_is_the_frame_of_its_first_bytes() {
+        let junk = [9, 8, 7, 6, 5, 4, 3, 2];
+        for len in 0..=8u8 {
+            let f = RawFrame::from_array(0x123, junk, len).unwrap();
+            assert_eq!(f, RawFrame::new(0x123, &junk[..usize::from(len)]).unwrap());
+        }
+        assert!(RawFrame::from_array(0x800, junk, 8).is_none());
+        assert!(RawFrame::from_array(0x7FF, junk, 9).is_none());
     }
 }
