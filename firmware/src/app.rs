@@ -8,7 +8,7 @@
 
 use canproto::NodeId;
 use ctrl::{ConfigError, Controller, GridBasis};
-use cycle::{CycleConfig, PaperLaw};
+use cycle::{CycleConfig, CycleReport, IsolationEvent, PaperLaw};
 use seam::Duration;
 
 /// The scenario's configuration, written by `build.rs` (see `scenario::firmware`).
@@ -74,6 +74,29 @@ pub fn cycle_config() -> CycleConfig<J, M> {
         feedback_hold: Duration::from_micros(config::FEEDBACK_HOLD_US),
         encoder_latency: Duration::from_micros(config::ENCODER_LATENCY_US),
         recovery: config::RECOVERY,
-        isolation: cycle::IsolationConfig::DEFAULT,
+        isolation: config::ISOLATION,
+    }
+}
+
+/// The torque monitors' events of a period, one log line each (after the period's work: the
+/// formatting is not part of the control cycle).
+pub fn log_isolation<T>(report: &CycleReport<T, J, M>) {
+    let nodes = config::NODES;
+    for (i, row) in report.isolation.iter().enumerate() {
+        for (j, e) in row.iter().enumerate() {
+            let (joint, drive, node) = (i + 1, j + 1, nodes[i][j]);
+            match e {
+                Some(IsolationEvent::Flagged(k)) => log::warn!(
+                    "joint {joint} drive {drive} (node {node}) departs from its commands: {k}"
+                ),
+                Some(IsolationEvent::Reclassified(k)) => log::warn!(
+                    "joint {joint} drive {drive} (node {node}) looks, with more reports, {k}"
+                ),
+                Some(IsolationEvent::Cleared) => log::info!(
+                    "joint {joint} drive {drive} (node {node}) follows its commands again"
+                ),
+                None => {}
+            }
+        }
     }
 }

@@ -234,6 +234,10 @@ pub struct ControllerRun {
     pub saturated_periods: [u32; JOINTS],
     /// Health changes: (seconds since start, joint, drive, health).
     pub health_events: Vec<(f64, usize, usize, DriveHealth)>,
+    /// Whether a flagged drive's share went to its joint's healthy drives.
+    pub reallocate: bool,
+    /// What the torque monitors found: "t s: joint i drive j (node n): ...".
+    pub isolation_events: Vec<String>,
     /// Real-time timing (None in lockstep).
     pub timing: Option<Timing>,
 }
@@ -314,6 +318,7 @@ fn controller_m<S: ctrl::Real, const M: usize>(
         rt::stop_on_signals().map_err(|e| format!("cannot handle SIGINT and SIGTERM: {e}"))?;
     let mut health = [[DriveHealth::Unknown; M]; JOINTS];
     let mut events = Vec::new();
+    let mut isolation_events = Vec::new();
     let mut periods = 0u64;
     let mut last_now = Instant::ZERO;
     let run_for = Duration::from_micros((s.duration_s * 1e6).round() as u64);
@@ -322,6 +327,20 @@ fn controller_m<S: ctrl::Real, const M: usize>(
                     law: &Boxed<S>,
                     periods: &mut u64| {
         *periods += 1;
+        // Said as it happens (stderr), for the operator watching, and in the report at the end.
+        for (i, row) in rep.isolation.iter().enumerate() {
+            for (j, e) in row.iter().enumerate() {
+                if let Some(e) = e {
+                    let line = format!(
+                        "{:.3} s: {}",
+                        now.as_micros() as f64 * 1e-6,
+                        crate::sim::isolation_line(s, i, j, e)
+                    );
+                    eprintln!("isolation: {line}");
+                    isolation_events.push(line);
+                }
+            }
+        }
         let changed = note_health(
             &mut health,
             &rep.health,
@@ -436,6 +455,8 @@ fn controller_m<S: ctrl::Real, const M: usize>(
         unknown_node: cycle.unknown_node,
         saturated_periods: cycle.saturated_periods,
         health_events: events,
+        reallocate: s.isolation.reallocate,
+        isolation_events,
         timing,
     })
 }
@@ -521,6 +542,14 @@ impl ControllerRun {
         }
         for (t, i, j, h) in &self.health_events {
             out += &format!("drive: {t:.3} s: joint {} drive {}: {h:?}\n", i + 1, j + 1);
+        }
+        out += if self.reallocate {
+            "re-allocation: on (a flagged drive's share goes to its joint's healthy drives)\n"
+        } else {
+            "re-allocation: off (flagged drives are reported; the paper's compensation alone)\n"
+        };
+        for e in &self.isolation_events {
+            out += &format!("isolation: {e}\n");
         }
         if self.stop_frames.0 > 0 {
             out += &format!(

@@ -45,6 +45,17 @@ impl From<PrecisionArg> for Precision {
     }
 }
 
+/// `--isolation`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Switch {
+    /// A flagged drive's share moves onto its joint's healthy drives.
+    On,
+    /// Report only: the paper's compensation alone.
+    Off,
+}
+
+const ISOLATION_HELP: &str = "Re-allocation of a flagged drive's share onto its joint's healthy drives (off: report only, the paper's compensation alone); overrides the scenario's [isolation] reallocate";
+
 #[derive(Parser)]
 #[command(
     name = "host-sim",
@@ -71,6 +82,8 @@ enum Cmd {
         /// Override the scenario's controller precision.
         #[arg(long, value_enum)]
         precision: Option<PrecisionArg>,
+        #[arg(long, value_enum, help = ISOLATION_HELP)]
+        isolation: Option<Switch>,
         /// Skip the PNG figures.
         #[arg(long)]
         no_plots: bool,
@@ -137,6 +150,8 @@ enum Cmd {
         /// Override the scenario's controller precision.
         #[arg(long, value_enum)]
         precision: Option<PrecisionArg>,
+        #[arg(long, value_enum, help = ISOLATION_HELP)]
+        isolation: Option<Switch>,
         /// SCHED_FIFO priority in real-time mode.
         #[arg(long, default_value_t = 80)]
         priority: i32,
@@ -162,6 +177,8 @@ enum Cmd {
         /// Override the scenario's controller precision.
         #[arg(long, value_enum)]
         precision: Option<PrecisionArg>,
+        #[arg(long, value_enum, help = ISOLATION_HELP)]
+        isolation: Option<Switch>,
         /// One row of soak.csv per this much physics time, s.
         #[arg(long, default_value_t = 60.0)]
         window_s: f64,
@@ -256,6 +273,7 @@ fn main() -> ExitCode {
             out,
             controller,
             precision,
+            isolation,
             no_plots,
             trace_every,
             mcap,
@@ -265,7 +283,7 @@ fn main() -> ExitCode {
             mode,
         } => match can {
             None => run(
-                scenario,
+                (scenario, isolation),
                 out,
                 controller,
                 precision,
@@ -277,7 +295,15 @@ fn main() -> ExitCode {
                     foxglove_wait_s,
                 },
             ),
-            Some(iface) => run_can(scenario, out, controller, precision, no_plots, &iface, mode),
+            Some(iface) => run_can(
+                (scenario, isolation),
+                out,
+                controller,
+                precision,
+                no_plots,
+                &iface,
+                mode,
+            ),
         },
         Cmd::Drives {
             scenario,
@@ -301,11 +327,12 @@ fn main() -> ExitCode {
             mode,
             controller,
             precision,
+            isolation,
             priority,
             foxglove,
             foxglove_wait_s,
         } => controller_cmd(
-            scenario,
+            (scenario, isolation),
             &can,
             mode,
             controller,
@@ -318,9 +345,17 @@ fn main() -> ExitCode {
             duration_s,
             grid_levels,
             precision,
+            isolation,
             window_s,
             out,
-        } => soak(scenario, duration_s, grid_levels, precision, window_s, out),
+        } => soak(
+            (scenario, isolation),
+            duration_s,
+            grid_levels,
+            precision,
+            window_s,
+            out,
+        ),
         Cmd::Jitter {
             seconds,
             period_us,
@@ -396,6 +431,17 @@ fn load(scenario: &Option<PathBuf>) -> Result<Scenario, Error> {
     })
 }
 
+/// A scenario file (or the paper's) and the `--isolation` override.
+type Source = (Option<PathBuf>, Option<Switch>);
+
+fn load_source((scenario, isolation): &Source) -> Result<Scenario, Error> {
+    let mut s = load(scenario)?;
+    if let Some(x) = isolation {
+        s.isolation.reallocate = *x == Switch::On;
+    }
+    Ok(s)
+}
+
 fn finish(
     dir: &Path,
     s: &Scenario,
@@ -456,7 +502,7 @@ fn drives(
 }
 
 fn controller_cmd(
-    scenario: Option<PathBuf>,
+    scenario: Source,
     iface: &str,
     mode: Mode,
     kind: ControllerKind,
@@ -464,7 +510,7 @@ fn controller_cmd(
     priority: i32,
     foxglove: Option<(String, u64)>,
 ) -> Result<ExitCode, Error> {
-    let s = load(&scenario)?;
+    let s = load_source(&scenario)?;
     let law = host_sim::build_law(&s, kind, precision.map_or(s.precision, Precision::from))?;
     let bus = SocketBus::open(iface)?;
     let mut live = live_view(&s, "controller", foxglove)?;
@@ -480,7 +526,7 @@ fn controller_cmd(
 }
 
 fn run_can(
-    scenario: Option<PathBuf>,
+    scenario: Source,
     out: Option<PathBuf>,
     kind: ControllerKind,
     precision: Option<PrecisionArg>,
@@ -488,7 +534,7 @@ fn run_can(
     iface: &str,
     mode: Mode,
 ) -> Result<ExitCode, Error> {
-    let s = load(&scenario)?;
+    let s = load_source(&scenario)?;
     let law = host_sim::build_law(&s, kind, precision.map_or(s.precision, Precision::from))?;
     let (dbus, cbus) = (SocketBus::open(iface)?, SocketBus::open(iface)?);
     let dir = out.unwrap_or_else(|| PathBuf::from("out").join(format!("{}-can", s.name)));
@@ -509,14 +555,14 @@ fn run_can(
 }
 
 fn soak(
-    scenario: Option<PathBuf>,
+    scenario: Source,
     duration_s: Option<f64>,
     grid_levels: Option<Vec<f64>>,
     precision: Option<PrecisionArg>,
     window_s: f64,
     out: Option<PathBuf>,
 ) -> Result<ExitCode, Error> {
-    let mut s = load(&scenario)?;
+    let mut s = load_source(&scenario)?;
     let bad = |message: String| Error::Config {
         file: s.source.clone(),
         message,
@@ -771,7 +817,7 @@ impl host_sim::sim::RunSink for Outputs {
 }
 
 fn run(
-    scenario: Option<PathBuf>,
+    scenario: Source,
     out: Option<PathBuf>,
     controller: ControllerKind,
     precision: Option<PrecisionArg>,
@@ -784,7 +830,7 @@ fn run(
         foxglove,
         foxglove_wait_s,
     } = o;
-    let s = load(&scenario)?;
+    let s = load_source(&scenario)?;
     let precision = precision.map_or(s.precision, Precision::from);
     // The name is a plain file name (the scenario checks it): out/<name> stays under out/.
     let dir = out.unwrap_or_else(|| PathBuf::from("out").join(&s.name));

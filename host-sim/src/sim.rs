@@ -196,7 +196,22 @@ pub fn cycle_config<const M: usize>(s: &Scenario) -> CycleConfig<JOINTS, M> {
             max_attempts: b.recovery_attempts,
             settle: Duration::from_millis(b.recovery_settle_ms),
         },
-        isolation: cycle::IsolationConfig::DEFAULT,
+        isolation: isolation_config(s),
+    }
+}
+
+/// The cycle's torque monitors and re-allocation, from `[isolation]`.
+pub fn isolation_config(s: &Scenario) -> cycle::IsolationConfig {
+    let i = &s.isolation;
+    cycle::IsolationConfig {
+        departure_nm: i.departure_nm as f32,
+        departure_frac: i.departure_frac as f32,
+        floor_nm: i.floor_nm as f32,
+        persistence: i.persistence,
+        clear_reports: i.clear_reports,
+        reallocate: i.reallocate,
+        probe_nm: i.probe_nm as f32,
+        transfer: Duration::from_millis(i.transfer_ms),
     }
 }
 

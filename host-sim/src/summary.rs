@@ -127,6 +127,9 @@ pub struct Summary {
     pub bus: BusSummary,
     /// Drive health changes the cycle saw, after start-up: "t s: joint i drive j (node n): health".
     pub drive_events: Vec<String>,
+    /// A flagged drive's share moved onto its joint's healthy drives (`[isolation] reallocate`,
+    /// `--isolation on`); false: report only, the paper's compensation alone.
+    pub reallocate: bool,
     /// What the torque monitors found (`cycle::isolation`): "t s: joint i drive j (node n): ...".
     pub isolation_events: Vec<String>,
     /// Per joint.
@@ -300,6 +303,7 @@ impl Summary {
                     )
                 })
                 .collect(),
+            reallocate: s.isolation.reallocate,
             isolation_events: run
                 .isolation_events
                 .iter()
@@ -372,6 +376,11 @@ impl Summary {
         for e in &self.drive_events {
             out += &format!("drive: {e}\n");
         }
+        out += if self.reallocate {
+            "re-allocation: on (a flagged drive's share goes to its joint's healthy drives)\n"
+        } else {
+            "re-allocation: off (flagged drives are reported; the paper's compensation alone)\n"
+        };
         for e in &self.isolation_events {
             out += &format!("isolation: {e}\n");
         }

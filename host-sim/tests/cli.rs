@@ -207,6 +207,31 @@ fn invalid_values_are_rejected_with_the_field_named() {
             PAPER.replace("levels = [-1.0, 1.0]", "levels = [-1.0, 0.0, 0.5, 1.0]"),
             "rbf.levels",
         ),
+        (
+            "probe",
+            PAPER.replace("probe_nm = 0.5", "probe_nm = 0.05"),
+            "isolation.probe_nm = 0.05 must be above floor_nm (0.1)",
+        ),
+        (
+            "probe-limit",
+            PAPER.replace("probe_nm = 0.5", "probe_nm = 60.0"),
+            "within every drive's torque limit (50 Nm)",
+        ),
+        (
+            "clear",
+            PAPER.replace("clear_reports = 10", "clear_reports = 0"),
+            "isolation.clear_reports = 0 must be >= 1",
+        ),
+        (
+            "frac",
+            PAPER.replace("departure_frac = 0.1", "departure_frac = 1.5"),
+            "isolation.departure_frac = 1.5 must be > 0 and <= 1",
+        ),
+        (
+            "isolation-key",
+            PAPER.replace("transfer_ms = 50", "transfer_ms = 50\nramp_ms = 3"),
+            "unknown field `ramp_ms`",
+        ),
     ];
     for (name, toml, msg) in cases {
         assert_rejected(&toml, name, &[msg]);
@@ -770,4 +795,39 @@ fn the_peer_scenario_survives_the_vms_delay_and_the_paper_scenario_does_not() {
     assert_ne!(inside_with_delay(PEER, 45_000, "peer45"), (true, true));
     assert_eq!(inside_with_delay(PAPER, 3_000, "paper3"), (true, true));
     assert_ne!(inside_with_delay(PAPER, 4_000, "paper4"), (true, true));
+}
+
+/// `--isolation on|off` overrides the scenario's `[isolation] reallocate`, and the table and
+/// summary say which ran; the paper scenario's own is off (the paper's compensation alone).
+#[test]
+fn the_isolation_switch_is_said_in_the_table_and_the_summary() {
+    let dir = tmp("isolation");
+    for (arg, on) in [(None, false), (Some("on"), true), (Some("off"), false)] {
+        let out = dir.join(arg.unwrap_or("default"));
+        let mut c = bin();
+        c.args(["run", "--no-plots", "--out"]).arg(&out);
+        if let Some(a) = arg {
+            c.args(["--isolation", a]);
+        }
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{o:?}");
+        let table = String::from_utf8(o.stdout).unwrap();
+        let said = if on {
+            "re-allocation: on"
+        } else {
+            "re-allocation: off"
+        };
+        assert!(table.contains(said), "{table}");
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap())
+                .unwrap();
+        assert_eq!(s["reallocate"], on);
+        // The same drives named either way.
+        assert_eq!(s["isolation_events"].as_array().unwrap().len(), 4, "{s}");
+    }
+    let o = bin()
+        .args(["run", "--isolation", "maybe"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
 }

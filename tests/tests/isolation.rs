@@ -167,3 +167,146 @@ fn every_kind_on_every_drive_is_flagged_within_20_ms_as_itself() {
         }
     }
 }
+
+fn with_reallocation(mut s: host_sim::Scenario, on: bool) -> host_sim::Scenario {
+    s.isolation.reallocate = on;
+    s
+}
+
+/// Max |column| over rows with `from <= t < to`.
+fn max_abs(o: &closed_loop_tests::Outcome, col: usize, from: f64, to: f64) -> f64 {
+    o.run
+        .trace
+        .iter_rows()
+        .filter(|r| (from..to).contains(&r[0]))
+        .fold(0.0, |m, r| m.max(r[col].abs()))
+}
+
+/// The paper scenario with re-allocation against the paper's compensation alone (the issue's
+/// figures: 0.0289 / 0.0267 rad in the fault window, a 36.5 Nm spike at the repair): the fault
+/// window's max |e| at most half of it on both joints, the repair spike at most 60 % of it.
+#[test]
+fn reallocation_halves_the_paper_scenarios_fault_bump_and_cuts_its_repair_spike() {
+    let off = run(
+        &with_reallocation(host_sim::Scenario::paper(), false),
+        ControllerKind::Paper,
+        Precision::F64,
+    );
+    let on = run(
+        &with_reallocation(host_sim::Scenario::paper(), true),
+        ControllerKind::Paper,
+        Precision::F64,
+    );
+    assert!(on.inside() && off.inside());
+    let tr = &on.run.trace;
+    for i in 0..2 {
+        let e = tr.joint(i).e();
+        let (e_off, e_on) = (max_abs(&off, e, 5.0, 10.0), max_abs(&on, e, 5.0, 10.0));
+        assert!(
+            e_on <= 0.5 * e_off,
+            "joint {}: {e_on} rad with re-allocation, {e_off} without",
+            i + 1
+        );
+        // Whatever the paper's compensation does: half the figures.
+        assert!(e_on <= 0.5 * [0.0289, 0.0267][i], "joint {}: {e_on}", i + 1);
+    }
+    let joint1 = tr.joint(0).joint();
+    let (spike_off, spike_on) = (
+        max_abs(&off, joint1, 10.0, 10.3),
+        max_abs(&on, joint1, 10.0, 10.3),
+    );
+    assert!(spike_off > 36.0, "{spike_off}");
+    assert!(
+        spike_on <= 0.6 * spike_off,
+        "{spike_on} Nm against {spike_off}"
+    );
+    // The same drives named at the same times: the monitor does not depend on the allocation.
+    assert_eq!(
+        flags(&on.run.isolation_events),
+        flags(&off.run.isolation_events)
+    );
+    // While isolated (5.012 s to the clear) joint 1's healthy drive carries the joint: its
+    // delivered torque is the joint's less the stuck -5 Nm.
+    let (d1, d2) = (tr.drive_col(0, 0), tr.drive_col(0, 1));
+    for r in tr.iter_rows().filter(|r| (5.02..10.0).contains(&r[0])) {
+        assert_eq!(r[d2], -5.0);
+        assert!((r[d1] + r[d2] - r[joint1]).abs() < 1e-9);
+        assert!(
+            (r[joint1] - 2.0 * r[tr.joint(0).cmd()]).abs() < 1e-3,
+            "{r:?}"
+        );
+    }
+}
+
+/// Without a fault, re-allocation changes nothing: the same trace, cell for cell.
+#[test]
+fn reallocation_without_a_fault_sends_the_papers_commands() {
+    let s = paper_with_faults(&[]);
+    let off = run(
+        &with_reallocation(s.clone(), false),
+        ControllerKind::Paper,
+        Precision::F64,
+    );
+    let on = run(
+        &with_reallocation(s, true),
+        ControllerKind::Paper,
+        Precision::F64,
+    );
+    let (a, b): (Vec<&[f64]>, Vec<&[f64]>) = (
+        off.run.trace.iter_rows().collect(),
+        on.run.trace.iter_rows().collect(),
+    );
+    assert_eq!(a.len(), b.len());
+    if let Some(k) = (0..a.len()).find(|&k| a[k] != b[k]) {
+        panic!("row {k} differs:\n{:?}\n{:?}", a[k], b[k]);
+    }
+}
+
+/// Every kind on every drive, re-allocated: the joint stays inside its bounds, its fault-window
+/// error is no larger than with the paper's compensation alone, and the drive is flagged as
+/// without re-allocation.
+#[test]
+fn every_kind_reallocated_tracks_at_least_as_well_as_the_paper_compensation() {
+    let kinds = [
+        FaultKind::Stuck { torque_nm: 6.0 },
+        FaultKind::Stuck { torque_nm: -20.0 },
+        FaultKind::Idle,
+        FaultKind::LossOfEffectiveness { effectiveness: 0.3 },
+        FaultKind::StuckAtLast,
+    ];
+    let mut ratios = Vec::new();
+    for kind in kinds {
+        for (i, j) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+            let faults = [(i, j, drive(kind), 4.0, Some(7.0))];
+            let s = paper_with_faults(&faults);
+            let off = run(
+                &with_reallocation(s.clone(), false),
+                ControllerKind::Paper,
+                Precision::F64,
+            );
+            let on = run(
+                &with_reallocation(s, true),
+                ControllerKind::Paper,
+                Precision::F64,
+            );
+            let what = format!("{kind:?} on joint {} drive {}", i + 1, j + 1);
+            assert!(on.inside(), "{what}");
+            assert!(!flags(&on.run.isolation_events).is_empty(), "{what}");
+            let e = on.run.trace.joint(i).e();
+            let (e_off, e_on) = (max_abs(&off, e, 4.0, 7.5), max_abs(&on, e, 4.0, 7.5));
+            assert!(e_on <= e_off, "{what}: {e_on} rad against {e_off}");
+            ratios.push(e_on / e_off);
+        }
+    }
+    ratios.sort_by(f64::total_cmp);
+    eprintln!("fault-window max |e|, re-allocated / paper alone: {ratios:.2?}");
+}
+
+/// The paper scenario's `[isolation]` table is the cycle's defaults.
+#[test]
+fn the_paper_scenarios_isolation_is_the_cycles_default() {
+    assert_eq!(
+        host_sim::sim::isolation_config(&host_sim::Scenario::paper()),
+        cycle::IsolationConfig::DEFAULT
+    );
+}

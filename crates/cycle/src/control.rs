@@ -28,6 +28,7 @@ use canproto::{BusMeter, DriveCommand, DriveProtocol, NodeId, RawFrame};
 use ctrl::{Fault, Real};
 use seam::{Bus, Duration, Instant};
 
+use crate::allocation::{Role, share};
 use crate::drives::{DriveHealth, DriveState, FeedbackLimits};
 use crate::isolation::{IsolationConfig, IsolationEvent, TorqueMonitor};
 use crate::law::{ControlLaw, LawOutput};
@@ -256,8 +257,11 @@ pub struct CycleReport<T, const J: usize, const M: usize> {
     /// Phase after the period.
     pub phase: Phase,
     /// The law's command of each joint this period, rounded to the wire's f32 (None: nothing
-    /// sent). What each drive got is this clamped to its limit.
+    /// sent): what every drive of the joint gets in the paper's allocation (\[15\]).
     pub command_nm: Option<[f32; J]>,
+    /// What drive j of joint i was sent, Nm, within its limit: the law's command, zero out of
+    /// control, or its part of the joint's share ([`crate::allocation`]).
+    pub drive_command_nm: Option<[[f32; M]; J]>,
     /// Joints whose command exceeded a drive's limit this period (and was clamped).
     pub saturated: [bool; J],
     /// Feedback used: (drive index, q, q_dot) per joint, when running.
@@ -307,10 +311,23 @@ pub struct Cycle<P, const J: usize, const M: usize> {
     hold_q_rad: [f32; J],
     /// Each drive's torque monitor, and the time of the Get_Torques report it saw last.
     monitors: [[(TorqueMonitor, Option<Instant>); M]; J],
-    /// Each joint's commands of the last [`RESPONSE_PERIODS`] periods, the newest at
+    /// Each drive's commands as sent over the last [`RESPONSE_PERIODS`] periods, the newest at
     /// `recent_at`, Nm.
-    recent_command_nm: [[f32; RESPONSE_PERIODS]; J],
+    recent_command_nm: [[[f32; RESPONSE_PERIODS]; M]; J],
     recent_at: usize,
+    /// Each drive's place in its joint's share (re-allocation only).
+    share: [[Share; M]; J],
+}
+
+/// A drive's place in its joint's share.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Share {
+    /// At its full weight.
+    Full,
+    /// Entering since then: its weight ramps over the transfer time.
+    Entering(Instant),
+    /// Isolated or out of control.
+    Out,
 }
 
 /// Periods over which a drive's torque may still be following the cycle's commands: ODrive's
@@ -342,8 +359,9 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             last_inside_nm: [0.0; J],
             hold_q_rad: [0.0; J],
             monitors: [[(TorqueMonitor::new(), None); M]; J],
-            recent_command_nm: [[0.0; RESPONSE_PERIODS]; J],
+            recent_command_nm: [[[0.0; RESPONSE_PERIODS]; M]; J],
             recent_at: 0,
+            share: [[Share::Full; M]; J],
         }
     }
 
@@ -466,6 +484,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         let mut report = CycleReport {
             phase: self.phase,
             command_nm: None,
+            drive_command_nm: None,
             saturated: [false; J],
             feedback: [None; J],
             law: None,
@@ -702,49 +721,38 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                 }
             }
         }
+        // The monitors before the commands: a drive this period's report flags is isolated in
+        // this period. From the second period: the first has no commands before it.
+        if t > Duration::ZERO {
+            self.monitor(report);
+        }
+        let cmd = self.drive_commands(now, &command_nm);
         let limits = self.cfg.torque_limit_nm;
         for i in 0..J {
-            let over = limits[i].iter().any(|lim| command_nm[i].abs() > *lim);
+            let over = (0..M).any(|j| cmd[i][j].abs() > limits[i][j]);
             report.saturated[i] = over;
             if over {
                 self.saturated_periods[i] = self.saturated_periods[i].saturating_add(1);
             }
         }
-        self.send_torques(bus, &command_nm);
+        let sent = self.send_torques(bus, &cmd);
         report.command_nm = Some(command_nm);
-        // From the second period: the first has no commands before it to give the range.
-        if t > Duration::ZERO {
-            self.monitor(&command_nm, report);
-        }
+        report.drive_command_nm = Some(sent);
         self.recent_at = (self.recent_at + 1) % RESPONSE_PERIODS;
-        for (r, c) in self.recent_command_nm.iter_mut().zip(command_nm) {
-            r[self.recent_at] = c;
+        for (r, c) in self.recent_command_nm.iter_mut().zip(&sent) {
+            for (r, c) in r.iter_mut().zip(c) {
+                r[self.recent_at] = *c;
+            }
         }
-        log::trace!(
-            "t = {} us: q = {q:?}, command = {command_nm:?} Nm",
-            t.as_micros()
-        );
     }
 
     /// Each new Get_Torques report of a drive in control through its monitor. The report's
-    /// target is the setpoint the drive took (the previous period's command, clamped to its
-    /// limit), and its estimate what it delivered since, behind it by the drive's response: the
-    /// departure is measured from the range of the joint's commands over [`RESPONSE_PERIODS`].
-    fn monitor<T>(&mut self, command_nm: &[f32; J], report: &mut CycleReport<T, J, M>) {
+    /// target is the setpoint the drive took (a command sent before, within its limit), and its
+    /// estimate what it delivered since, behind it by the drive's response: the departure is
+    /// measured from the range of the drive's commands over [`RESPONSE_PERIODS`].
+    fn monitor<T>(&mut self, report: &mut CycleReport<T, J, M>) {
         let cfg = self.cfg.isolation;
         for i in 0..J {
-            // The range the drive's setpoint covered over its response time, once a report
-            // needs it (one period in four here); by comparison: `f32::min` is a call on the M4F.
-            let mut range = None;
-            let mut range_of = |recent: &[f32; RESPONSE_PERIODS]| {
-                *range.get_or_insert_with(|| {
-                    recent
-                        .iter()
-                        .fold((command_nm[i], command_nm[i]), |(l, h), &c| {
-                            (if c < l { c } else { l }, if c > h { c } else { h })
-                        })
-                })
-            };
             for j in 0..M {
                 let d = &self.drives[i][j];
                 let Some((at, target_nm, estimate_nm)) = d.torques else {
@@ -755,10 +763,71 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                     continue;
                 }
                 *seen = Some(at);
-                let lo_hi = range_of(&self.recent_command_nm[i]);
+                // By comparison: `f32::min` is a call on the M4F.
+                let recent = &self.recent_command_nm[i][j];
+                let lo_hi = recent.iter().fold((recent[0], recent[0]), |(l, h), &c| {
+                    (if c < l { c } else { l }, if c > h { c } else { h })
+                });
                 report.isolation[i][j] = m.report(&cfg, target_nm, estimate_nm, lo_hi);
             }
         }
+    }
+
+    /// What each drive is sent before its limit: the paper's allocation (\[15\]: the joint's
+    /// command to every drive in control, zero to the others), or, re-allocating, the joint's
+    /// share over the drives that follow their commands ([`crate::allocation`]).
+    fn drive_commands(&mut self, now: Instant, command_nm: &[f32; J]) -> [[f32; M]; J] {
+        let mut cmd: [[f32; M]; J] = core::array::from_fn(|i| {
+            core::array::from_fn(|j| {
+                if self.drives[i][j].admitted {
+                    command_nm[i]
+                } else {
+                    0.0
+                }
+            })
+        });
+        let iso = self.cfg.isolation;
+        if !iso.reallocate {
+            return cmd;
+        }
+        // Whole microseconds through u32: one hardware conversion on the M4F.
+        let transfer_us = u32::try_from(iso.transfer.as_micros()).unwrap_or(u32::MAX);
+        for i in 0..J {
+            let mut roles = [Role::Out; M];
+            for (j, role) in roles.iter_mut().enumerate() {
+                let d = &self.drives[i][j];
+                let slot = &mut self.share[i][j];
+                *role = if !d.admitted {
+                    *slot = Share::Out;
+                    Role::Out
+                } else if self.monitors[i][j].0.flagged().is_some() {
+                    *slot = Share::Out;
+                    Role::Isolated {
+                        delivers_nm: d.torques.map_or(0.0, |(_, _, e)| e),
+                    }
+                } else {
+                    if *slot == Share::Out {
+                        *slot = Share::Entering(now);
+                    }
+                    // Exactly 1 at full weight: with every drive there, the share is the
+                    // paper's command to the bit.
+                    let mut weight = 1.0;
+                    if let Share::Entering(since) = *slot {
+                        let age = now.saturating_since(since).as_micros();
+                        let age_us = u32::try_from(age).unwrap_or(u32::MAX);
+                        if age_us >= transfer_us {
+                            *slot = Share::Full;
+                        } else {
+                            weight = age_us as f32 / transfer_us as f32;
+                        }
+                    }
+                    Role::InUse { weight }
+                };
+            }
+            // With no drive left to carry the joint, the paper's allocation stays.
+            share(command_nm[i], &roles, iso.probe_nm, &mut cmd[i]);
+        }
+        cmd
     }
 
     /// One period of the controlled stop: the hold command until the hold time is over, then
@@ -799,21 +868,29 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                 - p.hold_kd_nm_s_rad[i] * qd[i];
             if c.is_finite() { c } else { 0.0 }
         });
-        self.send_torques(bus, &cmd);
+        let per_drive = core::array::from_fn(|i| {
+            core::array::from_fn(|j| {
+                if self.drives[i][j].admitted {
+                    cmd[i]
+                } else {
+                    0.0
+                }
+            })
+        });
+        report.drive_command_nm = Some(self.send_torques(bus, &per_drive));
         report.command_nm = Some(cmd);
     }
 
-    /// Joint i's `command_nm` to every drive of joint i in control, clamped to its limit; zero
-    /// to a drive out of control (it feeds its watchdog and delivers nothing).
-    fn send_torques(&mut self, bus: &mut impl Bus, command_nm: &[f32; J]) {
+    /// `command_nm[i][j]` to drive j of joint i, clamped to its limit (a drive out of control
+    /// gets zero from the caller: it feeds its watchdog and delivers nothing); returns what was
+    /// sent.
+    fn send_torques(&mut self, bus: &mut impl Bus, command_nm: &[[f32; M]; J]) -> [[f32; M]; J] {
         let limits = self.cfg.torque_limit_nm;
-        let admitted: [[bool; M]; J] =
-            core::array::from_fn(|i| core::array::from_fn(|j| self.drives[i][j].admitted));
-        self.send_all(bus, |i, j| {
-            let lim = limits[i][j];
-            let c = if admitted[i][j] { command_nm[i] } else { 0.0 };
-            DriveCommand::Torque(c.clamp_cmp(-lim, lim))
+        let sent: [[f32; M]; J] = core::array::from_fn(|i| {
+            core::array::from_fn(|j| command_nm[i][j].clamp_cmp(-limits[i][j], limits[i][j]))
         });
+        self.send_all(bus, |i, j| DriveCommand::Torque(sent[i][j]));
+        sent
     }
 }
 

@@ -17,7 +17,9 @@
 //! frame lost or late, is not departing. It counts when beyond `min(departure_nm,
 //! departure_frac * |target|)`, never below `floor_nm` (the estimate's own resolution).
 
-/// Thresholds and persistence of the monitor.
+use seam::Duration;
+
+/// Thresholds and persistence of the monitor, and what the cycle does with a flagged drive.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct IsolationConfig {
     /// A departure of this many Nm is a failure whatever the command.
@@ -30,18 +32,31 @@ pub struct IsolationConfig {
     pub persistence: u8,
     /// Reports in a row within the threshold before a flag clears (at least 1).
     pub clear_reports: u8,
+    /// Move a flagged drive's share onto the joint's healthy drives ([`crate::allocation`]);
+    /// false: report only, the paper's compensation alone.
+    pub reallocate: bool,
+    /// The constant torque a flagged drive is commanded while isolated, Nm: a repaired drive
+    /// follows it and clears, an idle or stuck one does not.
+    pub probe_nm: f32,
+    /// How long a drive entering the share (cleared, or back after a recovery) takes to reach
+    /// its full weight.
+    pub transfer: Duration,
 }
 
 impl IsolationConfig {
     /// 2 Nm or 10 % of the command, a 0.1 Nm floor (ODrive's current sensing resolves about
     /// that much torque on a small motor), flagged on the first report beyond and cleared
-    /// after ten within (150 ms at the paper scenario's 15 ms report interval).
+    /// after ten within (150 ms at the paper scenario's 15 ms report interval); report only.
+    /// When re-allocating: a 0.5 Nm probe (five times the floor), a 50 ms transfer.
     pub const DEFAULT: Self = Self {
         departure_nm: 2.0,
         departure_frac: 0.1,
         floor_nm: 0.1,
         persistence: 1,
         clear_reports: 10,
+        reallocate: false,
+        probe_nm: 0.5,
+        transfer: Duration::from_millis(50),
     };
 
     /// The departure that counts as a failure for a `target_nm` command.
@@ -96,16 +111,43 @@ impl core::fmt::Display for FailureKind {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match *self {
             Self::Idle => f.write_str("idle (0 Nm whatever its command)"),
-            Self::Frozen { torque_nm } => write!(f, "frozen at {torque_nm:.2} Nm"),
-            Self::Stuck { torque_nm } => write!(f, "stuck at {torque_nm:.2} Nm"),
+            Self::Frozen { torque_nm } => {
+                f.write_str("frozen at ")?;
+                write_fixed(f, torque_nm, 100)?;
+                f.write_str(" Nm")
+            }
+            Self::Stuck { torque_nm } => {
+                f.write_str("stuck at ")?;
+                write_fixed(f, torque_nm, 100)?;
+                f.write_str(" Nm")
+            }
             Self::Loss { effectiveness } => {
-                write!(
-                    f,
-                    "loss of effectiveness ({:.0} % of its command)",
-                    effectiveness * 100.0
-                )
+                f.write_str("loss of effectiveness (")?;
+                write_fixed(f, effectiveness * 100.0, 1)?;
+                f.write_str(" % of its command)")
             }
         }
+    }
+}
+
+/// `x` rounded to `1 / scale` (1, 10 or 100) with that many decimals, by integer arithmetic:
+/// float formatting is 20 KB of the MCU's flash, and the firmware links none.
+fn write_fixed(f: &mut core::fmt::Formatter<'_>, x: f32, scale: u32) -> core::fmt::Result {
+    if x.is_nan() {
+        return f.write_str("NaN");
+    }
+    if x.is_infinite() {
+        return f.write_str(if x < 0.0 { "-inf" } else { "inf" });
+    }
+    // Saturating: a torque beyond i64's range in hundredths is no torque a drive reports.
+    let c = (x * scale as f32 + if x < 0.0 { -0.5 } else { 0.5 }) as i64;
+    let a = c.unsigned_abs();
+    let sign = if c < 0 { "-" } else { "" };
+    let s = u64::from(scale);
+    match scale {
+        1 => write!(f, "{sign}{a}"),
+        10 => write!(f, "{sign}{}.{}", a / s, a % s),
+        _ => write!(f, "{sign}{}.{:02}", a / s, a % s),
     }
 }
 
@@ -313,6 +355,37 @@ mod tests {
 
     fn ramp(n: usize, from_nm: f32, step_nm: f32) -> Vec<f32> {
         (0..n).map(|k| from_nm + step_nm * k as f32).collect()
+    }
+
+    #[test]
+    fn kinds_print_with_their_torque_to_the_hundredth() {
+        let p = |k: FailureKind| k.to_string();
+        assert_eq!(
+            p(FailureKind::Stuck { torque_nm: -5.0 }),
+            "stuck at -5.00 Nm"
+        );
+        assert_eq!(
+            p(FailureKind::Frozen { torque_nm: 3.996 }),
+            "frozen at 4.00 Nm"
+        );
+        assert_eq!(
+            p(FailureKind::Stuck { torque_nm: -0.004 }),
+            "stuck at 0.00 Nm"
+        );
+        assert_eq!(
+            p(FailureKind::Stuck { torque_nm: 12.345 }),
+            "stuck at 12.35 Nm"
+        );
+        assert_eq!(
+            p(FailureKind::Loss { effectiveness: 0.3 }),
+            "loss of effectiveness (30 % of its command)"
+        );
+        assert_eq!(
+            p(FailureKind::Stuck {
+                torque_nm: f32::NAN
+            }),
+            "stuck at NaN Nm"
+        );
     }
 
     #[test]

@@ -16,6 +16,7 @@
 //! | [`law`] | the one adapter from the controllers to the cycle: [`ControlLaw`], [`PaperLaw`], [`PdLaw`], [`Funnel`] |
 //! | [`drives`] | per-drive feedback state and health |
 //! | [`isolation`] | which drive failed, from its Get_Torques reports: [`TorqueMonitor`] |
+//! | [`allocation`] | a joint's torque over the drives that follow their commands |
 //! | [`control`] | the [`Cycle`] state machine: start-up, running, safe stop |
 //!
 //! Time ([`Instant`], [`Duration`]) and the bus ([`Bus`]) are `seam`'s.
@@ -27,6 +28,7 @@
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
 
+pub mod allocation;
 pub mod control;
 pub mod drives;
 pub mod isolation;

@@ -13,8 +13,8 @@ use manipulator::{Drive, FaultKind, FaultWindow, PlantError, PlantState, TwoLink
 use serde::Deserialize;
 
 use crate::{
-    BusSpec, FaultAction, FaultSpec, FeedbackSpec, FunnelSpec, JOINTS, MAX_CENTRES, MAX_DRIVES,
-    PdGains, Precision, RbfSpec, Scenario, config_error_message, limits,
+    BusSpec, FaultAction, FaultSpec, FeedbackSpec, FunnelSpec, IsolationSpec, JOINTS, MAX_CENTRES,
+    MAX_DRIVES, PdGains, Precision, RbfSpec, Scenario, config_error_message, limits,
 };
 
 #[derive(Deserialize)]
@@ -34,6 +34,8 @@ pub(crate) struct File {
     #[serde(default)]
     sensing: Option<SensingFile>,
     funnel: Option<FunnelSpec>,
+    #[serde(default)]
+    isolation: IsolationSpec,
     #[serde(default)]
     fault: Vec<Fault>,
 }
@@ -632,6 +634,7 @@ impl File {
                 funnel.hold_ms
             ));
         }
+        check_isolation(&self.isolation, &self.drives.torque_limit_nm)?;
         let s = Scenario {
             name: self.name,
             source: String::new(),
@@ -652,6 +655,7 @@ impl File {
             feedback: self.feedback,
             sensing,
             funnel,
+            isolation: self.isolation,
         };
         // The same check the controller makes when it is built.
         controller
@@ -659,4 +663,49 @@ impl File {
             .map_err(|e| config_error_message(&e))?;
         Ok(s)
     }
+}
+
+/// `[isolation]`: thresholds that can flag, a probe an idle drive cannot follow and every drive
+/// can, a transfer that ends.
+fn check_isolation(iso: &IsolationSpec, limits_nm: &[Vec<f64>]) -> Result<(), String> {
+    let positive = |name: &str, v: f64, max: f64| {
+        if v > 0.0 && v <= max {
+            Ok(())
+        } else {
+            Err(format!("isolation.{name} = {v} must be > 0 and <= {max}"))
+        }
+    };
+    positive("departure_nm", iso.departure_nm, 1000.0)?;
+    positive("departure_frac", iso.departure_frac, 1.0)?;
+    if !(iso.floor_nm >= 0.0 && iso.floor_nm <= iso.departure_nm) {
+        return Err(format!(
+            "isolation.floor_nm = {} must be >= 0 and <= departure_nm ({})",
+            iso.floor_nm, iso.departure_nm
+        ));
+    }
+    for (name, n) in [
+        ("persistence", iso.persistence),
+        ("clear_reports", iso.clear_reports),
+    ] {
+        if n == 0 {
+            return Err(format!("isolation.{name} = 0 must be >= 1"));
+        }
+    }
+    let smallest = limits_nm
+        .iter()
+        .flatten()
+        .fold(f64::INFINITY, |m, l| m.min(*l));
+    if !(iso.probe_nm.abs() > iso.floor_nm && iso.probe_nm.abs() <= smallest) {
+        return Err(format!(
+            "isolation.probe_nm = {} must be above floor_nm ({}) and within every drive's torque limit ({smallest} Nm): an idle drive must fail to follow it",
+            iso.probe_nm, iso.floor_nm
+        ));
+    }
+    if iso.transfer_ms > 10_000 {
+        return Err(format!(
+            "isolation.transfer_ms = {} must be <= 10000",
+            iso.transfer_ms
+        ));
+    }
+    Ok(())
 }

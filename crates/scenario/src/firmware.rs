@@ -190,6 +190,19 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
         array(&fu.hold_kp_nm_rad, |x| f32l(*x)),
         array(&fu.hold_kd_nm_s_rad, |x| f32l(*x))
     );
+    let iso = &s.isolation;
+    let _ = writeln!(
+        w,
+        "/// Which drive failed, and re-allocation.\npub const ISOLATION: cycle::IsolationConfig = cycle::IsolationConfig {{ departure_nm: {}, departure_frac: {}, floor_nm: {}, persistence: {}, clear_reports: {}, reallocate: {}, probe_nm: {}, transfer: seam::Duration::from_millis({}) }};",
+        f32l(iso.departure_nm),
+        f32l(iso.departure_frac),
+        f32l(iso.floor_nm),
+        iso.persistence,
+        iso.clear_reports,
+        iso.reallocate,
+        f32l(iso.probe_nm),
+        iso.transfer_ms
+    );
     let _ = writeln!(
         w,
         "/// The cycle's timing.\npub const ENCODER_MAX_AGE_US: u64 = {};\npub const HEARTBEAT_TIMEOUT_MS: u64 = {};\npub const STARTUP_TIMEOUT_MS: u64 = {};\npub const MAX_LATENESS_US: u64 = {};\npub const HEARTBEAT_MS: u64 = {};",

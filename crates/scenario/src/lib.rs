@@ -259,6 +259,46 @@ impl FunnelSpec {
     };
 }
 
+/// Which drive failed and what the cycle does with it, the `[isolation]` table (the cycle's
+/// `IsolationConfig`); every key optional, the cycle's defaults where absent: report only.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IsolationSpec {
+    /// A departure of a drive's torque estimate from its commands of this many Nm is a failure.
+    pub departure_nm: f64,
+    /// So is one of this fraction of the command (0 to 1).
+    pub departure_frac: f64,
+    /// No departure below this is a failure, Nm (the estimate's resolution).
+    pub floor_nm: f64,
+    /// Reports in a row beyond the threshold before a drive is flagged.
+    pub persistence: u8,
+    /// Reports in a row within it before the flag clears.
+    pub clear_reports: u8,
+    /// Move a flagged drive's share onto its joint's healthy drives (false: report only, the
+    /// paper's compensation alone). `host-sim --isolation on|off` overrides it.
+    pub reallocate: bool,
+    /// The torque an isolated drive is commanded, Nm (above the floor, within every limit).
+    pub probe_nm: f64,
+    /// How long a drive entering the share takes to reach its full weight, ms.
+    pub transfer_ms: u64,
+}
+
+impl Default for IsolationSpec {
+    /// The cycle's `IsolationConfig::DEFAULT`.
+    fn default() -> Self {
+        Self {
+            departure_nm: 2.0,
+            departure_frac: 0.1,
+            floor_nm: 0.1,
+            persistence: 1,
+            clear_reports: 10,
+            reallocate: false,
+            probe_nm: 0.5,
+            transfer_ms: 50,
+        }
+    }
+}
+
 /// The drives on the bus and the cycle's timing, the `[bus]` table.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -361,6 +401,8 @@ pub struct Scenario {
     pub sensing: drive_emu::Sensing,
     /// What the cycle does when an error leaves its bounds (`[funnel]`).
     pub funnel: FunnelSpec,
+    /// Which drive failed, and re-allocation (`[isolation]`).
+    pub isolation: IsolationSpec,
 }
 
 impl Scenario {

@@ -98,6 +98,60 @@ impl CycleTimer for Instructions {
     }
 }
 
+/// Microseconds shown as seconds with 1 to 6 decimals (truncated), by integer arithmetic: the
+/// firmware then links no fixed-precision float formatting (6 KB of flash).
+struct Secs(u64, u32);
+
+impl core::fmt::Display for Secs {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let d = self.1.clamp(1, 6);
+        let frac = self.0 % 1_000_000 / 10u64.pow(6 - d);
+        write!(f, "{}.{:0w$}", self.0 / 1_000_000, frac, w = d as usize)
+    }
+}
+
+/// An f32 in scientific notation with 8 significant digits, through f64 and integers: float
+/// formatting (`{}`, `{:e}`) is 20 KB of flash, and the firmware links none. Exact to the
+/// digits shown (the f64 scaling errs by about 1e-15 relative).
+struct Sci(f32);
+
+impl core::fmt::Display for Sci {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let x = self.0;
+        if x.is_nan() {
+            return f.write_str("NaN");
+        }
+        let sign = if x.is_sign_negative() { "-" } else { "" };
+        if x.is_infinite() {
+            return write!(f, "{sign}inf");
+        }
+        let mut m = f64::from(x).abs();
+        if m == 0.0 {
+            return write!(f, "{sign}0e0");
+        }
+        let mut e = 0i32;
+        while m >= 10.0 {
+            m *= 0.1;
+            e += 1;
+        }
+        while m < 1.0 {
+            m *= 10.0;
+            e -= 1;
+        }
+        let mut digits = (m * 1e7 + 0.5) as u64;
+        if digits >= 100_000_000 {
+            digits /= 10;
+            e += 1;
+        }
+        write!(
+            f,
+            "{sign}{}.{:07}e{e}",
+            digits / 10_000_000,
+            digits % 10_000_000
+        )
+    }
+}
+
 /// The CMSDK peripherals this board uses (ARM DDI 0479: APB timer, APB watchdog).
 mod cmsdk {
     /// TIMER0 (down-counter at PCLK, 25 MHz).
@@ -494,8 +548,8 @@ fn period(st: &mut State) {
             match st.health.update(now, sample) {
                 Verdict::Ok => {}
                 Verdict::Changed(from, to) => hprintln!(
-                    "can t={:.3} {} -> {} (TEC {}, last error {}); bus-offs {}, recoveries {}",
-                    now.as_micros() as f64 * 1e-6,
+                    "can t={} {} -> {} (TEC {}, last error {}); bus-offs {}, recoveries {}",
+                    Secs(now.as_micros(), 3),
                     from.as_str(),
                     to.as_str(),
                     sample.tec,
@@ -513,6 +567,7 @@ fn period(st: &mut State) {
     }
     st.instr.k = st.k;
     let p = st.cl.step(now, tick.lateness, &mut st.instr);
+    app::log_isolation(&p.report);
     if let Some(row) = p.row {
         let margin = row.margin_rad();
         for i in 0..J {
@@ -523,12 +578,12 @@ fn period(st: &mut State) {
             let e = row.e_rad();
             let l = cycle::ControlLaw::diagnostics(&st.cl.law).map(|d| d.lambda_hat);
             hprintln!(
-                "sample t={:.3} e1={:e} e2={:e} lambda1={} lambda2={}",
-                row.t.as_secs_f64(),
-                e[0],
-                e[1],
-                l[0],
-                l[1]
+                "sample t={} e1={} e2={} lambda1={} lambda2={}",
+                Secs(row.t.as_micros(), 3),
+                Sci(e[0]),
+                Sci(e[1]),
+                Sci(l[0]),
+                Sci(l[1])
             );
         }
         st.rows += 1;
@@ -666,8 +721,8 @@ fn report() -> ! {
             "result periods={} inside={} min_margin1={} min_margin2={}",
             st.rows,
             st.inside,
-            st.min_margin[0],
-            st.min_margin[1]
+            Sci(st.min_margin[0]),
+            Sci(st.min_margin[1])
         );
         hprintln!(
             "cycle_instructions p50<={} p99<={} max={} at_period={} frames_in={} (frames in, controller step, frames out; {} per SysTick tick)",
@@ -753,8 +808,8 @@ fn stop_every_drive() -> Option<(usize, Instant)> {
 pub fn emergency_stop() {
     match stop_every_drive() {
         Some((n, t)) => hprintln!(
-            "panic stop t={:.4}: zero torque and Estop to every drive; drives_stopped={}/{}",
-            t.as_micros() as f64 * 1e-6,
+            "panic stop t={}: zero torque and Estop to every drive; drives_stopped={}/{}",
+            Secs(t.as_micros(), 4),
             n,
             J * M
         ),
@@ -771,8 +826,8 @@ pub fn emergency_stop() {
 unsafe fn NonMaskableInt() {
     let (n, t) = stop_every_drive().unwrap_or((0, Instant::ZERO));
     hprintln!(
-        "watchdog t={:.4}: the control interrupt stopped feeding it; zero torque and Estop to every drive; drives_stopped={}/{}; reset follows",
-        t.as_micros() as f64 * 1e-6,
+        "watchdog t={}: the control interrupt stopped feeding it; zero torque and Estop to every drive; drives_stopped={}/{}; reset follows",
+        Secs(t.as_micros(), 4),
         n,
         J * M
     );

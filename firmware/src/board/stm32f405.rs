@@ -313,6 +313,7 @@ fn TIM2() {
         // Fed only here: if this interrupt stops running, the MCU resets and the drives are
         // stopped at boot.
         c.watchdog.feed();
+        app::log_isolation(&rep);
         if (c.k * app::config::PERIOD_US).is_multiple_of(10_000_000) {
             log::info!(
                 "t = {} s: {:?}; stack high-water {} B",
