@@ -4,7 +4,17 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-stage() { printf '\n=== %s\n' "$1"; }
+# Each stage's wall time is printed when the next begins, and the whole run's at the end.
+START=$(date +%s)
+STAGE_AT=$START
+stage() {
+    local now
+    now=$(date +%s)
+    [ -n "${STAGE:-}" ] && printf '(stage took %d s)\n' $((now - STAGE_AT))
+    STAGE=$1
+    STAGE_AT=$now
+    printf '\n=== %s\n' "$1"
+}
 THUMB=thumbv7em-none-eabihf
 
 stage "toolchain (rust-toolchain.toml: 1.95.0 + $THUMB, clippy, rustfmt)"
@@ -105,7 +115,7 @@ import json, os
 s = json.load(open("out/paper/summary.json"))
 bad = [j["joint"] for j in s["joints"] if not j["inside_bounds"]]
 assert not bad, f"joints {bad} left their bounds"
-for f in ["trace.csv", "fig3_tracking.png", "fig4_error.png", "fig5_torque.png", "fig6_h_hat.png", "fig7_lambda_hat.png"]:
+for f in ["trace.csv", "fig3_tracking.png", "fig4_error.png", "fig5_torque.png", "fig6_h_hat.png", "fig7_lambda_hat.png", "fig8_isolation.png"]:
     assert os.path.getsize(os.path.join("out/paper", f)) > 0, f
 print(f"paper scenario: both joints inside their bounds at every step; {s['sim_s'] / s['wall_s']:.0f} simulated s per wall s")
 PY
@@ -159,13 +169,35 @@ target/release/host-sim campaign merge --out out/campaign-merged out/campaign-1 
 cmp out/campaign/results.csv out/campaign-merged/results.csv
 test -s out/campaign/heatmap_joint1.png && test -s out/campaign/heatmap_joint2.png
 
-stage "soak, 10 minutes: scenarios/soak.toml (real drives' sensing) with the 256- and 6561-node networks, with 2 % frame loss and delays, and the noiseless paper scenario (the 8-hour runs: scripts/soak.sh)"
+stage "soak: 8 simulated hours of scenarios/soak.toml (real drives' sensing, re-allocating) with the 256-node network and with 2 % frame loss and delays; 10 minutes with the 6561-node network and of the noiseless paper scenario (all four 8-hour runs: scripts/soak.sh)"
 # Each run exits 1 unless both errors stay inside at every period, lambda_hat in its set, the
-# drives clamped in < 0.1 % and the command's sign flips over 5 Nm in < 0.5 % of periods.
-target/release/host-sim soak scenarios/soak.toml --duration-s 600 --out out/soak-256
-target/release/host-sim soak scenarios/soak.toml --duration-s 600 --grid-levels=-1,0,1 --out out/soak-6561
-target/release/host-sim soak scenarios/soak-lossy.toml --duration-s 600 --out out/soak-lossy
-target/release/host-sim soak --duration-s 600 --out out/soak-paper
+# drives clamped in < 0.1 % and the command's sign flips over 5 Nm in < 0.5 % of periods, and
+# no drive is flagged without a fault scheduled on it. Two at a time, one per core.
+# `job NAME CMD...` starts CMD in the background, output to out/NAME.log; `jobs_done` waits for
+# every job started, shows their logs, and fails naming each one that failed.
+JOBS=()
+job() {
+    local name=$1
+    shift
+    "$@" --out "out/$name" > "out/$name.log" 2>&1 &
+    JOBS+=("$name:$!")
+}
+jobs_done() {
+    local failed=() j
+    for j in "${JOBS[@]}"; do
+        wait "${j#*:}" || failed+=("${j%%:*}")
+        cat "out/${j%%:*}.log"
+    done
+    JOBS=()
+    [ "${#failed[@]}" -eq 0 ] || { echo "failed: ${failed[*]}" >&2; exit 1; }
+}
+mkdir -p out
+job soak-256 target/release/host-sim soak scenarios/soak.toml --window-s 600
+job soak-lossy target/release/host-sim soak scenarios/soak-lossy.toml --window-s 600
+jobs_done
+job soak-6561 target/release/host-sim soak scenarios/soak.toml --duration-s 600 --grid-levels=-1,0,1
+job soak-paper target/release/host-sim soak --duration-s 600
+jobs_done
 
 stage "jitter: the real control cycle at 1 kHz against cyclictest, 20 interleaved one-second slices each, decided on the median slice"
 target/release/host-sim jitter --seconds 20 --check
@@ -183,4 +215,5 @@ stage "fuzzing: the codec, the cycle, the scenario parser and the controller, 45
 FUZZ_SECONDS=45 bash scripts/fuzz.sh
 
 echo
-echo "all stages passed"
+printf '(stage took %d s)\n' $(( $(date +%s) - STAGE_AT ))
+echo "all stages passed in $(( $(date +%s) - START )) s"

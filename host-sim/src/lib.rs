@@ -165,7 +165,7 @@ pub fn write_summary_and_figures(
     write_atomic(&js, (text + "\n").as_bytes())?;
     if plots {
         let label = format!("{:?}, {}", run.controller, summary.precision).to_lowercase();
-        plot::write_all(dir, s, &run.trace, &label)
+        plot::write_all(dir, s, run, &label)
             .map_err(|e| Error::io(dir, std::io::Error::other(format!("figures: {e}"))))?;
     }
     Ok(())

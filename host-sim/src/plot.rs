@@ -22,13 +22,155 @@ const COLORS: [RGBColor; 4] = [
 type Res = Result<(), Box<dyn Error>>;
 
 /// The figures written by [`write_all`], by file name.
-pub const FIGURES: [&str; 5] = [
+pub const FIGURES: [&str; 6] = [
     "fig3_tracking.png",
     "fig4_error.png",
     "fig5_torque.png",
     "fig6_h_hat.png",
     "fig7_lambda_hat.png",
+    "fig8_isolation.png",
 ];
+
+/// One drive's span on the isolation timeline.
+struct Span {
+    drive: usize,
+    from_s: f64,
+    to_s: f64,
+    /// Flagged (with its last name), or out of control (with its health).
+    flagged: bool,
+    label: String,
+}
+
+/// The timeline of joint `i`'s drives: flagged from a Flagged event to its Cleared (named as
+/// the last naming said), out of control while the cycle's health was not Ok or Settling.
+fn spans(run: &crate::RunResult, i: usize, t_end: f64) -> Vec<Span> {
+    use cycle::{DriveHealth, IsolationEvent};
+    let mut out: Vec<Span> = Vec::new();
+    let mut open: std::collections::BTreeMap<usize, usize> = Default::default();
+    for &(t, ji, j, e) in &run.isolation_events {
+        if ji != i {
+            continue;
+        }
+        match e {
+            IsolationEvent::Flagged(k) => {
+                open.insert(j, out.len());
+                out.push(Span {
+                    drive: j,
+                    from_s: t,
+                    to_s: t_end,
+                    flagged: true,
+                    label: k.to_string(),
+                });
+            }
+            IsolationEvent::Reclassified(k) => {
+                if let Some(&n) = open.get(&j) {
+                    out[n].label = k.to_string();
+                }
+            }
+            IsolationEvent::Cleared => {
+                if let Some(n) = open.remove(&j) {
+                    out[n].to_s = t;
+                }
+            }
+        }
+    }
+    let mut out_since: std::collections::BTreeMap<usize, (f64, DriveHealth)> = Default::default();
+    for &(t, ji, j, h) in &run.health_events {
+        if ji != i || t <= 0.0 {
+            continue;
+        }
+        let usable = matches!(h, DriveHealth::Ok | DriveHealth::Settling);
+        match (out_since.get(&j).copied(), usable) {
+            (None, false) => {
+                out_since.insert(j, (t, h));
+            }
+            (Some((from_s, h0)), true) => {
+                out_since.remove(&j);
+                out.push(Span {
+                    drive: j,
+                    from_s,
+                    to_s: t,
+                    flagged: false,
+                    label: format!("{h0:?}"),
+                });
+            }
+            _ => {}
+        }
+    }
+    for (j, (from_s, h0)) in out_since {
+        out.push(Span {
+            drive: j,
+            from_s,
+            to_s: t_end,
+            flagged: false,
+            label: format!("{h0:?}"),
+        });
+    }
+    out
+}
+
+/// The timeline panel of one joint: a band per drive, red while flagged, grey while out of
+/// control, each span named.
+fn timeline(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    title: &str,
+    drives: usize,
+    spans: &[Span],
+    windows: &[(f64, f64)],
+    t_range: (f64, f64),
+) -> Res {
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 18))
+        .margin(8)
+        .x_label_area_size(32)
+        .y_label_area_size(64)
+        .build_cartesian_2d(t_range.0..t_range.1, -0.5..drives as f64 - 0.5)?;
+    chart
+        .configure_mesh()
+        .x_desc("t (s)")
+        .y_desc("drive")
+        .y_labels(drives)
+        .y_label_formatter(&|y| {
+            let k = y.round();
+            if (y - k).abs() < 1e-6 && k >= 0.0 {
+                format!("{}", k as usize + 1)
+            } else {
+                String::new()
+            }
+        })
+        .label_style(("sans-serif", 13))
+        .draw()?;
+    chart.draw_series(windows.iter().map(|(a, b)| {
+        Rectangle::new(
+            [
+                (a.max(t_range.0), -0.5),
+                (b.min(t_range.1), drives as f64 - 0.5),
+            ],
+            SHADE.filled(),
+        )
+    }))?;
+    for sp in spans {
+        let y = sp.drive as f64;
+        let color = if sp.flagged {
+            RGBColor(214, 39, 40)
+        } else {
+            RGBColor(120, 120, 120)
+        };
+        chart.draw_series(std::iter::once(Rectangle::new(
+            [
+                (sp.from_s, y - 0.25),
+                (sp.to_s.max(sp.from_s + 1e-3), y + 0.25),
+            ],
+            color.mix(0.8).filled(),
+        )))?;
+        chart.draw_series(std::iter::once(Text::new(
+            format!("{} from {:.3} s", sp.label, sp.from_s),
+            (sp.from_s, y + 0.45),
+            ("sans-serif", 13).into_font(),
+        )))?;
+    }
+    Ok(())
+}
 
 struct Line<'a> {
     label: String,
@@ -124,7 +266,8 @@ fn panel(
 ///
 /// # Errors
 /// Font registration, drawing or file errors.
-pub fn write_all(dir: &Path, s: &Scenario, tr: &Trace, label: &str) -> Res {
+pub fn write_all(dir: &Path, s: &Scenario, run: &crate::RunResult, label: &str) -> Res {
+    let tr = &run.trace;
     plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
         .map_err(|_| "embedded font is invalid")?;
     let t_end = tr
@@ -263,6 +406,66 @@ pub fn write_all(dir: &Path, s: &Scenario, tr: &Trace, label: &str) -> Res {
         )?;
         root.present()?;
     }
+    // Fig. 8: which drive failed, beside the error (zoomed after the transient) and the torques.
+    let root = BitMapBackend::new(&paths[5], (1100, 620 * joints as u32)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let rows = root.split_evenly((joints, 1));
+    for (i, row) in rows.iter().enumerate() {
+        let c = tr.joint(i);
+        let (top, rest) = row.split_vertically(230);
+        let (mid, bottom) = rest.split_vertically(230);
+        let b = &s.controller.joints[i].bounds;
+        let zoom_from = (t_end * 0.1).min(2.0);
+        let span = 1.3 * b.rho_inf_lo_rad.max(b.rho_inf_hi_rad);
+        panel(
+            &top,
+            &format!(
+                "Joint {}: error (re-allocation {})",
+                i + 1,
+                if s.isolation.reallocate { "on" } else { "off" }
+            ),
+            "rad",
+            &[
+                line(format!("e{}", i + 1), c.e(), COLORS[0], false),
+                line("xi_1".into(), c.lo(), COLORS[1], true),
+                line("xi_2".into(), c.hi(), COLORS[2], true),
+            ],
+            &windows,
+            (zoom_from, t_end),
+            Some((-span, span)),
+        )?;
+        let mut lines = vec![line(format!("tau{} joint", i + 1), c.joint(), BLACK, false)];
+        for j in 0..tr.drives() {
+            lines.push(line(
+                format!("drive {}.{}", i + 1, j + 1),
+                tr.drive_col(i, j),
+                COLORS[j % 4],
+                j > 0,
+            ));
+        }
+        panel(
+            &mid,
+            &format!("Joint {}: torques delivered", i + 1),
+            "Nm",
+            &lines,
+            &windows,
+            (zoom_from, t_end),
+            None,
+        )?;
+        timeline(
+            &bottom,
+            &format!(
+                "Joint {}: drives flagged by their torque monitors (red), out of control (grey)",
+                i + 1
+            ),
+            tr.drives(),
+            &spans(run, i, t_end),
+            &windows,
+            (zoom_from, t_end),
+        )?;
+    }
+    root.present()?;
+
     for (tmp, f) in paths.iter().zip(FIGURES) {
         std::fs::rename(tmp, dir.join(f))?;
     }

@@ -25,6 +25,11 @@ pub const FLIP_JUMP_NM: f64 = 5.0;
 pub const MAX_SATURATED_FRACTION: f64 = 1e-3;
 /// Largest fraction of periods with a sign flip over [`FLIP_JUMP_NM`].
 pub const MAX_FLIP_FRACTION: f64 = 5e-3;
+/// A drive flagged up to this long after its scheduled fault ended is flagged for that fault
+/// (its monitor had not cleared yet), s.
+pub const FLAG_GRACE_S: f64 = 1.0;
+/// False isolations kept word for word in the result (all are counted).
+const FALSE_FLAGS_KEPT: usize = 20;
 
 /// Running figures of one joint (over the whole run or one window).
 #[derive(Clone, Copy, Debug, Serialize)]
@@ -116,6 +121,15 @@ pub struct SoakResult {
     pub joints: Vec<JointSoak>,
     /// The projection set of lambda_hat the scenario configures, if any.
     pub lambda_range: Option<(f64, f64)>,
+    /// Whether a flagged drive's share went to its joint's healthy drives.
+    pub reallocate: bool,
+    /// Drives flagged by their torque monitors (`cycle::isolation`), each flag once.
+    pub flags: u64,
+    /// Of them, flags of a drive with no scheduled fault then (from its start to
+    /// [`FLAG_GRACE_S`] after its end): false isolations.
+    pub false_flags: u64,
+    /// The first of them, "t s: joint i drive j (node n): ...".
+    pub false_flag_lines: Vec<String>,
 }
 
 impl SoakResult {
@@ -127,6 +141,13 @@ impl SoakResult {
         let mut why = Vec::new();
         if let Some((t, f)) = &self.fault {
             why.push(format!("the cycle latched a fault at {t:.3} s: {f}"));
+        }
+        if self.false_flags > 0 {
+            why.push(format!(
+                "{} drive(s) flagged with no fault scheduled, the first: {}",
+                self.false_flags,
+                self.false_flag_lines.first().map_or("", String::as_str)
+            ));
         }
         for j in &self.joints {
             if j.outside_periods > 0 {
@@ -200,6 +221,15 @@ impl SoakResult {
                 j.stale_feedback_periods
             );
         }
+        s += &format!(
+            "isolation: {} flag(s), {} with no fault scheduled; re-allocation {}\n",
+            self.flags,
+            self.false_flags,
+            if self.reallocate { "on" } else { "off" }
+        );
+        for l in &self.false_flag_lines {
+            s += &format!("false isolation: {l}\n");
+        }
         s
     }
 }
@@ -270,6 +300,7 @@ pub fn run(
     r.precision = precision.into();
     r.wall_s = started.elapsed().as_secs_f64();
     r.lambda_range = s.controller.lambda_range;
+    r.reallocate = s.isolation.reallocate;
     Ok(r)
 }
 
@@ -290,12 +321,32 @@ fn run_m<S: ctrl::Real, const M: usize>(
     let mut rows = 0u64;
     let mut next_window = window;
     let per_second = (1e6 / period.as_micros().max(1) as f64) as u64;
+    let (mut flags, mut false_flags, mut false_flag_lines) = (0u64, 0u64, Vec::new());
     writeln!(csv, "{}", csv_header()).map_err(io)?;
     let stepped = step_periods(s, &mut cl, steps, None, false, None, |cl, p, t_s, _| {
         let Some(row) = &p.row else {
             return Ok(());
         };
         let report = &p.report;
+        for (i, r) in report.isolation.iter().enumerate() {
+            for (j, e) in r.iter().enumerate() {
+                if let Some(ev @ cycle::IsolationEvent::Flagged(_)) = e {
+                    flags += 1;
+                    let scheduled = crate::scenario::faults_on(&s.faults, i, j).any(|f| {
+                        t_s >= f.start_s && f.end_s.is_none_or(|end| t_s <= end + FLAG_GRACE_S)
+                    });
+                    if !scheduled {
+                        false_flags += 1;
+                        if false_flag_lines.len() < FALSE_FLAGS_KEPT {
+                            false_flag_lines.push(format!(
+                                "{t_s:.3} s: {}",
+                                crate::sim::isolation_line(s, i, j, ev)
+                            ));
+                        }
+                    }
+                }
+            }
+        }
         let margin = row.margin_rad();
         let e = row.e_rad();
         let diag = report.law.map(|_| cl.law.diagnostics());
@@ -349,5 +400,9 @@ fn run_m<S: ctrl::Real, const M: usize>(
         fault: stepped.fault.map(|(t, f)| (t, f.to_string())),
         joints: total.to_vec(),
         lambda_range: None,
+        reallocate: false,
+        flags,
+        false_flags,
+        false_flag_lines,
     })
 }

@@ -310,3 +310,24 @@ fn the_paper_scenarios_isolation_is_the_cycles_default() {
         cycle::IsolationConfig::DEFAULT
     );
 }
+
+/// The soak judges every flag: the soak scenario's two stuck drives are flagged, each within its
+/// scheduled fault, none else; a flag with no fault scheduled fails the soak's check.
+#[test]
+fn a_soak_counts_false_isolations_and_fails_on_one() {
+    let s = closed_loop_tests::soak_scenario(30.0);
+    assert!(
+        s.isolation.reallocate,
+        "scenarios/soak.toml runs the product's mode"
+    );
+    let mut r = closed_loop_tests::soak(&s);
+    assert_eq!((r.flags, r.false_flags), (2, 0), "{}", r.table());
+    assert!(r.check().is_ok(), "{:?}", r.check());
+    r.false_flags = 1;
+    r.false_flag_lines = vec!["12.000 s: joint 1 drive 1 (node 1): departs".into()];
+    let why = r.check().unwrap_err();
+    assert!(
+        why.contains("1 drive(s) flagged with no fault scheduled"),
+        "{why}"
+    );
+}
