@@ -145,6 +145,13 @@ pub struct CaseResult {
     /// Per joint: largest |torque| the joint received, Nm.
     #[serde(with = "nan_as_null")]
     pub peak_tau_nm: Vec<f64>,
+    /// From the first scheduled fault's start to its drive's first flag, ms (None: not flagged,
+    /// or no fault).
+    #[serde(default)]
+    pub isolation_ms: Option<f64>,
+    /// Drives flagged with no fault scheduled on them then (`sim::flag_scheduled`).
+    #[serde(default)]
+    pub false_flags: u32,
     /// Wall time of the case, s.
     pub wall_s: f64,
 }
@@ -383,6 +390,8 @@ fn run_case(c: &Campaign, n: usize, stop: &AtomicBool) -> Option<CaseResult> {
         min_margin_rad: nan.clone(),
         max_abs_e_fault_rad: nan.clone(),
         peak_tau_nm: nan.clone(),
+        isolation_ms: None,
+        false_flags: 0,
         wall_s: 0.0,
     };
     let mut r = match c.scenario(n) {
@@ -422,6 +431,23 @@ fn run_case(c: &Campaign, n: usize, stop: &AtomicBool) -> Option<CaseResult> {
                     if let Some(f) = &sum.fault {
                         why.push(format!("fault at {f}"));
                     }
+                    let flags = || {
+                        run.isolation_events.iter().filter_map(|&(t, i, j, e)| {
+                            matches!(e, cycle::IsolationEvent::Flagged(_)).then_some((t, i, j))
+                        })
+                    };
+                    let first = s
+                        .faults
+                        .iter()
+                        .min_by(|a, b| a.start_s.total_cmp(&b.start_s));
+                    let isolation_ms = first.and_then(|f| {
+                        flags()
+                            .find(|&(t, i, j)| (i, j) == (f.joint, f.drive) && t >= f.start_s)
+                            .map(|(t, ..)| (t - f.start_s) * 1e3)
+                    });
+                    let false_flags = flags()
+                        .filter(|&(t, i, j)| !sim::flag_scheduled(&s, i, j, t))
+                        .count() as u32;
                     CaseResult {
                         case: n,
                         values: Vec::new(),
@@ -438,6 +464,8 @@ fn run_case(c: &Campaign, n: usize, stop: &AtomicBool) -> Option<CaseResult> {
                             .map(|j| j.max_abs_e_fault_rad.unwrap_or(f64::NAN))
                             .collect(),
                         peak_tau_nm: sum.joints.iter().map(|j| j.peak_tau_nm).collect(),
+                        isolation_ms,
+                        false_flags,
                         wall_s: 0.0,
                     }
                 }
@@ -581,7 +609,7 @@ impl CampaignResults {
                 ",min_margin{i}_rad,max_abs_e_fault{i}_rad,peak_tau{i}_nm"
             );
         }
-        s += ",reason\n";
+        s += ",isolation_ms,false_flags,reason\n";
         for r in &self.results {
             let _ = write!(s, "{}", r.case);
             for v in &r.values {
@@ -595,7 +623,8 @@ impl CampaignResults {
                     r.min_margin_rad[i], r.max_abs_e_fault_rad[i], r.peak_tau_nm[i]
                 );
             }
-            let _ = writeln!(s, ",{}", csv_field(&r.reason));
+            let iso = r.isolation_ms.map_or(String::new(), |x| x.to_string());
+            let _ = writeln!(s, ",{iso},{},{}", r.false_flags, csv_field(&r.reason));
         }
         s
     }
@@ -629,6 +658,7 @@ impl CampaignResults {
                 let _ = writeln!(s, "- expectation {k}: case {case} is {}\n", v.as_str());
             }
         }
+        s += &self.isolation_markdown();
         s += "| case |";
         for a in &c.axes {
             let _ = write!(s, " {} |", a.key);
@@ -651,6 +681,43 @@ impl CampaignResults {
             }
             let _ = writeln!(s, " {} |", r.reason.replace('|', "/"));
         }
+        s
+    }
+
+    /// How long the torque monitors took to flag the faulted drive, as a distribution over the
+    /// cases with a fault, and the false isolations; empty when no case has a fault.
+    fn isolation_markdown(&self) -> String {
+        let with_fault: Vec<&CaseResult> = self
+            .results
+            .iter()
+            .filter(|r| {
+                r.verdict != Verdict::Invalid && r.max_abs_e_fault_rad.iter().any(|x| x.is_finite())
+            })
+            .collect();
+        if with_fault.is_empty() {
+            return String::new();
+        }
+        let mut ms: Vec<f64> = with_fault.iter().filter_map(|r| r.isolation_ms).collect();
+        ms.sort_by(f64::total_cmp);
+        let q = |p: f64| ms[((ms.len() - 1) as f64 * p).round() as usize];
+        let false_flags: u32 = with_fault.iter().map(|r| r.false_flags).sum();
+        let mut s = format!(
+            "Isolation: of {} cases with a fault, {} had the faulted drive flagged",
+            with_fault.len(),
+            ms.len()
+        );
+        if !ms.is_empty() {
+            let _ = write!(
+                s,
+                ", after the fault's start: min {:.0} ms, median {:.0}, 90 % {:.0}, 99 % {:.0}, max {:.0}",
+                q(0.0),
+                q(0.5),
+                q(0.9),
+                q(0.99),
+                q(1.0)
+            );
+        }
+        let _ = writeln!(s, "; {false_flags} false isolation(s).\n");
         s
     }
 
@@ -874,6 +941,8 @@ mod tests {
             min_margin_rad: vec![0.1, 0.1],
             max_abs_e_fault_rad: vec![0.0, 0.0],
             peak_tau_nm: vec![1.0, 1.0],
+            isolation_ms: Some(7.0),
+            false_flags: 0,
             wall_s: 0.0,
         };
         let part = |k, cases: Vec<usize>| CampaignResults {

@@ -397,6 +397,17 @@ pub fn note_isolation<const M: usize>(
     }
 }
 
+/// A drive flagged up to this long after its scheduled fault ended is flagged for that fault (its
+/// monitor had not cleared yet), s.
+pub const FLAG_GRACE_S: f64 = 1.0;
+
+/// Whether drive j of joint i flagged at `t_s` had a fault scheduled then: from its start to
+/// [`FLAG_GRACE_S`] after its end. A flag without one is a false isolation.
+pub fn flag_scheduled(s: &Scenario, i: usize, j: usize, t_s: f64) -> bool {
+    crate::scenario::faults_on(&s.faults, i, j)
+        .any(|f| t_s >= f.start_s && f.end_s.is_none_or(|end| t_s <= end + FLAG_GRACE_S))
+}
+
 /// One isolation event as a line: "joint i drive j (node n): flagged: stuck at -5.00 Nm".
 pub fn isolation_line(s: &Scenario, i: usize, j: usize, e: &IsolationEvent) -> String {
     let node = s

@@ -25,9 +25,6 @@ pub const FLIP_JUMP_NM: f64 = 5.0;
 pub const MAX_SATURATED_FRACTION: f64 = 1e-3;
 /// Largest fraction of periods with a sign flip over [`FLIP_JUMP_NM`].
 pub const MAX_FLIP_FRACTION: f64 = 5e-3;
-/// A drive flagged up to this long after its scheduled fault ended is flagged for that fault
-/// (its monitor had not cleared yet), s.
-pub const FLAG_GRACE_S: f64 = 1.0;
 /// False isolations kept word for word in the result (all are counted).
 const FALSE_FLAGS_KEPT: usize = 20;
 
@@ -126,7 +123,7 @@ pub struct SoakResult {
     /// Drives flagged by their torque monitors (`cycle::isolation`), each flag once.
     pub flags: u64,
     /// Of them, flags of a drive with no scheduled fault then (from its start to
-    /// [`FLAG_GRACE_S`] after its end): false isolations.
+    /// `sim::FLAG_GRACE_S` after its end): false isolations.
     pub false_flags: u64,
     /// The first of them, "t s: joint i drive j (node n): ...".
     pub false_flag_lines: Vec<String>,
@@ -332,10 +329,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
             for (j, e) in r.iter().enumerate() {
                 if let Some(ev @ cycle::IsolationEvent::Flagged(_)) = e {
                     flags += 1;
-                    let scheduled = crate::scenario::faults_on(&s.faults, i, j).any(|f| {
-                        t_s >= f.start_s && f.end_s.is_none_or(|end| t_s <= end + FLAG_GRACE_S)
-                    });
-                    if !scheduled {
+                    if !crate::sim::flag_scheduled(s, i, j, t_s) {
                         false_flags += 1;
                         if false_flag_lines.len() < FALSE_FLAGS_KEPT {
                             false_flag_lines.push(format!(

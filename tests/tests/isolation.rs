@@ -331,3 +331,55 @@ fn a_soak_counts_false_isolations_and_fails_on_one() {
         "{why}"
     );
 }
+
+/// `scenarios/campaign-isolation.toml`: 7 faults (stuck at -5, 10 and -20 Nm, idle, frozen,
+/// 30 % and 70 % effectiveness) on each of the 4 drives at 4 start times, each with
+/// re-allocation off and on (224 cases). Every case holds, every faulted drive is flagged, none
+/// other; every kind but frozen within 20 ms of its start (a frozen drive departs from its
+/// commands only as they move away from the torque it froze at); re-allocated, the fault
+/// window's max |e| is at most half the paper compensation's at the median.
+#[test]
+fn the_isolation_campaign_flags_every_fault_and_reallocation_halves_the_median_error() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/campaign-isolation.toml"
+    );
+    let c = host_sim::campaign::Campaign::load(std::path::Path::new(path)).expect("spec loads");
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let r = host_sim::campaign::run(&c, (1, 1), 0, &stop, &|| {}).expect("campaign runs");
+    assert_eq!(r.results.len(), 224);
+    let axis = |k: &str| c.axes.iter().position(|a| a.key == k).expect("axis");
+    let (fault, joint, on) = (
+        axis("fault.1"),
+        axis("fault.1.joint"),
+        axis("isolation.reallocate"),
+    );
+    let mut pairs: std::collections::BTreeMap<Vec<String>, [f64; 2]> = Default::default();
+    for case in &r.results {
+        let what = format!("{:?}", case.values);
+        assert_eq!(case.verdict.as_str(), "held", "{what}");
+        assert_eq!(case.false_flags, 0, "{what}");
+        let ms = case
+            .isolation_ms
+            .unwrap_or_else(|| panic!("not flagged: {what}"));
+        if !case.values[fault].contains("frozen") {
+            assert!(ms < 20.0, "{ms} ms: {what}");
+        }
+        let i: usize = case.values[joint].parse().expect("joint");
+        let mut key = case.values.clone();
+        key.remove(on);
+        pairs.entry(key).or_default()[usize::from(case.values[on] == "true")] =
+            case.max_abs_e_fault_rad[i - 1];
+    }
+    let mut ratios: Vec<f64> = pairs.values().map(|[off, on]| on / off).collect();
+    ratios.sort_by(f64::total_cmp);
+    let median = ratios[ratios.len() / 2];
+    assert!(median <= 0.5, "median ratio {median}: {ratios:?}");
+    // Where re-allocation is not better, both stay at the law's own tracking error.
+    for ([off, on], k) in pairs.values().zip(pairs.keys()) {
+        assert!(
+            on / off <= 1.1 && (on <= off || *on < 0.006),
+            "{k:?}: {on} against {off}"
+        );
+    }
+}
