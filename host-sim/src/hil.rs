@@ -543,11 +543,7 @@ impl ControllerRun {
         for (t, i, j, h) in &self.health_events {
             out += &format!("drive: {t:.3} s: joint {} drive {}: {h:?}\n", i + 1, j + 1);
         }
-        out += if self.reallocate {
-            "re-allocation: on (a flagged drive's share goes to its joint's healthy drives)\n"
-        } else {
-            "re-allocation: off (flagged drives are reported; the paper's compensation alone)\n"
-        };
+        out += crate::summary::reallocation_line(self.reallocate);
         for e in &self.isolation_events {
             out += &format!("isolation: {e}\n");
         }

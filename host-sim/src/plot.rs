@@ -262,7 +262,27 @@ fn panel(
     Ok(())
 }
 
-/// Writes the five figures into `dir`.
+/// Joint i's torque and what each of its drives delivered (drives after the first dashed: two
+/// healthy drives deliver the same).
+fn torque_lines(tr: &Trace, i: usize) -> Vec<Line<'_>> {
+    let mut lines = vec![Line {
+        label: format!("tau{} joint", i + 1),
+        col: tr.joint(i).joint(),
+        color: BLACK,
+        dashed: false,
+        trace: tr,
+    }];
+    lines.extend((0..tr.drives()).map(|j| Line {
+        label: format!("drive {}.{}", i + 1, j + 1),
+        col: tr.drive_col(i, j),
+        color: COLORS[j % 4],
+        dashed: j > 0,
+        trace: tr,
+    }));
+    lines
+}
+
+/// Writes the figures of [`FIGURES`] into `dir`.
 ///
 /// # Errors
 /// Font registration, drawing or file errors.
@@ -359,16 +379,7 @@ pub fn write_all(dir: &Path, s: &Scenario, run: &crate::RunResult, label: &str) 
     root.fill(&WHITE)?;
     let areas = root.split_evenly((joints, 1));
     for (i, a) in areas.iter().enumerate() {
-        let c = tr.joint(i);
-        let mut lines = vec![line(format!("tau{} joint", i + 1), c.joint(), BLACK, false)];
-        for j in 0..tr.drives() {
-            lines.push(line(
-                format!("drive {}.{}", i + 1, j + 1),
-                tr.drive_col(i, j),
-                COLORS[j % 4],
-                j > 0,
-            ));
-        }
+        let lines = torque_lines(tr, i);
         panel(
             a,
             &format!("Joint {}: torques (shaded: faults)", i + 1),
@@ -434,15 +445,7 @@ pub fn write_all(dir: &Path, s: &Scenario, run: &crate::RunResult, label: &str) 
             (zoom_from, t_end),
             Some((-span, span)),
         )?;
-        let mut lines = vec![line(format!("tau{} joint", i + 1), c.joint(), BLACK, false)];
-        for j in 0..tr.drives() {
-            lines.push(line(
-                format!("drive {}.{}", i + 1, j + 1),
-                tr.drive_col(i, j),
-                COLORS[j % 4],
-                j > 0,
-            ));
-        }
+        let lines = torque_lines(tr, i);
         panel(
             &mid,
             &format!("Joint {}: torques delivered", i + 1),

@@ -376,11 +376,7 @@ impl Summary {
         for e in &self.drive_events {
             out += &format!("drive: {e}\n");
         }
-        out += if self.reallocate {
-            "re-allocation: on (a flagged drive's share goes to its joint's healthy drives)\n"
-        } else {
-            "re-allocation: off (flagged drives are reported; the paper's compensation alone)\n"
-        };
+        out += reallocation_line(self.reallocate);
         for e in &self.isolation_events {
             out += &format!("isolation: {e}\n");
         }
@@ -388,5 +384,14 @@ impl Summary {
             out += &format!("fault latched at t = {f}\n");
         }
         out
+    }
+}
+
+/// The line saying whether re-allocation ran (the run's table, `host-sim controller`'s report).
+pub fn reallocation_line(on: bool) -> &'static str {
+    if on {
+        "re-allocation: on (a flagged drive's share goes to its joint's healthy drives)\n"
+    } else {
+        "re-allocation: off (flagged drives are reported; the paper's compensation alone)\n"
     }
 }

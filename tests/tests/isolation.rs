@@ -173,6 +173,20 @@ fn with_reallocation(mut s: host_sim::Scenario, on: bool) -> host_sim::Scenario 
     s
 }
 
+/// `s` with re-allocation off (the paper's compensation alone) and on.
+fn side_by_side(
+    s: &host_sim::Scenario,
+) -> (closed_loop_tests::Outcome, closed_loop_tests::Outcome) {
+    let with = |on| {
+        run(
+            &with_reallocation(s.clone(), on),
+            ControllerKind::Paper,
+            Precision::F64,
+        )
+    };
+    (with(false), with(true))
+}
+
 /// Max |column| over rows with `from <= t < to`.
 fn max_abs(o: &closed_loop_tests::Outcome, col: usize, from: f64, to: f64) -> f64 {
     o.run
@@ -187,16 +201,7 @@ fn max_abs(o: &closed_loop_tests::Outcome, col: usize, from: f64, to: f64) -> f6
 /// window's max |e| at most half of it on both joints, the repair spike at most 60 % of it.
 #[test]
 fn reallocation_halves_the_paper_scenarios_fault_bump_and_cuts_its_repair_spike() {
-    let off = run(
-        &with_reallocation(host_sim::Scenario::paper(), false),
-        ControllerKind::Paper,
-        Precision::F64,
-    );
-    let on = run(
-        &with_reallocation(host_sim::Scenario::paper(), true),
-        ControllerKind::Paper,
-        Precision::F64,
-    );
+    let (off, on) = side_by_side(&host_sim::Scenario::paper());
     assert!(on.inside() && off.inside());
     let tr = &on.run.trace;
     for i in 0..2 {
@@ -241,17 +246,7 @@ fn reallocation_halves_the_paper_scenarios_fault_bump_and_cuts_its_repair_spike(
 /// Without a fault, re-allocation changes nothing: the same trace, cell for cell.
 #[test]
 fn reallocation_without_a_fault_sends_the_papers_commands() {
-    let s = paper_with_faults(&[]);
-    let off = run(
-        &with_reallocation(s.clone(), false),
-        ControllerKind::Paper,
-        Precision::F64,
-    );
-    let on = run(
-        &with_reallocation(s, true),
-        ControllerKind::Paper,
-        Precision::F64,
-    );
+    let (off, on) = side_by_side(&paper_with_faults(&[]));
     let (a, b): (Vec<&[f64]>, Vec<&[f64]>) = (
         off.run.trace.iter_rows().collect(),
         on.run.trace.iter_rows().collect(),
@@ -278,17 +273,7 @@ fn every_kind_reallocated_tracks_at_least_as_well_as_the_paper_compensation() {
     for kind in kinds {
         for (i, j) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
             let faults = [(i, j, drive(kind), 4.0, Some(7.0))];
-            let s = paper_with_faults(&faults);
-            let off = run(
-                &with_reallocation(s.clone(), false),
-                ControllerKind::Paper,
-                Precision::F64,
-            );
-            let on = run(
-                &with_reallocation(s, true),
-                ControllerKind::Paper,
-                Precision::F64,
-            );
+            let (off, on) = side_by_side(&paper_with_faults(&faults));
             let what = format!("{kind:?} on joint {} drive {}", i + 1, j + 1);
             assert!(on.inside(), "{what}");
             assert!(!flags(&on.run.isolation_events).is_empty(), "{what}");

@@ -111,13 +111,12 @@ impl core::fmt::Display for FailureKind {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match *self {
             Self::Idle => f.write_str("idle (0 Nm whatever its command)"),
-            Self::Frozen { torque_nm } => {
-                f.write_str("frozen at ")?;
-                write_fixed(f, torque_nm, 100)?;
-                f.write_str(" Nm")
-            }
-            Self::Stuck { torque_nm } => {
-                f.write_str("stuck at ")?;
+            Self::Frozen { torque_nm } | Self::Stuck { torque_nm } => {
+                f.write_str(if matches!(self, Self::Frozen { .. }) {
+                    "frozen at "
+                } else {
+                    "stuck at "
+                })?;
                 write_fixed(f, torque_nm, 100)?;
                 f.write_str(" Nm")
             }
