@@ -78,15 +78,24 @@ fn drives_m<const M: usize>(
                 l.frame(now, false, &f);
             }
         }
-        // What the drives took: drive 1 of each joint's setpoint (the cycle sends them all the
-        // same command).
+        // What the drives took: drive 1 of each joint's setpoint as the joint's command (in the
+        // paper's allocation the cycle sends them all the same), and each drive's own. The
+        // monitors' states are the controller's, in the other process.
         let arm = side.arm();
         let sent: Option<[f32; JOINTS]> = arm
             .released_at()
             .map(|_| core::array::from_fn(|i| arm.drives()[i][0].commanded_nm()));
+        let per = crate::sim::Per::<M> {
+            drive_command_nm: arm.released_at().map(|_| {
+                core::array::from_fn(|i| {
+                    core::array::from_fn(|j| arm.drives()[i][j].commanded_nm())
+                })
+            }),
+            flags: None,
+        };
         match side.advance(now) {
             Some(row) => {
-                push_row::<f64, M>(&mut trace, &row, sent, None);
+                push_row::<f64, M>(&mut trace, &row, sent, per, None);
                 if let Some(l) = live.as_deref_mut() {
                     l.row(now, trace.row(trace.rows() - 1));
                 }

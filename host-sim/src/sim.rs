@@ -332,6 +332,7 @@ pub fn push_row<S: ctrl::Real, const M: usize>(
     trace: &mut Trace,
     row: &Row<f64, JOINTS, M>,
     command_nm: Option<[f32; JOINTS]>,
+    sent: Per<M>,
     law: Option<&LawDiag<S>>,
 ) {
     let e = row.e_rad();
@@ -354,6 +355,54 @@ pub fn push_row<S: ctrl::Real, const M: usize>(
     }
     for i in 0..JOINTS {
         cells.extend_from_slice(&row.torques.drive_nm[i]);
+    }
+    for i in 0..JOINTS {
+        cells.extend((0..M).map(|j| {
+            sent.drive_command_nm
+                .map_or(f64::NAN, |c| f64::from(c[i][j]))
+        }));
+    }
+    for i in 0..JOINTS {
+        cells.extend((0..M).map(|j| sent.flags.map_or(f64::NAN, |f| f[i][j])));
+    }
+}
+
+/// What a trace row says of each drive beyond what it delivered: what the cycle sent it, and its
+/// torque monitor's state (None where the cycle is not in this process).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Per<const M: usize> {
+    /// What drive j of joint i was sent, Nm.
+    pub drive_command_nm: Option<[[f32; M]; JOINTS]>,
+    /// Drive j of joint i's monitor: [`flag_code`].
+    pub flags: Option<[[f64; M]; JOINTS]>,
+}
+
+/// A torque monitor's state as a number for the trace: 0 following its commands, 1 idle,
+/// 2 frozen, 3 stuck, 4 loss of effectiveness.
+pub fn flag_code(k: Option<cycle::FailureKind>) -> f64 {
+    use cycle::FailureKind as K;
+    match k {
+        None => 0.0,
+        Some(K::Idle) => 1.0,
+        Some(K::Frozen { .. }) => 2.0,
+        Some(K::Stuck { .. }) => 3.0,
+        Some(K::Loss { .. }) => 4.0,
+    }
+}
+
+/// Folds a period's isolation events into each drive's [`flag_code`].
+pub fn fold_flags<const M: usize>(
+    flags: &mut [[f64; M]; JOINTS],
+    events: &[[Option<IsolationEvent>; M]; JOINTS],
+) {
+    for (f, e) in flags.iter_mut().flatten().zip(events.iter().flatten()) {
+        match e {
+            Some(IsolationEvent::Flagged(k) | IsolationEvent::Reclassified(k)) => {
+                *f = flag_code(Some(*k));
+            }
+            Some(IsolationEvent::Cleared) => *f = 0.0,
+            None => {}
+        }
     }
 }
 
@@ -563,6 +612,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
     let mut health = [[DriveHealth::Unknown; M]; JOINTS];
     let mut health_events = Vec::new();
     let mut isolation_events = Vec::new();
+    let mut flags = [[0.0f64; M]; JOINTS];
     let stepped = step_periods(
         s,
         &mut cl,
@@ -585,7 +635,12 @@ fn run_m<S: ctrl::Real, const M: usize>(
             if let Some(row) = &p.row {
                 let law = p.report.law.map(|_| LawDiag::of(&cl.law));
                 cells.clear();
-                push_row(&mut cells, row, p.report.command_nm, law.as_ref());
+                fold_flags(&mut flags, &p.report.isolation);
+                let per = Per {
+                    drive_command_nm: p.report.drive_command_nm,
+                    flags: Some(flags),
+                };
+                push_row(&mut cells, row, p.report.command_nm, per, law.as_ref());
                 let r = cells.row(0);
                 figures.push(r);
                 if rows.is_multiple_of(keep_every) {

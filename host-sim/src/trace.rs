@@ -3,7 +3,11 @@
 //! Columns: `t_s`, then per joint i (from 1) `q{i}_rad`, `qd{i}_rad` (the reference q_d),
 //! `e{i}_rad`, `xi_lo{i}_rad`, `xi_hi{i}_rad`, `tau_cmd{i}_nm` (the command v_i sent to the
 //! drives), `tau_joint{i}_nm` (the torque the joint got), `h_hat{i}`, `lambda_hat{i}`,
-//! `w_norm{i}`, then per drive `drive{i}_{j}_nm`.
+//! `w_norm{i}`, then per drive `drive{i}_{j}_nm` (what it delivered), then per drive
+//! `cmd{i}_{j}_nm` (what the cycle sent it: the law's command, its share when re-allocating, the
+//! probe while isolated, zero out of control), then per drive `flag{i}_{j}` (its torque
+//! monitor: 0 following its commands, 1 idle, 2 frozen, 3 stuck, 4 loss of effectiveness; NaN
+//! where the cycle is not in this process).
 
 use std::io::{self, Write};
 
@@ -96,9 +100,12 @@ impl Trace {
                 names.push(format!("{c}{i}{unit}"));
             }
         }
-        for i in 1..=joints {
-            for j in 1..=drives {
-                names.push(format!("drive{i}_{j}_nm"));
+        for c in ["drive", "cmd", "flag"] {
+            let unit = if c == "flag" { "" } else { "_nm" };
+            for i in 1..=joints {
+                for j in 1..=drives {
+                    names.push(format!("{c}{i}_{j}{unit}"));
+                }
             }
         }
         let width = names.len();
@@ -163,6 +170,16 @@ impl Trace {
     /// Column of drive `j` of joint `i` (0-based).
     pub fn drive_col(&self, i: usize, j: usize) -> usize {
         1 + self.joints * JOINT_COLUMNS.len() + i * self.drives + j
+    }
+
+    /// Column of what the cycle sent drive j of joint i (0-based), Nm.
+    pub fn cmd_col(&self, i: usize, j: usize) -> usize {
+        self.drive_col(i, j) + self.joints * self.drives
+    }
+
+    /// Column of drive j of joint i's (0-based) torque-monitor state (see the module's doc).
+    pub fn flag_col(&self, i: usize, j: usize) -> usize {
+        self.drive_col(i, j) + 2 * self.joints * self.drives
     }
 
     /// Row `r`.
@@ -328,9 +345,23 @@ mod tests {
         assert_eq!(n[11], "q2_rad");
         assert_eq!(
             &n[21..],
-            ["drive1_1_nm", "drive1_2_nm", "drive2_1_nm", "drive2_2_nm"]
+            [
+                "drive1_1_nm",
+                "drive1_2_nm",
+                "drive2_1_nm",
+                "drive2_2_nm",
+                "cmd1_1_nm",
+                "cmd1_2_nm",
+                "cmd2_1_nm",
+                "cmd2_2_nm",
+                "flag1_1",
+                "flag1_2",
+                "flag2_1",
+                "flag2_2"
+            ]
         );
         assert_eq!(t.drive_col(1, 0), 23);
+        assert_eq!((t.cmd_col(1, 0), t.flag_col(1, 1)), (27, 32));
         assert_eq!(t.joint(1).w_norm(), 20);
     }
 

@@ -65,7 +65,9 @@ fn paper_run_writes_trace_summary_and_figures() {
     let mut lines = csv.lines();
     let header = lines.next().unwrap();
     assert!(header.starts_with("t_s,q1_rad,qd1_rad,e1_rad,xi_lo1_rad,xi_hi1_rad,tau_cmd1_nm,tau_joint1_nm,h_hat1,lambda_hat1,w_norm1,q2_rad"));
-    assert!(header.ends_with("drive1_1_nm,drive1_2_nm,drive2_1_nm,drive2_2_nm"));
+    assert!(header.ends_with(
+        "drive1_1_nm,drive1_2_nm,drive2_1_nm,drive2_2_nm,cmd1_1_nm,cmd1_2_nm,cmd2_1_nm,cmd2_2_nm,flag1_1,flag1_2,flag2_1,flag2_2"
+    ));
     assert_eq!(lines.count(), 20_000);
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();

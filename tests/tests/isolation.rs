@@ -138,6 +138,11 @@ fn every_kind_on_every_drive_is_flagged_within_20_ms_as_itself() {
             );
             let departs = departs.expect("the fault departs from the command");
             let ms = (t - departs) * 1e3;
+            eprintln!(
+                "flagged {ms:.1} ms after the departure: {kind:?} joint {} drive {}",
+                i + 1,
+                j + 1
+            );
             assert!(
                 (0.0..20.0).contains(&ms),
                 "flagged {ms:.1} ms after the departure at {departs} s: {what}"
@@ -225,6 +230,17 @@ fn reallocation_halves_the_paper_scenarios_fault_bump_and_cuts_its_repair_spike(
         spike_on <= 0.6 * spike_off,
         "{spike_on} Nm against {spike_off}"
     );
+    // Off, the flagged drive keeps the law's command; cleared, both are back to it.
+    let tr_off = &off.run.trace;
+    for r in tr_off.iter_rows().filter(|r| (5.02..10.0).contains(&r[0])) {
+        assert_eq!(r[tr_off.flag_col(0, 1)], 3.0);
+        assert_eq!(r[tr_off.cmd_col(0, 1)], r[tr_off.joint(0).cmd()]);
+    }
+    let last = tr.iter_rows().last().expect("rows");
+    assert_eq!(
+        (last[tr.flag_col(0, 1)], last[tr.flag_col(1, 1)]),
+        (0.0, 0.0)
+    );
     // The same drives named at the same times: the monitor does not depend on the allocation.
     assert_eq!(
         flags(&on.run.isolation_events),
@@ -233,7 +249,12 @@ fn reallocation_halves_the_paper_scenarios_fault_bump_and_cuts_its_repair_spike(
     // While isolated (5.012 s to the clear) joint 1's healthy drive carries the joint: its
     // delivered torque is the joint's less the stuck -5 Nm.
     let (d1, d2) = (tr.drive_col(0, 0), tr.drive_col(0, 1));
+    let (c1, c2, f2) = (tr.cmd_col(0, 0), tr.cmd_col(0, 1), tr.flag_col(0, 1));
     for r in tr.iter_rows().filter(|r| (5.02..10.0).contains(&r[0])) {
+        // The trace says it: flagged stuck (3), sent the probe, its partner the joint's torque
+        // less the stuck drive's.
+        assert_eq!((r[f2], r[c2]), (3.0, 0.5), "{r:?}");
+        assert!((f64::from(r[c1] as f32) - r[d1]).abs() < 1e-9, "{r:?}");
         assert_eq!(r[d2], -5.0);
         assert!((r[d1] + r[d2] - r[joint1]).abs() < 1e-9);
         assert!(
