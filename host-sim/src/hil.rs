@@ -337,18 +337,14 @@ fn controller_m<S: ctrl::Real, const M: usize>(
                     periods: &mut u64| {
         *periods += 1;
         // Said as it happens (stderr), for the operator watching, and in the report at the end.
-        for (i, row) in rep.isolation.iter().enumerate() {
-            for (j, e) in row.iter().enumerate() {
-                if let Some(e) = e {
-                    let line = format!(
-                        "{:.3} s: {}",
-                        now.as_micros() as f64 * 1e-6,
-                        crate::sim::isolation_line(s, i, j, e)
-                    );
-                    eprintln!("isolation: {line}");
-                    isolation_events.push(line);
-                }
-            }
+        for (i, j, e) in crate::sim::events_of(&rep.isolation) {
+            let line = format!(
+                "{:.3} s: {}",
+                now.as_micros() as f64 * 1e-6,
+                crate::sim::isolation_line(s, i, j, &e)
+            );
+            eprintln!("isolation: {line}");
+            isolation_events.push(line);
         }
         let changed = note_health(
             &mut health,

@@ -390,20 +390,15 @@ pub fn flag_code(k: Option<cycle::FailureKind>) -> f64 {
     }
 }
 
-/// Folds a period's isolation events into each drive's [`flag_code`].
-pub fn fold_flags<const M: usize>(
-    flags: &mut [[f64; M]; JOINTS],
-    events: &[[Option<IsolationEvent>; M]; JOINTS],
-) {
-    for (f, e) in flags.iter_mut().flatten().zip(events.iter().flatten()) {
-        match e {
-            Some(IsolationEvent::Flagged(k) | IsolationEvent::Reclassified(k)) => {
-                *f = flag_code(Some(*k));
-            }
-            Some(IsolationEvent::Cleared) => *f = 0.0,
-            None => {}
-        }
-    }
+/// A period's isolation events as (joint, drive, event), 0-based.
+pub fn events_of<const M: usize>(
+    now: &[[Option<IsolationEvent>; M]; JOINTS],
+) -> impl Iterator<Item = (usize, usize, IsolationEvent)> + '_ {
+    now.iter().enumerate().flat_map(|(i, row)| {
+        row.iter()
+            .enumerate()
+            .filter_map(move |(j, e)| e.map(|e| (i, j, e)))
+    })
 }
 
 /// Runs scenario `s` with `law`; `progress` is called with the fraction done every 1000 periods.
@@ -437,13 +432,7 @@ pub fn note_isolation<const M: usize>(
     t_s: f64,
     events: &mut Vec<(f64, usize, usize, IsolationEvent)>,
 ) {
-    for (i, row) in now.iter().enumerate() {
-        for (j, e) in row.iter().enumerate() {
-            if let Some(e) = e {
-                events.push((t_s, i, j, *e));
-            }
-        }
-    }
+    events.extend(events_of(now).map(|(i, j, e)| (t_s, i, j, e)));
 }
 
 /// A drive flagged up to this long after its scheduled fault ended is flagged for that fault (its
@@ -612,7 +601,6 @@ fn run_m<S: ctrl::Real, const M: usize>(
     let mut health = [[DriveHealth::Unknown; M]; JOINTS];
     let mut health_events = Vec::new();
     let mut isolation_events = Vec::new();
-    let mut flags = [[0.0f64; M]; JOINTS];
     let stepped = step_periods(
         s,
         &mut cl,
@@ -635,10 +623,10 @@ fn run_m<S: ctrl::Real, const M: usize>(
             if let Some(row) = &p.row {
                 let law = p.report.law.map(|_| LawDiag::of(&cl.law));
                 cells.clear();
-                fold_flags(&mut flags, &p.report.isolation);
+                let flagged = cl.cycle.flagged();
                 let per = Per {
                     drive_command_nm: p.report.drive_command_nm,
-                    flags: Some(flags),
+                    flags: Some(flagged.map(|r| r.map(flag_code))),
                 };
                 push_row(&mut cells, row, p.report.command_nm, per, law.as_ref());
                 let r = cells.row(0);

@@ -325,19 +325,18 @@ fn run_m<S: ctrl::Real, const M: usize>(
             return Ok(());
         };
         let report = &p.report;
-        for (i, r) in report.isolation.iter().enumerate() {
-            for (j, e) in r.iter().enumerate() {
-                if let Some(ev @ cycle::IsolationEvent::Flagged(_)) = e {
-                    flags += 1;
-                    if !crate::sim::flag_scheduled(s, i, j, t_s) {
-                        false_flags += 1;
-                        if false_flag_lines.len() < FALSE_FLAGS_KEPT {
-                            false_flag_lines.push(format!(
-                                "{t_s:.3} s: {}",
-                                crate::sim::isolation_line(s, i, j, ev)
-                            ));
-                        }
-                    }
+        for (i, j, ev) in crate::sim::events_of(&report.isolation) {
+            if !matches!(ev, cycle::IsolationEvent::Flagged(_)) {
+                continue;
+            }
+            flags += 1;
+            if !crate::sim::flag_scheduled(s, i, j, t_s) {
+                false_flags += 1;
+                if false_flag_lines.len() < FALSE_FLAGS_KEPT {
+                    false_flag_lines.push(format!(
+                        "{t_s:.3} s: {}",
+                        crate::sim::isolation_line(s, i, j, &ev)
+                    ));
                 }
             }
         }

@@ -35,7 +35,8 @@ pub enum Role {
 
 /// Commands of one joint's drives (`out`, Nm, before each drive's limit) for the law's per-drive
 /// command `v_nm`, with `probe_nm` to isolated drives. Returns false, with `out` untouched, when
-/// no drive is in use: nothing can carry the share, and the caller sends the paper's command.
+/// no drive is in use (nothing can carry the share) or the share is not finite (estimates near
+/// f32's range, as a spoofed report can carry): the caller sends the paper's command.
 pub fn share<const M: usize>(
     v_nm: f32,
     roles: &[Role; M],
@@ -64,6 +65,10 @@ pub fn share<const M: usize>(
     } else {
         (0.0, carried / in_use as f32)
     };
+    // Finite both (and the weights in [0, 1]): every share below is finite.
+    if !(per_weight.is_finite() && equal.is_finite()) {
+        return false;
+    }
     for (o, r) in out.iter_mut().zip(roles) {
         *o = match *r {
             Role::InUse { weight } => weight * per_weight + equal,
@@ -114,6 +119,28 @@ mod tests {
         let zero = Role::InUse { weight: 0.0 };
         assert!(share(2.0, &[zero, zero, Role::Out], 0.5, &mut out));
         assert_eq!(out, [3.0, 3.0, 0.0]);
+    }
+
+    #[test]
+    fn a_share_beyond_f32_is_not_made() {
+        let mut out = [7.0; 3];
+        let huge = Role::Isolated {
+            delivers_nm: -f32::MAX,
+        };
+        // 3 x 1e38 + 3.4e38 overflows: nothing shared, the caller's command stays.
+        assert!(!share(
+            1e38,
+            &[IN, Role::InUse { weight: 0.0 }, huge],
+            0.5,
+            &mut out
+        ));
+        assert_eq!(out, [7.0; 3]);
+        // Two entering drives (weights 0.001 in all) with a share near f32's range: inf per
+        // weight, and 0 x inf would be NaN.
+        let entering = Role::InUse { weight: 0.0011 };
+        let zero = Role::InUse { weight: 0.0 };
+        assert!(!share(1e35, &[entering, zero, huge], 0.5, &mut out));
+        assert_eq!(out, [7.0; 3]);
     }
 
     #[test]

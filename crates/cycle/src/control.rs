@@ -365,6 +365,11 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         }
     }
 
+    /// What each drive looks like, if its torque monitor has flagged it.
+    pub fn flagged(&self) -> [[Option<crate::isolation::FailureKind>; M]; J] {
+        core::array::from_fn(|i| core::array::from_fn(|j| self.monitors[i][j].0.flagged()))
+    }
+
     /// The phase.
     pub fn phase(&self) -> Phase {
         self.phase
@@ -777,15 +782,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
     /// command to every drive in control, zero to the others), or, re-allocating, the joint's
     /// share over the drives that follow their commands ([`crate::allocation`]).
     fn drive_commands(&mut self, now: Instant, command_nm: &[f32; J]) -> [[f32; M]; J] {
-        let mut cmd: [[f32; M]; J] = core::array::from_fn(|i| {
-            core::array::from_fn(|j| {
-                if self.drives[i][j].admitted {
-                    command_nm[i]
-                } else {
-                    0.0
-                }
-            })
-        });
+        let mut cmd = self.paper_allocation(command_nm);
         let iso = self.cfg.isolation;
         if !iso.reallocate {
             return cmd;
@@ -830,6 +827,20 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         cmd
     }
 
+    /// The paper's allocation (\[15\]): joint i's command to every drive of it in control, zero
+    /// to the others (a drive out of control feeds its watchdog and delivers nothing).
+    fn paper_allocation(&self, command_nm: &[f32; J]) -> [[f32; M]; J] {
+        core::array::from_fn(|i| {
+            core::array::from_fn(|j| {
+                if self.drives[i][j].admitted {
+                    command_nm[i]
+                } else {
+                    0.0
+                }
+            })
+        })
+    }
+
     /// One period of the controlled stop: the hold command until the hold time is over, then
     /// the stop. Without feedback it stops at once.
     fn hold_period<T>(
@@ -868,26 +879,27 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                 - p.hold_kd_nm_s_rad[i] * qd[i];
             if c.is_finite() { c } else { 0.0 }
         });
-        let per_drive = core::array::from_fn(|i| {
-            core::array::from_fn(|j| {
-                if self.drives[i][j].admitted {
-                    cmd[i]
-                } else {
-                    0.0
-                }
-            })
-        });
+        let per_drive = self.paper_allocation(&cmd);
         report.drive_command_nm = Some(self.send_torques(bus, &per_drive));
         report.command_nm = Some(cmd);
     }
 
-    /// `command_nm[i][j]` to drive j of joint i, clamped to its limit (a drive out of control
-    /// gets zero from the caller: it feeds its watchdog and delivers nothing); returns what was
-    /// sent.
+    /// `command_nm[i][j]` to drive j of joint i, clamped to its limit: the one path every torque
+    /// takes to a drive; returns what was sent. A law's non-finite command has stopped the cycle
+    /// before it gets here, and the allocation keeps its shares finite; should anything else be
+    /// NaN or infinite, the drive gets zero, never the number (NaN passes a clamp by
+    /// comparisons).
     fn send_torques(&mut self, bus: &mut impl Bus, command_nm: &[[f32; M]; J]) -> [[f32; M]; J] {
         let limits = self.cfg.torque_limit_nm;
         let sent: [[f32; M]; J] = core::array::from_fn(|i| {
-            core::array::from_fn(|j| command_nm[i][j].clamp_cmp(-limits[i][j], limits[i][j]))
+            core::array::from_fn(|j| {
+                let c = command_nm[i][j];
+                if c.is_finite() {
+                    c.clamp_cmp(-limits[i][j], limits[i][j])
+                } else {
+                    0.0
+                }
+            })
         });
         self.send_all(bus, |i, j| DriveCommand::Torque(sent[i][j]));
         sent
