@@ -76,17 +76,8 @@ python3 -c "import websockets" || { echo "the live-view probes need websockets (
 inner="${inner//@PY@/$py}"
 
 start=$(date +%s)
-# Where this kernel can make vcan0 itself, no VM is needed.
-if [ ! -e /sys/class/net/vcan0 ]; then
-    { modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0; } 2>/dev/null || true
-fi
-if [ -e /sys/class/net/vcan0 ] && grep -q 0x1 /sys/class/net/vcan0/flags 2>/dev/null; then
-    echo "vcan0 is up on this kernel: running natively"
-    bash -c "$inner"
-else
-    echo "no vcan0 on this kernel: running inside a QEMU-booted kernel"
-    bash scripts/vcan-vm.sh --memory 2G --rwdir "$out" -- bash -c "$inner"
-fi
+# Where this kernel can make vcan0 itself, no VM is needed (scripts/on-vcan.sh).
+bash scripts/on-vcan.sh "$out" "$inner"
 echo "HIL run: $(( $(date +%s) - start )) s wall"
 cat "$out/controller.log"
 tail -n 8 "$out/drives.log"

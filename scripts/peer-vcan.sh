@@ -42,19 +42,26 @@ python3 -c "import can, cantools, odrive_can, odrive.enums" || {
     echo "the peer needs python-can, cantools, odrive-can and odrive (the test command installs them)" >&2; exit 1; }
 inner="${inner//@PY@/$py}"
 
-if [ ! -e /sys/class/net/vcan0 ]; then
-    { modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0; } 2>/dev/null || true
+run_once() {
+    set +e
+    bash scripts/on-vcan.sh "$out" "$inner"
+    rc=$?
+    set -e
+}
+run_once
+# A period that starts more than max_lateness_us late stops the controller, as it must on an arm.
+# Under TCG that is the emulated VM stalling a process (up to 100 ms has been seen), and a run
+# stopped by it says nothing about the protocol the stage judges (the peer then fails it for the
+# early stop): when the controller's latched fault is that, the evidence is void and the stage runs
+# once more. A second stall, or any other failure, fails the stage.
+if [ "$rc" -ne 0 ] && grep -q '^fault: timing violation' "$out/controller.log"; then
+    echo "ODrive peer: the controller stopped on a VM stall, not on the protocol:"
+    grep '^fault: \|^timing: ' "$out/controller.log" || true
+    mkdir -p "$out/stalled-run"
+    mv "$out"/candump.log "$out"/peer.json "$out"/peer.log "$out"/controller.log "$out/stalled-run/" 2>/dev/null || true
+    echo "ODrive peer: running once more (the stalled run is kept in $out/stalled-run)"
+    run_once
 fi
-set +e
-if [ -e /sys/class/net/vcan0 ] && grep -q 0x1 /sys/class/net/vcan0/flags 2>/dev/null; then
-    echo "vcan0 is up on this kernel: running natively"
-    bash -c "$inner"
-else
-    echo "no vcan0 on this kernel: running inside a QEMU-booted kernel"
-    bash scripts/vcan-vm.sh --memory 2G --rwdir "$out" -- bash -c "$inner"
-fi
-rc=$?
-set -e
 cat "$out/peer.log"
 tail -n 20 "$out/controller.log"
 [ "$rc" -eq 0 ] || { echo "ODrive peer over vcan0: FAILED (exit $rc)" >&2; exit 1; }
