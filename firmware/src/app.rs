@@ -75,6 +75,7 @@ pub fn cycle_config() -> CycleConfig<J, M> {
         encoder_latency: Duration::from_micros(config::ENCODER_LATENCY_US),
         recovery: config::RECOVERY,
         isolation: config::ISOLATION,
+        joint_check: config::JOINT_CHECK,
     }
 }
 
@@ -86,6 +87,9 @@ pub fn log_isolation<T>(report: &CycleReport<T, J, M>) {
         for (j, e) in row.iter().enumerate() {
             let (joint, drive, node) = (i + 1, j + 1, nodes[i][j]);
             match e {
+                Some(IsolationEvent::Flagged(k @ cycle::FailureKind::Hidden { .. })) => log::warn!(
+                    "joint {joint} drive {drive} (node {node}) named by its joint's check: {k}"
+                ),
                 Some(IsolationEvent::Flagged(k)) => log::warn!(
                     "joint {joint} drive {drive} (node {node}) departs from its commands: {k}"
                 ),
@@ -97,6 +101,11 @@ pub fn log_isolation<T>(report: &CycleReport<T, J, M>) {
                 ),
                 None => {}
             }
+        }
+    }
+    for (i, c) in report.checks.iter().enumerate() {
+        if let Some(c) = c {
+            log::info!("joint {} check: {c}", i + 1);
         }
     }
 }

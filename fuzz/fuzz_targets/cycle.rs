@@ -25,6 +25,8 @@ impl ControlLaw<1> for Scripted {
             command_nm: [self.0],
             fault: None,
             outside: None,
+            // The joint check's trigger sees whatever the input says too.
+            error_rad: [self.0],
         }
     }
 
@@ -81,6 +83,18 @@ fuzz_target!(|data: &[u8]| {
             settle: Duration::from_millis(5),
         },
         isolation: cycle::IsolationConfig::DEFAULT,
+        // On, in short periods, self-testing: the input reaches its excitation and verdicts.
+        joint_check: cycle::JointCheckConfig {
+            enabled: true,
+            bucket_periods: 1,
+            half_periods: 3,
+            lag_periods: 1,
+            holdoff_periods: 2,
+            retest_periods: 10,
+            self_test_periods: 20,
+            excitation_nm: 0.5,
+            ..cycle::JointCheckConfig::DEFAULT
+        },
     };
     let mut c = Cycle::new(cfg, OdriveCanSimple::default(), Instant::ZERO);
     let mut bus = Wire::default();

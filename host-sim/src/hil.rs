@@ -212,6 +212,7 @@ fn drives_m<const M: usize>(
         },
         health_events: Vec::new(),
         isolation_events: Vec::new(),
+        check_events: Vec::new(),
         saturated_periods: [0; JOINTS],
         implausible_reports: [0; JOINTS],
         funnel_reinits: [0; JOINTS],

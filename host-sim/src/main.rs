@@ -54,6 +54,8 @@ enum Switch {
     Off,
 }
 
+const JOINT_CHECK_HELP: &str = "The joint check (a joint whose error jumps gets a zero-sum excitation across its drives, which names a drive that hides its failure from its own estimate); overrides the scenario's [joint_check] enabled";
+
 const ISOLATION_HELP: &str = "Re-allocation of a flagged drive's share onto its joint's healthy drives (off: report only, the paper's compensation alone); overrides the scenario's [isolation] reallocate";
 
 #[derive(Parser)]
@@ -84,6 +86,8 @@ enum Cmd {
         precision: Option<PrecisionArg>,
         #[arg(long, value_enum, help = ISOLATION_HELP)]
         isolation: Option<Switch>,
+        #[arg(long, value_enum, help = JOINT_CHECK_HELP)]
+        joint_check: Option<Switch>,
         /// Skip the PNG figures.
         #[arg(long)]
         no_plots: bool,
@@ -152,6 +156,8 @@ enum Cmd {
         precision: Option<PrecisionArg>,
         #[arg(long, value_enum, help = ISOLATION_HELP)]
         isolation: Option<Switch>,
+        #[arg(long, value_enum, help = JOINT_CHECK_HELP)]
+        joint_check: Option<Switch>,
         /// SCHED_FIFO priority in real-time mode.
         #[arg(long, default_value_t = 80)]
         priority: i32,
@@ -179,6 +185,8 @@ enum Cmd {
         precision: Option<PrecisionArg>,
         #[arg(long, value_enum, help = ISOLATION_HELP)]
         isolation: Option<Switch>,
+        #[arg(long, value_enum, help = JOINT_CHECK_HELP)]
+        joint_check: Option<Switch>,
         /// One row of soak.csv per this much physics time, s.
         #[arg(long, default_value_t = 60.0)]
         window_s: f64,
@@ -274,6 +282,7 @@ fn main() -> ExitCode {
             controller,
             precision,
             isolation,
+            joint_check,
             no_plots,
             trace_every,
             mcap,
@@ -283,7 +292,7 @@ fn main() -> ExitCode {
             mode,
         } => match can {
             None => run(
-                (scenario, isolation),
+                (scenario, isolation, joint_check),
                 out,
                 controller,
                 precision,
@@ -296,7 +305,7 @@ fn main() -> ExitCode {
                 },
             ),
             Some(iface) => run_can(
-                (scenario, isolation),
+                (scenario, isolation, joint_check),
                 out,
                 controller,
                 precision,
@@ -328,11 +337,12 @@ fn main() -> ExitCode {
             controller,
             precision,
             isolation,
+            joint_check,
             priority,
             foxglove,
             foxglove_wait_s,
         } => controller_cmd(
-            (scenario, isolation),
+            (scenario, isolation, joint_check),
             &can,
             mode,
             controller,
@@ -346,10 +356,11 @@ fn main() -> ExitCode {
             grid_levels,
             precision,
             isolation,
+            joint_check,
             window_s,
             out,
         } => soak(
-            (scenario, isolation),
+            (scenario, isolation, joint_check),
             duration_s,
             grid_levels,
             precision,
@@ -431,13 +442,22 @@ fn load(scenario: &Option<PathBuf>) -> Result<Scenario, Error> {
     })
 }
 
-/// A scenario file (or the paper's) and the `--isolation` override.
-type Source = (Option<PathBuf>, Option<Switch>);
+/// A scenario file (or the paper's) and the `--isolation` and `--joint-check` overrides.
+type Source = (Option<PathBuf>, Option<Switch>, Option<Switch>);
 
-fn load_source((scenario, isolation): &Source) -> Result<Scenario, Error> {
+fn load_source((scenario, isolation, joint_check): &Source) -> Result<Scenario, Error> {
     let mut s = load(scenario)?;
     if let Some(x) = isolation {
         s.isolation.reallocate = *x == Switch::On;
+    }
+    if let Some(x) = joint_check {
+        s.joint_check.enabled = *x == Switch::On;
+        s.check_joint_check().map_err(|message| Error::Config {
+            file: scenario
+                .as_ref()
+                .map_or("<built-in paper>".into(), |p| p.display().to_string()),
+            message,
+        })?;
     }
     Ok(s)
 }

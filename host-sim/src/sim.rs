@@ -145,8 +145,11 @@ pub struct RunResult {
     pub bus: BusStats,
     /// Changes of drive health the cycle saw: (physics time s, joint, drive, new health), 0-based.
     pub health_events: Vec<(f64, usize, usize, DriveHealth)>,
-    /// What the cycle's torque monitors found: (physics time s, joint, drive, event), 0-based.
+    /// What the cycle's torque monitors and joint checks found: (physics time s, joint, drive,
+    /// event), 0-based.
     pub isolation_events: Vec<(f64, usize, usize, IsolationEvent)>,
+    /// The joint checks' tests: (physics time s, joint, event), 0-based.
+    pub check_events: Vec<(f64, usize, cycle::CheckEvent)>,
     /// Periods in which joint i's command exceeded a drive's limit and the cycle clamped it
     /// (zero where the cycle ran on the other side of a CAN interface).
     pub saturated_periods: [u32; JOINTS],
@@ -197,6 +200,32 @@ pub fn cycle_config<const M: usize>(s: &Scenario) -> CycleConfig<JOINTS, M> {
             settle: Duration::from_millis(b.recovery_settle_ms),
         },
         isolation: isolation_config(s),
+        joint_check: joint_check_config(s),
+    }
+}
+
+/// The cycle's joint check, from `[joint_check]`, in the scenario's control periods.
+pub fn joint_check_config(s: &Scenario) -> cycle::JointCheckConfig {
+    let c = &s.joint_check;
+    let dt = s.dt_s();
+    let p = c.periods_of(dt);
+    let u16_of = |n: u64| u16::try_from(n).unwrap_or(u16::MAX);
+    let u32_of = |n: u64| u32::try_from(n).unwrap_or(u32::MAX);
+    cycle::JointCheckConfig {
+        enabled: c.enabled,
+        period_s: dt as f32,
+        trigger_factor: c.trigger_factor as f32,
+        trigger_floor_rad: c.trigger_floor_rad as f32,
+        bucket_periods: u16_of(p.bucket),
+        excitation_nm: c.excitation_nm as f32,
+        half_periods: u16_of(p.half),
+        lag_periods: u16_of(p.lag),
+        t_crit: c.t_crit as f32,
+        min_response_rad_s2: c.min_response_rad_s2 as f32,
+        holdoff_periods: u32_of(p.holdoff),
+        retest_periods: u32_of(p.retest),
+        clear_tests: c.clear_tests,
+        self_test_periods: u32_of(p.self_test),
     }
 }
 
@@ -212,6 +241,7 @@ pub fn isolation_config(s: &Scenario) -> cycle::IsolationConfig {
         reallocate: i.reallocate,
         probe_nm: i.probe_nm as f32,
         transfer: Duration::from_millis(i.transfer_ms),
+        idle_hold: i.idle_hold_ms.map(Duration::from_millis),
     }
 }
 
@@ -377,8 +407,8 @@ pub struct Per<const M: usize> {
     pub flags: Option<[[f64; M]; JOINTS]>,
 }
 
-/// A torque monitor's state as a number for the trace: 0 following its commands, 1 idle,
-/// 2 frozen, 3 stuck, 4 loss of effectiveness.
+/// A drive's isolation as a number for the trace: 0 following its commands, 1 idle, 2 frozen,
+/// 3 stuck, 4 loss of effectiveness (its torque monitor's), 5 hidden (its joint check's).
 pub fn flag_code(k: Option<cycle::FailureKind>) -> f64 {
     use cycle::FailureKind as K;
     match k {
@@ -387,6 +417,7 @@ pub fn flag_code(k: Option<cycle::FailureKind>) -> f64 {
         Some(K::Frozen { .. }) => 2.0,
         Some(K::Stuck { .. }) => 3.0,
         Some(K::Loss { .. }) => 4.0,
+        Some(K::Hidden { .. }) => 5.0,
     }
 }
 
@@ -456,6 +487,9 @@ pub fn isolation_line(s: &Scenario, i: usize, j: usize, e: &IsolationEvent) -> S
         .copied()
         .unwrap_or(0);
     let what = match e {
+        IsolationEvent::Flagged(k @ cycle::FailureKind::Hidden { .. }) => {
+            format!("named by its joint's check: {k}")
+        }
         IsolationEvent::Flagged(k) => format!("departs from its commands: {k}"),
         IsolationEvent::Reclassified(k) => format!("looks, with more reports, {k}"),
         IsolationEvent::Cleared => "follows its commands again".to_string(),
@@ -601,6 +635,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
     let mut health = [[DriveHealth::Unknown; M]; JOINTS];
     let mut health_events = Vec::new();
     let mut isolation_events = Vec::new();
+    let mut check_events = Vec::new();
     let stepped = step_periods(
         s,
         &mut cl,
@@ -615,6 +650,9 @@ fn run_m<S: ctrl::Real, const M: usize>(
         |cl, p, t_s, now| {
             let changed = note_health(&mut health, &p.report.health, t_s, &mut health_events);
             note_isolation(&p.report.isolation, t_s, &mut isolation_events);
+            for (i, c) in p.report.checks.iter().enumerate() {
+                check_events.extend(c.map(|c| (t_s, i, c)));
+            }
             if let Some(k) = sink.borrow_mut().as_mut() {
                 for &(_, i, j, h) in changed {
                     k.health(now, i, j, h);
@@ -682,6 +720,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
         },
         health_events,
         isolation_events,
+        check_events,
         saturated_periods: cl.cycle.saturated_periods,
         funnel_reinits: cl.cycle.funnel_reinits,
         implausible_reports: cl

@@ -127,6 +127,11 @@ pub struct SoakResult {
     pub false_flags: u64,
     /// The first of them, "t s: joint i drive j (node n): ...".
     pub false_flag_lines: Vec<String>,
+    /// Tests the joint checks ran (`cycle::joint_check`; 0 with the check off).
+    pub checks_run: u64,
+    /// The largest |t| (standard errors) of their responses: how close a test came to naming a
+    /// drive (`[joint_check] t_crit`).
+    pub checks_max_abs_t: f64,
 }
 
 impl SoakResult {
@@ -227,6 +232,12 @@ impl SoakResult {
         for l in &self.false_flag_lines {
             s += &format!("false isolation: {l}\n");
         }
+        if self.checks_run > 0 {
+            s += &format!(
+                "joint checks: {} tests run, the largest response {:.2} standard errors\n",
+                self.checks_run, self.checks_max_abs_t
+            );
+        }
         s
     }
 }
@@ -319,12 +330,23 @@ fn run_m<S: ctrl::Real, const M: usize>(
     let mut next_window = window;
     let per_second = (1e6 / period.as_micros().max(1) as f64) as u64;
     let (mut flags, mut false_flags, mut false_flag_lines) = (0u64, 0u64, Vec::new());
+    let mut checks_run = 0u64;
+    let mut checks_max_abs_t = 0.0f64;
     writeln!(csv, "{}", csv_header()).map_err(io)?;
     let stepped = step_periods(s, &mut cl, steps, None, false, None, |cl, p, t_s, _| {
         let Some(row) = &p.row else {
             return Ok(());
         };
         let report = &p.report;
+        for c in report.checks.iter().flatten() {
+            match *c {
+                cycle::CheckEvent::Started { .. } => checks_run += 1,
+                cycle::CheckEvent::Finished { t, .. } => {
+                    checks_max_abs_t = checks_max_abs_t.max(f64::from(t.abs()));
+                }
+                cycle::CheckEvent::Aborted => {}
+            }
+        }
         for (i, j, ev) in crate::sim::events_of(&report.isolation) {
             if !matches!(ev, cycle::IsolationEvent::Flagged(_)) {
                 continue;
@@ -397,5 +419,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
         flags,
         false_flags,
         false_flag_lines,
+        checks_run,
+        checks_max_abs_t,
     })
 }

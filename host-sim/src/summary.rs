@@ -132,6 +132,11 @@ pub struct Summary {
     pub reallocate: bool,
     /// What the torque monitors found (`cycle::isolation`): "t s: joint i drive j (node n): ...".
     pub isolation_events: Vec<String>,
+    /// The joint checks' tests (`cycle::joint_check`): "t s: joint i: ...", the first
+    /// [`CHECK_LINES`].
+    pub check_events: Vec<String>,
+    /// How many tests the joint checks ran.
+    pub checks_run: usize,
     /// Per joint.
     pub joints: Vec<JointSummary>,
     /// Simulated seconds.
@@ -311,6 +316,17 @@ impl Summary {
                     format!("{t:.3} s: {}", crate::sim::isolation_line(s, *i, *j, e))
                 })
                 .collect(),
+            check_events: run
+                .check_events
+                .iter()
+                .take(CHECK_LINES)
+                .map(|(t, i, c)| format!("{t:.3} s: joint {}: {c}", i + 1))
+                .collect(),
+            checks_run: run
+                .check_events
+                .iter()
+                .filter(|(_, _, c)| matches!(c, cycle::CheckEvent::Started { .. }))
+                .count(),
             joints,
             sim_s: run.sim_s,
             wall_s: run.wall_s,
@@ -380,12 +396,21 @@ impl Summary {
         for e in &self.isolation_events {
             out += &format!("isolation: {e}\n");
         }
+        for e in &self.check_events {
+            out += &format!("check: {e}\n");
+        }
+        if self.checks_run > 0 {
+            out += &format!("check: {} tests run\n", self.checks_run);
+        }
         if let Some(f) = &self.fault {
             out += &format!("fault latched at t = {f}\n");
         }
         out
     }
 }
+
+/// Joint-check events the summary lists (a long run's are counted).
+pub const CHECK_LINES: usize = 40;
 
 /// The line saying whether re-allocation ran (the run's table, `host-sim controller`'s report).
 pub fn reallocation_line(on: bool) -> &'static str {

@@ -6,7 +6,7 @@
 //! `w_norm{i}`, then per drive `drive{i}_{j}_nm` (what it delivered), then per drive
 //! `cmd{i}_{j}_nm` (what the cycle sent it: the law's command, its share when re-allocating, the
 //! probe while isolated, zero out of control), then per drive `flag{i}_{j}` (its torque
-//! monitor: 0 following its commands, 1 idle, 2 frozen, 3 stuck, 4 loss of effectiveness; NaN
+//! monitor: 0 following its commands, 1 idle, 2 frozen, 3 stuck, 4 loss of effectiveness, 5 hidden (found by the joint check); NaN
 //! where the cycle is not in this process).
 
 use std::io::{self, Write};

@@ -234,6 +234,39 @@ fn invalid_values_are_rejected_with_the_field_named() {
             PAPER.replace("transfer_ms = 50", "transfer_ms = 50\nramp_ms = 3"),
             "unknown field `ramp_ms`",
         ),
+        (
+            "idle-hold",
+            PAPER.replace(
+                "transfer_ms = 50",
+                "transfer_ms = 50\nidle_hold_ms = 700000",
+            ),
+            "isolation.idle_hold_ms = 700000 must be <= 600000",
+        ),
+        (
+            "estimate-bus",
+            PAPER.replacen(
+                "kind = \"stuck\"\nstart_s = 5.0\nend_s = 10.0\ntorque_nm = -5.0",
+                "kind = \"gone\"\nstart_s = 5.0\nend_s = 10.0\nestimate = \"command\"",
+                1,
+            ),
+            "fault[1].estimate does not apply to kind = Gone",
+        ),
+        (
+            "check-half",
+            PAPER.replace(
+                "transfer_ms = 50",
+                "transfer_ms = 50\n\n[joint_check]\nenabled = true\nhalf_ms = 2.0",
+            ),
+            "joint_check.half_ms = 2 is 2 control periods: must be 3 to 65535",
+        ),
+        (
+            "check-excitation",
+            PAPER.replace(
+                "transfer_ms = 50",
+                "transfer_ms = 50\n\n[joint_check]\nenabled = true\nexcitation_nm = 80.0",
+            ),
+            "joint_check.excitation_nm = 80 must be > 0 and within every drive's torque limit (50 Nm)",
+        ),
     ];
     for (name, toml, msg) in cases {
         assert_rejected(&toml, name, &[msg]);
@@ -832,4 +865,36 @@ fn the_isolation_switch_is_said_in_the_table_and_the_summary() {
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
+}
+
+/// `--joint-check on` checks `[joint_check]` as the file's own `enabled = true` would: at the
+/// peer scenario's 50 Hz the default 6 ms halves are no halves, and the run is refused.
+#[test]
+fn the_joint_check_switched_on_is_checked_like_the_file() {
+    const PEER: &str = include_str!("../../scenarios/peer.toml");
+    let dir = tmp("check-on");
+    let file = dir.join("peer.toml");
+    std::fs::write(&file, PEER).unwrap();
+    let out = dir.join("out");
+    let o = bin()
+        .args(["run", "--joint-check", "on", "--no-plots", "--out"])
+        .arg(&out)
+        .arg(&file)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("joint_check.half_ms = 6 is 0 control periods"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    // Off (the file's own setting) the same scenario runs.
+    let o = bin()
+        .args(["run", "--no-plots", "--out"])
+        .arg(&out)
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }

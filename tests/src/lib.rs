@@ -29,6 +29,15 @@ impl Outcome {
             .map(|j| j.min_margin_rad)
             .fold(f64::INFINITY, f64::min)
     }
+
+    /// Max |column `col`| of the trace over rows with `from <= t < to` (s).
+    pub fn max_abs(&self, col: usize, from: f64, to: f64) -> f64 {
+        self.run
+            .trace
+            .iter_rows()
+            .filter(|r| (from..to).contains(&r[0]))
+            .fold(0.0, |m, r| m.max(r[col].abs()))
+    }
 }
 
 /// Runs `s` with `kind` in `precision`.
@@ -60,6 +69,7 @@ pub fn paper_with_faults(faults: &[Fault]) -> Scenario {
             action,
             start_s,
             end_s,
+            hides_torque: false,
         })
         .collect();
     s
@@ -91,4 +101,23 @@ pub fn soak_scenario(duration_s: f64) -> Scenario {
     let mut s = Scenario::load(std::path::Path::new(path)).expect("scenarios/soak.toml loads");
     s.duration_s = duration_s;
     s
+}
+
+/// Loads `scenarios/<file>` as a campaign spec and runs all its cases on every core.
+///
+/// # Panics
+/// If the spec does not load or the campaign cannot run (a test set-up error).
+pub fn campaign(
+    file: &str,
+) -> (
+    host_sim::campaign::Campaign,
+    host_sim::campaign::CampaignResults,
+) {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../scenarios")
+        .join(file);
+    let c = host_sim::campaign::Campaign::load(&path).expect("spec loads");
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let r = host_sim::campaign::run(&c, (1, 1), 0, &stop, &|| {}).expect("campaign runs");
+    (c, r)
 }

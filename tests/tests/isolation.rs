@@ -194,11 +194,7 @@ fn side_by_side(
 
 /// Max |column| over rows with `from <= t < to`.
 fn max_abs(o: &closed_loop_tests::Outcome, col: usize, from: f64, to: f64) -> f64 {
-    o.run
-        .trace
-        .iter_rows()
-        .filter(|r| (from..to).contains(&r[0]))
-        .fold(0.0, |m, r| m.max(r[col].abs()))
+    o.max_abs(col, from, to)
 }
 
 /// The paper scenario with re-allocation against the paper's compensation alone (the issue's
@@ -346,13 +342,7 @@ fn a_soak_counts_false_isolations_and_fails_on_one() {
 /// window's max |e| is at most half the paper compensation's at the median.
 #[test]
 fn the_isolation_campaign_flags_every_fault_and_reallocation_halves_the_median_error() {
-    let path = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../scenarios/campaign-isolation.toml"
-    );
-    let c = host_sim::campaign::Campaign::load(std::path::Path::new(path)).expect("spec loads");
-    let stop = std::sync::atomic::AtomicBool::new(false);
-    let r = host_sim::campaign::run(&c, (1, 1), 0, &stop, &|| {}).expect("campaign runs");
+    let (c, r) = closed_loop_tests::campaign("campaign-isolation.toml");
     assert_eq!(r.results.len(), 224);
     let axis = |k: &str| c.axes.iter().position(|a| a.key == k).expect("axis");
     let (fault, joint, on) = (
@@ -387,5 +377,55 @@ fn the_isolation_campaign_flags_every_fault_and_reallocation_halves_the_median_e
             on / off <= 1.1 && (on <= off || *on < 0.006),
             "{k:?}: {on} against {off}"
         );
+    }
+}
+
+/// `[isolation] idle_hold_ms`: re-allocating, a flagged drive is sent IDLE instead of the probe,
+/// and after the hold the recovery path re-arms it for a trial. In the paper scenario both stuck
+/// drives go IDLE at their flag, are tried every 1.6 s (the hold, the closed-loop request, the
+/// settle) and flagged again at once while stuck, and after the repair at 10 s the next trial
+/// keeps them; the tracking is still far better than the paper's compensation alone.
+#[test]
+fn an_idled_drive_is_tried_again_after_its_hold_and_kept_once_repaired() {
+    use cycle::DriveHealth;
+    let mut s = host_sim::Scenario::paper();
+    s.isolation.reallocate = true;
+    s.isolation.idle_hold_ms = Some(1000);
+    let o = run(&s, ControllerKind::Paper, Precision::F64);
+    assert!(o.inside(), "both joints inside their bounds");
+    for (i, flag_s) in [(0, 5.012), (1, 5.005)] {
+        let h: Vec<_> = o
+            .run
+            .health_events
+            .iter()
+            .filter(|e| e.1 == i && e.2 == 1 && e.0 > 1.0)
+            .map(|e| (e.0, e.3))
+            .collect();
+        assert_eq!(h[0], (flag_s, DriveHealth::Idle), "joint {}: {h:?}", i + 1);
+        // Each trial comes a hold after the drive went IDLE: never sooner.
+        for w in h.windows(2) {
+            if w[0].1 == DriveHealth::Idle {
+                assert_eq!(w[1].1, DriveHealth::Settling, "{h:?}");
+                assert!(w[1].0 - w[0].0 >= 1.0, "{h:?}");
+            }
+        }
+        let (t_last, last) = *h.last().expect("events");
+        assert_eq!(last, DriveHealth::Ok, "{h:?}");
+        assert!((10.0..12.0).contains(&t_last), "back at {t_last} s: {h:?}");
+        let trials = h.iter().filter(|e| e.1 == DriveHealth::Settling).count();
+        assert!((3..=6).contains(&trials), "{trials} trials: {h:?}");
+        let f = flags(&o.run.isolation_events);
+        let mine: Vec<_> = f.iter().filter(|x| x.1 == i).collect();
+        assert_eq!(
+            mine.len(),
+            trials,
+            "flagged at the first and every failed trial: {mine:?}"
+        );
+        assert!(mine.iter().all(|x| x.0 < 10.0 && x.2 == 1), "{mine:?}");
+        // Better than the paper's compensation alone (0.0290 / 0.0267 rad): at most half of it.
+        let e = o.summary.joints[i]
+            .max_abs_e_fault_rad
+            .expect("fault window");
+        assert!(e <= 0.5 * [0.0290, 0.0267][i], "joint {}: {e}", i + 1);
     }
 }

@@ -30,7 +30,8 @@ use seam::{Bus, Duration, Instant};
 
 use crate::allocation::{Role, share};
 use crate::drives::{DriveHealth, DriveState, FeedbackLimits};
-use crate::isolation::{IsolationConfig, IsolationEvent, TorqueMonitor};
+use crate::isolation::{FailureKind, IsolationConfig, IsolationEvent, TorqueMonitor};
+use crate::joint_check::{CheckEvent, JointCheckConfig, JointChecks};
 use crate::law::{ControlLaw, LawOutput};
 
 /// Faults of the cycle. Codes travel in logs and telemetry; they are explicit and never reused
@@ -235,6 +236,8 @@ pub struct CycleConfig<const J: usize, const M: usize> {
     pub recovery: Recovery,
     /// Which drive failed, from its Get_Torques reports ([`crate::isolation`]).
     pub isolation: IsolationConfig,
+    /// Which drive failed when its reports hide it ([`crate::joint_check`]).
+    pub joint_check: JointCheckConfig,
 }
 
 /// Re-admission of a drive that was dropped (it reported an error, left closed loop or went
@@ -272,8 +275,11 @@ pub struct CycleReport<T, const J: usize, const M: usize> {
     pub health: [[DriveHealth; M]; J],
     /// The first joint whose error was outside its bounds this period, if any.
     pub outside: Option<usize>,
-    /// What drive j of joint i's Get_Torques report of this period changed in its isolation.
+    /// What this period changed in drive j of joint i's isolation: its Get_Torques report
+    /// through its monitor, or the joint check's verdict.
     pub isolation: [[Option<IsolationEvent>; M]; J],
+    /// What this period changed in joint i's check ([`crate::joint_check`]).
+    pub checks: [Option<CheckEvent>; J],
 }
 
 /// The control cycle.
@@ -317,6 +323,10 @@ pub struct Cycle<P, const J: usize, const M: usize> {
     recent_at: usize,
     /// Each drive's place in its joint's share (re-allocation only).
     share: [[Share; M]; J],
+    /// The joint checks: triggers, excitation, the drives they isolated.
+    pub checks: JointChecks<J, M>,
+    /// When each drive was sent IDLE on its flag ([`IsolationConfig::idle_hold`]).
+    idled_at: [[Option<Instant>; M]; J],
 }
 
 /// A drive's place in its joint's share.
@@ -362,12 +372,21 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             recent_command_nm: [[[0.0; RESPONSE_PERIODS]; M]; J],
             recent_at: 0,
             share: [[Share::Full; M]; J],
+            checks: JointChecks::new(),
+            idled_at: [[None; M]; J],
         }
     }
 
-    /// What each drive looks like, if its torque monitor has flagged it.
-    pub fn flagged(&self) -> [[Option<crate::isolation::FailureKind>; M]; J] {
-        core::array::from_fn(|i| core::array::from_fn(|j| self.monitors[i][j].0.flagged()))
+    /// What each drive looks like, if its torque monitor or its joint's check has flagged it.
+    pub fn flagged(&self) -> [[Option<FailureKind>; M]; J] {
+        core::array::from_fn(|i| core::array::from_fn(|j| self.flagged_at(i, j)))
+    }
+
+    fn flagged_at(&self, i: usize, j: usize) -> Option<FailureKind> {
+        self.monitors[i][j]
+            .0
+            .flagged()
+            .or_else(|| self.checks.flagged(i, j))
     }
 
     /// The phase.
@@ -496,6 +515,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             health,
             outside: None,
             isolation: [[None; M]; J],
+            checks: [None; J],
         };
 
         if lateness > self.cfg.max_lateness && !matches!(self.phase, Phase::Stopped(_)) {
@@ -601,12 +621,23 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                     }
                     continue;
                 }
+                // An idled drive waits out its hold before the recovery path re-arms it.
+                if let Some(at) = self.idled_at[i][j]
+                    && now.saturating_since(at) < self.cfg.isolation.idle_hold.unwrap_or_default()
+                {
+                    continue;
+                }
                 if h == DriveHealth::Ok {
                     let since = *d.ok_since.get_or_insert(now);
                     if now.saturating_since(since) >= rec.settle {
                         d.admitted = true;
                         d.ok_since = None;
                         log::info!("a drive is back in control");
+                        // Back from IDLE: a trial, its monitor from scratch.
+                        if self.idled_at[i][j].take().is_some() {
+                            self.monitors[i][j] = (TorqueMonitor::new(), None);
+                            self.checks.forget(i, j);
+                        }
                     } else {
                         health[i][j] = DriveHealth::Settling;
                     }
@@ -731,7 +762,46 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         if t > Duration::ZERO {
             self.monitor(report);
         }
-        let cmd = self.drive_commands(now, &command_nm);
+        if self.cfg.isolation.reallocate && self.cfg.isolation.idle_hold.is_some() {
+            self.idle_flagged(now, bus, report);
+        }
+        let mut cmd = self.drive_commands(now, &command_nm);
+        if self.cfg.joint_check.enabled {
+            // With room for the excitation under its limit: a clamped part would not cancel.
+            let jc = self.cfg.joint_check;
+            let limits = &self.cfg.torque_limit_nm;
+            let (drives, monitors, health) = (&self.drives, &self.monitors, &report.health);
+            let usable = |i: usize, j: usize| {
+                drives[i][j].admitted
+                    && health[i][j] == DriveHealth::Ok
+                    && monitors[i][j].0.flagged().is_none()
+                    && cmd[i][j].abs() + jc.excitation_nm <= limits[i][j]
+            };
+            let exc = self.checks.period(
+                &jc,
+                &out.error_rad,
+                &qd,
+                &usable,
+                &mut report.checks,
+                &mut report.isolation,
+            );
+            if let Some(x) = exc {
+                cmd[x.joint][x.plus] += x.nm;
+                cmd[x.joint][x.minus] -= x.nm;
+            }
+            // A drive the check named this period goes IDLE now, like one its monitor flagged
+            // (its share moves from the next period: the commands were made before the verdict).
+            if self.cfg.isolation.reallocate && self.cfg.isolation.idle_hold.is_some() {
+                self.idle_flagged(now, bus, report);
+                for (c, row) in cmd.iter_mut().zip(&self.idled_at) {
+                    for (c, at) in c.iter_mut().zip(row) {
+                        if *at == Some(now) {
+                            *c = 0.0;
+                        }
+                    }
+                }
+            }
+        }
         let limits = self.cfg.torque_limit_nm;
         for i in 0..J {
             let over = (0..M).any(|j| cmd[i][j].abs() > limits[i][j]);
@@ -747,6 +817,35 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         for (r, c) in self.recent_command_nm.iter_mut().zip(&sent) {
             for (r, c) in r.iter_mut().zip(c) {
                 r[self.recent_at] = *c;
+            }
+        }
+    }
+
+    /// Sends IDLE to every drive in control that its monitor or its joint's check flagged this
+    /// period, and takes it out of control at once, so that its share moves in this period.
+    fn idle_flagged<T>(
+        &mut self,
+        now: Instant,
+        bus: &mut impl Bus,
+        report: &mut CycleReport<T, J, M>,
+    ) {
+        for i in 0..J {
+            for j in 0..M {
+                let flagged = matches!(report.isolation[i][j], Some(IsolationEvent::Flagged(_)));
+                if !(flagged && self.drives[i][j].admitted) {
+                    continue;
+                }
+                let node = self.drives[i][j].node;
+                self.send(bus, node, DriveCommand::Disable);
+                let d = &mut self.drives[i][j];
+                d.admitted = false;
+                d.ok_since = None;
+                d.closed_loop = false;
+                d.arming_since = None;
+                d.recovery_at = None;
+                self.idled_at[i][j] = Some(now);
+                report.health[i][j] = DriveHealth::Idle;
+                log::warn!("a flagged drive is sent IDLE");
             }
         }
     }
@@ -774,6 +873,9 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                     (if c < l { c } else { l }, if c > h { c } else { h })
                 });
                 report.isolation[i][j] = m.report(&cfg, target_nm, estimate_nm, lo_hi);
+                if matches!(report.isolation[i][j], Some(IsolationEvent::Flagged(_))) {
+                    self.checks.forget(i, j);
+                }
             }
         }
     }
@@ -802,6 +904,11 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                     Role::Isolated {
                         delivers_nm: d.torques.map_or(0.0, |(_, _, e)| e),
                     }
+                } else if self.checks.flagged(i, j).is_some() {
+                    // Its estimate says it follows: what it delivers is unknown, counted as
+                    // none (the law's h_hat takes the rest, as in the paper).
+                    *slot = Share::Out;
+                    Role::Isolated { delivers_nm: 0.0 }
                 } else {
                     if *slot == Share::Out {
                         *slot = Share::Entering(now);

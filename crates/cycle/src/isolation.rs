@@ -41,6 +41,11 @@ pub struct IsolationConfig {
     /// How long a drive entering the share (cleared, or back after a recovery) takes to reach
     /// its full weight.
     pub transfer: Duration,
+    /// Re-allocating, what a flagged drive gets: None, the probe; Some(hold), IDLE
+    /// (Set_Axis_State), and after `hold` a trial: the recovery path re-arms it (each trial one
+    /// of its `Recovery::max_attempts`, with their backoff), and once settled it re-enters the
+    /// share with its monitor reset, flagged and idled again if it still departs.
+    pub idle_hold: Option<Duration>,
 }
 
 impl IsolationConfig {
@@ -57,6 +62,7 @@ impl IsolationConfig {
         reallocate: false,
         probe_nm: 0.5,
         transfer: Duration::from_millis(50),
+        idle_hold: None,
     };
 
     /// The departure that counts as a failure for a `target_nm` command.
@@ -92,6 +98,12 @@ pub enum FailureKind {
         /// The fraction (0 to 1).
         effectiveness: f32,
     },
+    /// Reports that it follows its commands but does not deliver its part of a zero-sum
+    /// excitation ([`crate::joint_check`]): a failure its own estimate hides.
+    Hidden {
+        /// The joint's response to the excitation, rad/s^2 (0 for a healthy pair).
+        response_rad_s2: f32,
+    },
 }
 
 impl FailureKind {
@@ -102,6 +114,8 @@ impl FailureKind {
             Self::Idle => 0.0,
             Self::Frozen { torque_nm } | Self::Stuck { torque_nm } => torque_nm,
             Self::Loss { effectiveness } => effectiveness * target_nm,
+            // Its reports say nothing of it.
+            Self::Hidden { .. } => return false,
         };
         (estimate_nm - expected).abs() < floor_nm
     }
@@ -125,13 +139,22 @@ impl core::fmt::Display for FailureKind {
                 write_fixed(f, effectiveness * 100.0, 1)?;
                 f.write_str(" % of its command)")
             }
+            Self::Hidden { response_rad_s2 } => {
+                f.write_str("misses its part of a zero-sum excitation (joint response ")?;
+                write_fixed(f, response_rad_s2, 100)?;
+                f.write_str(" rad/s^2)")
+            }
         }
     }
 }
 
 /// `x` rounded to `1 / scale` (1, 10 or 100) with that many decimals, by integer arithmetic:
 /// float formatting is 20 KB of the MCU's flash, and the firmware links none.
-fn write_fixed(f: &mut core::fmt::Formatter<'_>, x: f32, scale: u32) -> core::fmt::Result {
+pub(crate) fn write_fixed(
+    f: &mut core::fmt::Formatter<'_>,
+    x: f32,
+    scale: u32,
+) -> core::fmt::Result {
     if x.is_nan() {
         return f.write_str("NaN");
     }

@@ -32,6 +32,9 @@ pub struct LawOutput<T, const J: usize> {
     /// The first joint whose error is not strictly inside its prescribed bounds this period
     /// (theta >= 1, or not a number), if any.
     pub outside: Option<usize>,
+    /// Each joint's tracking error e = q - q_d this period, rad (\[22\]; NaN when the law has
+    /// none): the joint check's trigger ([`crate::joint_check`]).
+    pub error_rad: [f32; J],
 }
 
 /// The first joint of `joints` whose error is not strictly inside its bounds.
@@ -164,6 +167,7 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> ControlLaw<J>
             } else {
                 None
             },
+            error_rad: core::array::from_fn(|i| out.joints[i].e_rad.round_to_f32()),
         }
     }
 
@@ -227,6 +231,7 @@ impl<G: GravityModel<J>, const J: usize> ControlLaw<J> for PdLaw<G, J> {
             command_nm: [0.0; J],
             fault: None,
             outside: None,
+            error_rad: [0.0; J],
         };
         for i in 0..J {
             let e = q[i] - r.q_rad[i];
@@ -235,6 +240,7 @@ impl<G: GravityModel<J>, const J: usize> ControlLaw<J> for PdLaw<G, J> {
             out.command_nm[i] = tau / self.drives;
             let d = &mut self.last[i];
             d.e_rad = e;
+            out.error_rad[i] = e as f32;
             d.xi_lo_rad = b[i].lo;
             d.xi_hi_rad = b[i].hi;
             d.theta = b[i].theta(e);

@@ -16,6 +16,7 @@
 //! | [`law`] | the one adapter from the controllers to the cycle: [`ControlLaw`], [`PaperLaw`], [`PdLaw`], [`Funnel`] |
 //! | [`drives`] | per-drive feedback state and health |
 //! | [`isolation`] | which drive failed, from its Get_Torques reports: [`TorqueMonitor`] |
+//! | [`joint_check`] | which drive failed when its reports hide it: a joint-level trigger and a zero-sum excitation |
 //! | [`allocation`] | a joint's torque over the drives that follow their commands |
 //! | [`control`] | the [`Cycle`] state machine: start-up, running, safe stop |
 //!
@@ -32,6 +33,7 @@ pub mod allocation;
 pub mod control;
 pub mod drives;
 pub mod isolation;
+pub mod joint_check;
 pub mod law;
 
 pub use control::{
@@ -39,5 +41,6 @@ pub use control::{
 };
 pub use drives::{DriveHealth, DriveState, FeedbackLimits};
 pub use isolation::{FailureKind, IsolationConfig, IsolationEvent, TorqueMonitor};
+pub use joint_check::{CheckEvent, JointCheckConfig, JointChecks};
 pub use law::{ControlLaw, Funnel, GravityModel, LawOutput, PaperLaw, PdLaw};
 pub use seam::{Bus, Duration, Instant};

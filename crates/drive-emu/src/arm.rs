@@ -51,6 +51,10 @@ pub struct EmulatedArm<T, A, const J: usize, const M: usize> {
     sensors: Sensors<T, J, M>,
     /// What each drive delivered over the last period, Nm (its Torque_Estimate).
     delivered_nm: [[f32; M]; J],
+    /// What each drive estimates it delivered over the last period, Nm: what it delivered, or
+    /// for one that hides its torque what its current loop made of its command (what a healthy
+    /// drive delivers).
+    estimate_nm: [[f32; M]; J],
     /// Frames the drives put on the bus.
     pub tx: BusMeter,
     /// Frames lost to the drop fault (both directions).
@@ -71,6 +75,7 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
             released_at: None,
             sensors: Sensors::new(cfg.sensing),
             delivered_nm: [[0.0; M]; J],
+            estimate_nm: [[0.0; M]; J],
             tx: BusMeter::default(),
             dropped: 0,
             delayed_count: 0,
@@ -104,11 +109,18 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
             .map_or(0.0, |r| now.saturating_since(r).as_secs_f64())
     }
 
+    /// The fault drive j of joint i shows on the bus at `t_s` (what it reports aside).
     fn can_fault(&self, i: usize, j: usize, t_s: f64) -> Option<CanFault> {
         self.can_faults[i][j]
             .iter()
-            .find(|w| w.active_at(t_s))
+            .find(|w| w.fault != CanFault::HidesTorque && w.active_at(t_s))
             .map(|w| w.fault)
+    }
+
+    fn hides_torque(&self, i: usize, j: usize, t_s: f64) -> bool {
+        self.can_faults[i][j]
+            .iter()
+            .any(|w| w.fault == CanFault::HidesTorque && w.active_at(t_s))
     }
 
     fn hold_or(&mut self, now: Instant, dir: Dir, f: RawFrame) -> Option<RawFrame> {
@@ -201,7 +213,7 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
                 let x = crate::AxisInputs {
                     q_rad: q,
                     q_dot_rad_s: qd,
-                    torque_nm: self.delivered_nm[i][j],
+                    torque_nm: self.estimate_nm[i][j],
                     fault_bits: bits,
                     silent: fault == Some(CanFault::Gone),
                 };
@@ -246,6 +258,17 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
         let held = self.sensors.actuate(&cmd, dt_s);
         let out = self.plant.step(t, &held, dt_s);
         self.delivered_nm = out.drive_nm.map(|row| row.map(|x| x.to_f64() as f32));
+        // Whether it hides its torque over the same period its torque was integrated over.
+        let t_s = self.physics_s(now);
+        for i in 0..J {
+            for j in 0..M {
+                self.estimate_nm[i][j] = if self.hides_torque(i, j, t_s) {
+                    held[i][j].to_f64() as f32
+                } else {
+                    self.delivered_nm[i][j]
+                };
+            }
+        }
         Some(out)
     }
 }

@@ -13,6 +13,10 @@ pub enum CanFault {
     /// The drive leaves the bus: it sends nothing and hears nothing, so its watchdog expires and
     /// it goes IDLE.
     Gone,
+    /// The drive's Torque_Estimate reports its command as a healthy drive's current loop would
+    /// follow it, whatever it delivers: a failure after its current sensor (a broken winding, a
+    /// slipping gear) or a spoofed report, beside a physical fault of the same window.
+    HidesTorque,
 }
 
 /// A bus-visible fault active on `[start_s, end_s)` of physics time.

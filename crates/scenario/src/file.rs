@@ -13,8 +13,9 @@ use manipulator::{Drive, FaultKind, FaultWindow, PlantError, PlantState, TwoLink
 use serde::Deserialize;
 
 use crate::{
-    BusSpec, FaultAction, FaultSpec, FeedbackSpec, FunnelSpec, IsolationSpec, JOINTS, MAX_CENTRES,
-    MAX_DRIVES, PdGains, Precision, RbfSpec, Scenario, config_error_message, limits,
+    BusSpec, FaultAction, FaultSpec, FeedbackSpec, FunnelSpec, IsolationSpec, JOINTS,
+    JointCheckSpec, MAX_CENTRES, MAX_DRIVES, PdGains, Precision, RbfSpec, Scenario,
+    config_error_message, limits,
 };
 
 #[derive(Deserialize)]
@@ -36,6 +37,8 @@ pub(crate) struct File {
     funnel: Option<FunnelSpec>,
     #[serde(default)]
     isolation: IsolationSpec,
+    #[serde(default)]
+    joint_check: JointCheckSpec,
     #[serde(default)]
     fault: Vec<Fault>,
 }
@@ -93,6 +96,17 @@ struct Fault {
     torque_nm: Option<f64>,
     effectiveness: Option<f64>,
     error_bits: Option<u32>,
+    estimate: Option<Estimate>,
+}
+
+/// What a faulty drive's Torque_Estimate reports.
+#[derive(Deserialize, Clone, Copy, PartialEq, Eq, Debug)]
+#[serde(rename_all = "lowercase")]
+enum Estimate {
+    /// What it delivers (ODrive computes it from the measured current).
+    Delivered,
+    /// Its command, as if it followed it: a failure after the current sensor.
+    Command,
 }
 
 #[derive(Deserialize, Clone, Copy, PartialEq, Eq, Debug)]
@@ -455,6 +469,12 @@ fn fault(n: usize, ft: &Fault, drives: usize) -> Result<FaultSpec, String> {
             return Err(format!("{at}.{field} is required for kind = {:?}", ft.kind));
         }
     }
+    if ft.estimate.is_some() && matches!(ft.kind, Kind::Reported | Kind::Gone) {
+        return Err(format!(
+            "{at}.estimate does not apply to kind = {:?}: only a physical fault (stuck, loss, frozen, idle) can hide from it",
+            ft.kind
+        ));
+    }
     let kind = |k| FaultAction::Drive(k);
     let action = match ft.kind {
         Kind::Stuck => kind(FaultKind::Stuck {
@@ -491,6 +511,7 @@ fn fault(n: usize, ft: &Fault, drives: usize) -> Result<FaultSpec, String> {
         action,
         start_s: ft.start_s,
         end_s: ft.end_s,
+        hides_torque: ft.estimate == Some(Estimate::Command),
     })
 }
 
@@ -635,6 +656,11 @@ impl File {
             ));
         }
         check_isolation(&self.isolation, &self.drives.torque_limit_nm)?;
+        check_joint_check(
+            &self.joint_check,
+            &self.drives.torque_limit_nm,
+            1.0 / r.control_hz,
+        )?;
         let s = Scenario {
             name: self.name,
             source: String::new(),
@@ -656,6 +682,7 @@ impl File {
             sensing,
             funnel,
             isolation: self.isolation,
+            joint_check: self.joint_check,
         };
         // The same check the controller makes when it is built.
         controller
@@ -663,6 +690,81 @@ impl File {
             .map_err(|e| config_error_message(&e))?;
         Ok(s)
     }
+}
+
+impl Scenario {
+    /// Checks `[joint_check]` again, as when the file was read: after `enabled` was switched on
+    /// (`host-sim --joint-check on`), its keys must make a test at this control rate.
+    ///
+    /// # Errors
+    /// The first key that does not.
+    pub fn check_joint_check(&self) -> Result<(), String> {
+        check_joint_check(&self.joint_check, &self.drive_limits_nm, self.dt_s())
+    }
+}
+
+/// `[joint_check]`, when enabled: a trigger above the baseline, an excitation every drive can carry, halves
+/// long enough for a slope, a lag within one, counts that fit the cycle's.
+fn check_joint_check(c: &JointCheckSpec, limits_nm: &[Vec<f64>], dt_s: f64) -> Result<(), String> {
+    // Off, its keys are not used: the defaults' 6 ms halves are no halves at 50 Hz.
+    if !c.enabled {
+        return Ok(());
+    }
+    let p = c.periods_of(dt_s);
+    let within = |name: &str, v: f64, lo: f64, hi: f64| {
+        if v.is_finite() && v >= lo && v <= hi {
+            Ok(())
+        } else {
+            Err(format!("joint_check.{name} = {v} must be {lo} to {hi}"))
+        }
+    };
+    within("trigger_factor", c.trigger_factor, 1.0, 100.0)?;
+    within("trigger_floor_rad", c.trigger_floor_rad, 0.0, 1.0)?;
+    within("t_crit", c.t_crit, 1.0, 1000.0)?;
+    within("min_response_rad_s2", c.min_response_rad_s2, 0.0, 1e6)?;
+    for (name, ms) in [
+        ("baseline_ms", c.baseline_ms),
+        ("half_ms", c.half_ms),
+        ("lag_ms", c.lag_ms),
+        ("holdoff_ms", c.holdoff_ms),
+        ("retest_ms", c.retest_ms),
+        ("self_test_ms", c.self_test_ms),
+    ] {
+        within(name, ms, 0.0, 3.6e6)?;
+    }
+    let smallest = limits_nm
+        .iter()
+        .flatten()
+        .fold(f64::INFINITY, |m, l| m.min(*l));
+    if !(c.excitation_nm > 0.0 && c.excitation_nm <= smallest) {
+        return Err(format!(
+            "joint_check.excitation_nm = {} must be > 0 and within every drive's torque limit ({smallest} Nm)",
+            c.excitation_nm
+        ));
+    }
+    let half = p.half;
+    if !(3..=u64::from(u16::MAX)).contains(&half) {
+        return Err(format!(
+            "joint_check.half_ms = {} is {half} control periods: must be 3 to 65535 (a slope from each half)",
+            c.half_ms
+        ));
+    }
+    if p.lag >= half {
+        return Err(format!(
+            "joint_check.lag_ms = {} must be below half_ms ({})",
+            c.lag_ms, c.half_ms
+        ));
+    }
+    if !(1..=u64::from(u16::MAX)).contains(&p.bucket) {
+        return Err(format!(
+            "joint_check.baseline_ms = {} must span 16 to 1048560 control periods",
+            c.baseline_ms
+        ));
+    }
+    if c.clear_tests == 0 {
+        return Err("joint_check.clear_tests = 0 must be >= 1".into());
+    }
+    Ok(())
 }
 
 /// `[isolation]`: thresholds that can flag, a probe an idle drive cannot follow and every drive
@@ -699,6 +801,12 @@ fn check_isolation(iso: &IsolationSpec, limits_nm: &[Vec<f64>]) -> Result<(), St
         return Err(format!(
             "isolation.probe_nm = {} must be above floor_nm ({}) and within every drive's torque limit ({smallest} Nm): an idle drive must fail to follow it",
             iso.probe_nm, iso.floor_nm
+        ));
+    }
+    if iso.idle_hold_ms.is_some_and(|h| h > 600_000) {
+        return Err(format!(
+            "isolation.idle_hold_ms = {} must be <= 600000",
+            iso.idle_hold_ms.unwrap_or_default()
         ));
     }
     if iso.transfer_ms > 10_000 {

@@ -193,7 +193,7 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
     let iso = &s.isolation;
     let _ = writeln!(
         w,
-        "/// Which drive failed, and re-allocation.\npub const ISOLATION: cycle::IsolationConfig = cycle::IsolationConfig {{ departure_nm: {}, departure_frac: {}, floor_nm: {}, persistence: {}, clear_reports: {}, reallocate: {}, probe_nm: {}, transfer: seam::Duration::from_millis({}) }};",
+        "/// Which drive failed, and re-allocation.\npub const ISOLATION: cycle::IsolationConfig = cycle::IsolationConfig {{ departure_nm: {}, departure_frac: {}, floor_nm: {}, persistence: {}, clear_reports: {}, reallocate: {}, probe_nm: {}, transfer: seam::Duration::from_millis({}), idle_hold: {} }};",
         f32l(iso.departure_nm),
         f32l(iso.departure_frac),
         f32l(iso.floor_nm),
@@ -201,7 +201,30 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
         iso.clear_reports,
         iso.reallocate,
         f32l(iso.probe_nm),
-        iso.transfer_ms
+        iso.transfer_ms,
+        iso.idle_hold_ms.map_or("None".into(), |h| format!(
+            "Some(seam::Duration::from_millis({h}))"
+        ))
+    );
+    let jc = &s.joint_check;
+    let p = jc.periods_of(s.dt_s());
+    let _ = writeln!(
+        w,
+        "/// Which drive failed when its reports hide it.\npub const JOINT_CHECK: cycle::JointCheckConfig = cycle::JointCheckConfig {{ enabled: {}, period_s: {}, trigger_factor: {}, trigger_floor_rad: {}, bucket_periods: {}, excitation_nm: {}, half_periods: {}, lag_periods: {}, t_crit: {}, min_response_rad_s2: {}, holdoff_periods: {}, retest_periods: {}, clear_tests: {}, self_test_periods: {} }};",
+        jc.enabled,
+        f32l(s.dt_s()),
+        f32l(jc.trigger_factor),
+        f32l(jc.trigger_floor_rad),
+        p.bucket,
+        f32l(jc.excitation_nm),
+        p.half,
+        p.lag,
+        f32l(jc.t_crit),
+        f32l(jc.min_response_rad_s2),
+        p.holdoff,
+        p.retest,
+        jc.clear_tests,
+        p.self_test
     );
     let _ = writeln!(
         w,
@@ -281,21 +304,23 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
                     window(fs.start_s, fs.end_s)
                 ));
             }
-            FaultAction::Bus(cf) => {
-                let fault = match cf {
-                    CanFault::Reported { error_bits } => {
-                        format!("drive_emu::CanFault::Reported {{ error_bits: {error_bits} }}")
-                    }
-                    CanFault::Gone => "drive_emu::CanFault::Gone".into(),
-                };
-                can_faults.push(format!(
-                    "({}, {}, drive_emu::CanFaultWindow {{ fault: {fault}, start_s: {}, end_s: {} }})",
-                    fs.joint,
-                    fs.drive,
-                    f(fs.start_s),
-                    opt(fs.end_s)
-                ));
-            }
+            FaultAction::Bus(_) => {}
+        }
+        if let Some(cw) = fs.can_window() {
+            let fault = match cw.fault {
+                CanFault::Reported { error_bits } => {
+                    format!("drive_emu::CanFault::Reported {{ error_bits: {error_bits} }}")
+                }
+                CanFault::Gone => "drive_emu::CanFault::Gone".into(),
+                CanFault::HidesTorque => "drive_emu::CanFault::HidesTorque".into(),
+            };
+            can_faults.push(format!(
+                "({}, {}, drive_emu::CanFaultWindow {{ fault: {fault}, start_s: {}, end_s: {} }})",
+                fs.joint,
+                fs.drive,
+                f(fs.start_s),
+                opt(fs.end_s)
+            ));
         }
     }
     let _ = writeln!(

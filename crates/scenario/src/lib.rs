@@ -169,6 +169,9 @@ pub struct FaultSpec {
     pub start_s: f64,
     /// Repair (None: permanent).
     pub end_s: Option<f64>,
+    /// A physical fault whose drive's Torque_Estimate reports its command, not what it delivers
+    /// (`estimate = "command"`).
+    pub hides_torque: bool,
 }
 
 /// The faults scheduled on drive `drive` of joint `joint` (0-based).
@@ -195,16 +198,19 @@ impl FaultSpec {
         }
     }
 
-    /// The bus-visible fault window, if this is one.
+    /// The bus-visible fault window, if this is one, or the window in which a physical fault's
+    /// drive hides it from its estimate.
     pub fn can_window(&self) -> Option<CanFaultWindow> {
-        match self.action {
-            FaultAction::Bus(fault) => Some(CanFaultWindow {
-                fault,
-                start_s: self.start_s,
-                end_s: self.end_s,
-            }),
-            FaultAction::Drive(_) => None,
-        }
+        let fault = match self.action {
+            FaultAction::Bus(fault) => fault,
+            FaultAction::Drive(_) if self.hides_torque => CanFault::HidesTorque,
+            FaultAction::Drive(_) => return None,
+        };
+        Some(CanFaultWindow {
+            fault,
+            start_s: self.start_s,
+            end_s: self.end_s,
+        })
     }
 }
 
@@ -281,6 +287,108 @@ pub struct IsolationSpec {
     pub probe_nm: f64,
     /// How long a drive entering the share takes to reach its full weight, ms.
     pub transfer_ms: u64,
+    /// Re-allocating, a flagged drive is sent IDLE instead of the probe, and re-armed for a
+    /// trial after this hold, ms (absent: the probe).
+    pub idle_hold_ms: Option<u64>,
+}
+
+/// The joint check, the `[joint_check]` table (the cycle's `JointCheckConfig`, its times in ms of
+/// the control period's clock): a joint whose tracking error jumps gets a zero-sum excitation
+/// across its drives, which names a drive that does not deliver what it reports. Every key
+/// optional; off where absent.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct JointCheckSpec {
+    /// Trigger and test (false: the drives' estimates alone). `host-sim --joint-check on|off`
+    /// overrides it.
+    pub enabled: bool,
+    /// A test starts when |e| passes this times its largest over `baseline_ms` before the last
+    /// sixteenth of it (> 1) ...
+    pub trigger_factor: f64,
+    /// ... and this, rad.
+    pub trigger_floor_rad: f64,
+    /// The span of the trigger's baseline, ms (at least sixteen periods).
+    pub baseline_ms: f64,
+    /// d: what each drive of the tested pair gets, + and -, on top of its command, Nm.
+    pub excitation_nm: f64,
+    /// One of the test's eight halves, ms (at least three periods).
+    pub half_ms: f64,
+    /// From a command to its effect in the velocity feedback, ms (below a half).
+    pub lag_ms: f64,
+    /// The response names a drive beyond this many standard errors ...
+    pub t_crit: f64,
+    /// ... and beyond this, rad/s^2.
+    pub min_response_rad_s2: f64,
+    /// After a test, how long before its joint can trigger again, ms.
+    pub holdoff_ms: f64,
+    /// How long an isolated drive waits for its next test, ms.
+    pub retest_ms: f64,
+    /// Passed tests in a row that re-admit it.
+    pub clear_tests: u8,
+    /// A joint untested this long is tested without a trigger, ms (0: never).
+    pub self_test_ms: f64,
+}
+
+impl Default for JointCheckSpec {
+    /// The cycle's `JointCheckConfig::DEFAULT` at 1 kHz.
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            trigger_factor: 1.5,
+            trigger_floor_rad: 0.002,
+            baseline_ms: 1000.0,
+            excitation_nm: 1.0,
+            half_ms: 6.0,
+            lag_ms: 1.0,
+            t_crit: 8.0,
+            min_response_rad_s2: 0.1,
+            holdoff_ms: 500.0,
+            retest_ms: 1000.0,
+            clear_tests: 2,
+            self_test_ms: 0.0,
+        }
+    }
+}
+
+/// `[joint_check]`'s times in control periods, as the cycle counts them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct JointCheckPeriods {
+    /// One bucket of the baseline (`baseline_ms` over the cycle's 16 buckets).
+    pub bucket: u64,
+    /// One half of the excitation.
+    pub half: u64,
+    /// From a command to its effect in the velocity feedback.
+    pub lag: u64,
+    /// Between tests of a joint.
+    pub holdoff: u64,
+    /// Between tests of an isolated drive.
+    pub retest: u64,
+    /// A joint untested this long is tested (0: never).
+    pub self_test: u64,
+}
+
+impl JointCheckSpec {
+    /// The buckets of the cycle's baseline (`cycle::joint_check`).
+    pub const BUCKETS: u64 = 16;
+
+    /// `ms` in control periods of `dt_s`, rounded.
+    pub fn periods(ms: f64, dt_s: f64) -> u64 {
+        (ms * 1e-3 / dt_s).round().max(0.0) as u64
+    }
+
+    /// Every time of the table in control periods of `dt_s`: the one conversion, for the host's
+    /// configuration, the firmware's and the checks of the file.
+    pub fn periods_of(&self, dt_s: f64) -> JointCheckPeriods {
+        let p = |ms: f64| Self::periods(ms, dt_s);
+        JointCheckPeriods {
+            bucket: p(self.baseline_ms) / Self::BUCKETS,
+            half: p(self.half_ms),
+            lag: p(self.lag_ms),
+            holdoff: p(self.holdoff_ms),
+            retest: p(self.retest_ms),
+            self_test: p(self.self_test_ms),
+        }
+    }
 }
 
 impl Default for IsolationSpec {
@@ -295,6 +403,7 @@ impl Default for IsolationSpec {
             reallocate: false,
             probe_nm: 0.5,
             transfer_ms: 50,
+            idle_hold_ms: None,
         }
     }
 }
@@ -403,6 +512,8 @@ pub struct Scenario {
     pub funnel: FunnelSpec,
     /// Which drive failed, and re-allocation (`[isolation]`).
     pub isolation: IsolationSpec,
+    /// Which drive failed when its reports hide it (`[joint_check]`).
+    pub joint_check: JointCheckSpec,
 }
 
 impl Scenario {

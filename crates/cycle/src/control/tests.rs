@@ -40,6 +40,7 @@ impl ControlLaw<1> for Echo {
             command_nm: [-q[0]],
             fault: None,
             outside: None,
+            error_rad: [0.0],
         }
     }
 
@@ -80,6 +81,7 @@ fn cfg() -> CycleConfig<1, 2> {
             settle: Duration::from_millis(500),
         },
         isolation: crate::isolation::IsolationConfig::DEFAULT,
+        joint_check: crate::joint_check::JointCheckConfig::DEFAULT,
     }
 }
 
@@ -196,6 +198,7 @@ impl ControlLaw<1> for Scripted {
             }],
             fault: None,
             outside: None,
+            error_rad: [0.0],
         }
     }
 
@@ -475,6 +478,7 @@ impl ControlLaw<1> for Leaves {
             command_nm: [0.5],
             fault: None,
             outside: (self.calls > self.from && self.reinits == 0).then_some(0),
+            error_rad: [0.0],
         }
     }
 

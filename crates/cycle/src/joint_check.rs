@@ -1,0 +1,812 @@
+//! Faults the drives' own estimates do not show: a joint-level trigger and a zero-sum excitation
+//! that names the drive.
+//!
+//! A drive that fails after its current sensor (a broken winding, a slipping gear, a spoofed
+//! report) tells [`crate::isolation`]'s monitor the torque it was asked for, and the paper's
+//! compensation (\[15\]-\[16\]) absorbs the fault without naming it. Two steps find it, neither of
+//! them needing an arm model (the controller stays model-free):
+//!
+//! 1. **Trigger**: joint i's tracking error |e_i| (the law's, \[22\]) passes `trigger_factor`
+//!    times the largest it was over the last second before the current sixteenth (sixteen
+//!    buckets of `bucket_periods`, the current one left out: an error that grows passes what it
+//!    was a bucket before, never what it was a period before), and `trigger_floor_rad`. A fault the drives hide still shows as the error bump the adaptive
+//!    laws need time to absorb. A trigger that was not a drive costs one test and nothing else.
+//! 2. **Excitation**: drive a of the joint gets `+d s(t)` on top of its command, drive b `-d s(t)`,
+//!    s = +-1 over eight halves of `half_periods` in the Thue-Morse order (+ - - + - + + -). A
+//!    healthy pair cancels at the joint (its torque, and the tracking, do not change); a drive
+//!    that does not deliver its part leaves the other's, and the joint accelerates with s. Each
+//!    half's slope of the joint's velocity (least squares over its samples, `lag_periods` after
+//!    the half's commands) times the half's sign is one sample of the response; the Thue-Morse
+//!    order makes their mean blind to the arm's own acceleration and its ramp and curvature over
+//!    the test. A mean beyond `min_response_rad_s2` and `t_crit` standard errors (from the eight
+//!    samples' own spread) names the drive: a negative response (the joint missed a's part) is
+//!    a, a positive one b. The sign needs only that a positive torque accelerates the joint
+//!    positively, true of every inertia matrix.
+//!
+//! One joint is tested at a time: the arm's coupling (the inverse inertia's off-diagonal) would
+//! show one joint's net excitation in another's acceleration. A named drive is isolated like a
+//! flagged one ([`crate::allocation`], delivering an unknown torque counted as 0) and tested
+//! again every `retest_periods` with itself as a: `clear_tests` passes in a row (a response below
+//! a quarter of the one that named it, and naming nobody) re-admit it (its own estimate cannot:
+//! it says it follows).
+
+use ctrl::Real;
+
+use crate::isolation::{FailureKind, IsolationEvent};
+
+/// Halves of one test.
+pub const HALVES: usize = 8;
+/// Thue-Morse signs of the halves: orthogonal to a constant, a ramp and a parabola in the half's
+/// index, so the arm's acceleration and its first two derivatives leave the response's mean.
+const SIGNS: [f32; HALVES] = [1.0, -1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0];
+/// The halves' orthogonal polynomials (Chebyshev's, over 0..8): twice the index less 7, and
+/// its square's, which with a constant span what the Thue-Morse order is blind to.
+const P1: [f32; HALVES] = [-7.0, -5.0, -3.0, -1.0, 1.0, 3.0, 5.0, 7.0];
+const P2: [f32; HALVES] = [7.0, 1.0, -3.0, -5.0, -5.0, -3.0, 1.0, 7.0];
+/// Their sums of squares.
+const P_SS: f32 = 168.0;
+/// An isolated drive's test passes within this many standard errors of no response.
+const PASS_T: f32 = 3.0;
+/// Buckets of the trigger's baseline.
+const BUCKETS: usize = 16;
+
+/// The check's thresholds, in the cycle's periods.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointCheckConfig {
+    /// Trigger and test; false: neither (the drives' estimates alone).
+    pub enabled: bool,
+    /// The control period the counts below are of, s.
+    pub period_s: f32,
+    /// A test starts when |e| passes this times its recent largest ...
+    pub trigger_factor: f32,
+    /// ... and this, rad.
+    pub trigger_floor_rad: f32,
+    /// One bucket of the baseline, periods: the baseline spans sixteen.
+    pub bucket_periods: u16,
+    /// d, Nm: what each drive of the tested pair gets, + and -, on top of its command.
+    pub excitation_nm: f32,
+    /// One half of the excitation, periods.
+    pub half_periods: u16,
+    /// Periods from a command to its effect in the velocity feedback (the drive's current loop,
+    /// the encoder's latency).
+    pub lag_periods: u16,
+    /// The response names a drive beyond this many standard errors ...
+    pub t_crit: f32,
+    /// ... and beyond this, rad/s^2.
+    pub min_response_rad_s2: f32,
+    /// After a test, periods before its joint can trigger again.
+    pub holdoff_periods: u32,
+    /// An isolated drive is tested again after this many periods.
+    pub retest_periods: u32,
+    /// Passed tests in a row that re-admit it (at least 1).
+    pub clear_tests: u8,
+    /// A joint untested this many periods is tested without a trigger (0: never): a fault the
+    /// adaptive laws absorbed before its error bump could trigger is found all the same.
+    pub self_test_periods: u32,
+}
+
+impl JointCheckConfig {
+    /// Off. When on, for the paper's arm at 1 kHz: a test when |e| passes 1.5 times its largest
+    /// of the second before the last 62 ms, and 2 mrad; 1 Nm in halves of 6 ms (a 49 ms test:
+    /// the shorter the test, the less of the arm's own motion the fit leaves), the response
+    /// read 1 ms behind (the paper's sensing has no latency); a drive named beyond 8 standard
+    /// errors (the largest of 288,000 tests of healthy pairs under the 8-hour soaks' noise was
+    /// 6.5) and 0.1 rad/s^2; half a second between tests of a joint, a second between tests of
+    /// an isolated drive, two passes to re-admit it; no self-test.
+    pub const DEFAULT: Self = Self {
+        enabled: false,
+        period_s: 0.001,
+        trigger_factor: 1.5,
+        trigger_floor_rad: 0.002,
+        bucket_periods: 62,
+        excitation_nm: 1.0,
+        half_periods: 6,
+        lag_periods: 1,
+        t_crit: 8.0,
+        min_response_rad_s2: 0.1,
+        holdoff_periods: 500,
+        retest_periods: 1000,
+        clear_tests: 2,
+        self_test_periods: 0,
+    };
+
+    /// Periods of one test: the eight halves and the lag.
+    pub fn test_periods(&self) -> u32 {
+        self.half() * HALVES as u32 + u32::from(self.lag_periods)
+    }
+
+    /// Periods of one half: at least three, for a slope and its scatter.
+    fn half(&self) -> u32 {
+        u32::from(self.half_periods.max(3))
+    }
+}
+
+/// The sum of squares of a half's sample indices about their mean, for `h` samples.
+fn index_ss(h: f32) -> f32 {
+    h * (h * h - 1.0) / 12.0
+}
+
+/// What a period changed in a joint's check.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum CheckEvent {
+    /// A test started: `plus` gets +d s, `minus` -d s (0-based drives); `error_rad` is the error
+    /// that triggered it (NaN for the test of an isolated drive).
+    Started {
+        /// Drive given +d s.
+        plus: usize,
+        /// Drive given -d s.
+        minus: usize,
+        /// |e| at the trigger, rad.
+        error_rad: f32,
+    },
+    /// A test ended.
+    Finished {
+        /// The joint's response to the excitation, rad/s^2 (0 for a healthy pair).
+        response_rad_s2: f32,
+        /// Its standard errors.
+        t: f32,
+        /// The drive it names (0-based), if any.
+        named: Option<usize>,
+    },
+    /// A test ended early: one of its drives left control or was flagged by its monitor.
+    Aborted,
+}
+
+impl core::fmt::Display for CheckEvent {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        use crate::isolation::write_fixed;
+        match *self {
+            Self::Started {
+                plus,
+                minus,
+                error_rad,
+            } => {
+                write!(f, "excites drive {} + and drive {} -", plus + 1, minus + 1)?;
+                if error_rad.is_nan() {
+                    f.write_str(" (an isolated drive's test)")
+                } else {
+                    f.write_str(" (|e| ")?;
+                    write_fixed(f, error_rad * 1000.0, 100)?;
+                    f.write_str(" mrad)")
+                }
+            }
+            Self::Finished {
+                response_rad_s2,
+                t,
+                named,
+            } => {
+                f.write_str("response ")?;
+                write_fixed(f, response_rad_s2, 100)?;
+                f.write_str(" rad/s^2, ")?;
+                write_fixed(f, t, 10)?;
+                f.write_str(" standard errors: ")?;
+                match named {
+                    Some(j) => write!(f, "drive {} misses its part", j + 1),
+                    None => f.write_str("names no drive"),
+                }
+            }
+            Self::Aborted => {
+                f.write_str("aborted: a drive of the pair left control or was flagged")
+            }
+        }
+    }
+}
+
+/// What the tested pair gets on top of its commands in one period.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Excitation {
+    /// The joint under test (0-based).
+    pub joint: usize,
+    /// The drive that gets `+nm` ...
+    pub plus: usize,
+    /// ... and the one that gets `-nm` (0-based).
+    pub minus: usize,
+    /// d s(t), Nm.
+    pub nm: f32,
+}
+
+/// A drive the check isolated.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Hidden {
+    response_rad_s2: f32,
+    /// The period of its next test.
+    retest_at: u64,
+    passes: u8,
+}
+
+/// The test under way.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Test {
+    joint: usize,
+    plus: usize,
+    minus: usize,
+    retest: bool,
+    /// Periods since it started.
+    k: u32,
+    /// The current half's first velocity, and sums of the velocities since (relative to it),
+    /// of their index times them and of their squares.
+    v0: f32,
+    sv: f32,
+    smv: f32,
+    svv: f32,
+    /// The halves' slopes y (rad/s per period): sums of y, y P1, y P2, y^2 and y s.
+    y: f32,
+    yp1: f32,
+    yp2: f32,
+    yy: f32,
+    ys: f32,
+    /// The velocities' sum of squares about their halves' lines.
+    within: f32,
+}
+
+/// The check of every joint.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointChecks<const J: usize, const M: usize> {
+    /// Largest |e| of each bucket, the current one at `at`.
+    peak_rad: [[f32; BUCKETS]; J],
+    /// The largest of the buckets before the current one.
+    base_rad: [f32; J],
+    at: usize,
+    in_bucket: u16,
+    /// Every bucket has been filled once: before, no baseline (the start-up's transient).
+    warm: bool,
+    /// Periods run (the check's clock: every deadline below is a period of it).
+    now: u64,
+    /// Joint i may trigger again from this period.
+    holdoff_until: [u64; J],
+    /// Joint i's last test started in this period.
+    tested_at: [u64; J],
+    /// A joint triggered, waiting for the test in progress on another.
+    pending: [bool; J],
+    test: Option<Test>,
+    isolated: [[Option<Hidden>; M]; J],
+}
+
+impl<const J: usize, const M: usize> Default for JointChecks<J, M> {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl<const J: usize, const M: usize> JointChecks<J, M> {
+    /// No baseline, nothing isolated.
+    pub const fn new() -> Self {
+        Self {
+            peak_rad: [[0.0; BUCKETS]; J],
+            base_rad: [0.0; J],
+            at: 0,
+            in_bucket: 0,
+            warm: false,
+            now: 0,
+            holdoff_until: [0; J],
+            tested_at: [0; J],
+            pending: [false; J],
+            test: None,
+            isolated: [[None; M]; J],
+        }
+    }
+
+    /// What drive j of joint i looks like, if the check isolated it.
+    pub fn flagged(&self, i: usize, j: usize) -> Option<FailureKind> {
+        let h = self.isolated.get(i)?.get(j)?.as_ref()?;
+        Some(FailureKind::Hidden {
+            response_rad_s2: h.response_rad_s2,
+        })
+    }
+
+    /// Forgets that the check isolated drive j of joint i: its monitor has flagged it, and its
+    /// own reports (which show the failure after all) govern its re-admission from now on.
+    pub fn forget(&mut self, i: usize, j: usize) {
+        if let Some(slot) = self.isolated.get_mut(i).and_then(|r| r.get_mut(j)) {
+            *slot = None;
+        }
+    }
+
+    /// One period of a running cycle: the law's errors `error_rad` and the velocities it got
+    /// `qd_rad_s`; `usable(i, j)`: drive j of joint i is in control, its monitor has not flagged
+    /// it, and its command leaves room for the excitation (asked only when a test needs it).
+    /// Returns what the tested pair gets on top of its commands this period; writes the tests'
+    /// events to `checks` and the drives' isolation to `isolation`.
+    pub fn period(
+        &mut self,
+        cfg: &JointCheckConfig,
+        error_rad: &[f32; J],
+        qd_rad_s: &[f32; J],
+        usable: &impl Fn(usize, usize) -> bool,
+        checks: &mut [Option<CheckEvent>; J],
+        isolation: &mut [[Option<IsolationEvent>; M]; J],
+    ) -> Option<Excitation> {
+        if !cfg.enabled {
+            return None;
+        }
+        self.now = self.now.saturating_add(1);
+        self.trigger(cfg, error_rad);
+        if self.test.is_none() {
+            self.start(error_rad, usable, checks);
+        }
+        let mut exc = None;
+        // In place: the test is 60 bytes, a copy in and out each period a memcpy on the MCU.
+        let Some(t) = self.test.as_mut() else {
+            return exc;
+        };
+        // Its drives must stay in control and unflagged by their monitors throughout (a drive
+        // under its test again is the check's own isolated one).
+        if !(usable(t.joint, t.plus)
+            && usable(t.joint, t.minus)
+            && self.isolated[t.joint][t.minus].is_none())
+        {
+            let joint = t.joint;
+            self.test = None;
+            self.holdoff_until[joint] = self.now.saturating_add(cfg.holdoff_periods.into());
+            checks[joint] = Some(CheckEvent::Aborted);
+            return None;
+        }
+        let h = cfg.half();
+        let lag = u32::from(cfg.lag_periods);
+        let halves = HALVES as u32;
+        if t.k < halves * h {
+            exc = Some(Excitation {
+                joint: t.joint,
+                plus: t.plus,
+                minus: t.minus,
+                nm: cfg.excitation_nm * SIGNS[(t.k / h) as usize],
+            });
+        }
+        let mut done = false;
+        if t.k >= lag {
+            let m = t.k - lag;
+            let (half, idx) = ((m / h) as usize, m % h);
+            let v = qd_rad_s[t.joint];
+            // A non-finite velocity is no sample: the law has stopped the cycle on it before.
+            let v = if v.is_finite() { v } else { t.v0 };
+            if idx == 0 {
+                t.v0 = v;
+                t.sv = 0.0;
+                t.smv = 0.0;
+                t.svv = 0.0;
+            }
+            let dv = v - t.v0;
+            t.sv += dv;
+            t.smv += idx as f32 * dv;
+            t.svv += dv * dv;
+            if idx == h - 1 {
+                let hf = h as f32;
+                let sxx = index_ss(hf);
+                let y = (t.smv - 0.5 * (hf - 1.0) * t.sv) / sxx;
+                let n = half.min(HALVES - 1);
+                t.y += y;
+                t.yp1 += y * P1[n];
+                t.yp2 += y * P2[n];
+                t.yy += y * y;
+                t.ys += y * SIGNS[n];
+                t.within += t.svv - t.sv * t.sv / hf - y * y * sxx;
+                done = half + 1 >= HALVES;
+            }
+        }
+        t.k += 1;
+        if done {
+            let t = *t;
+            self.test = None;
+            self.finish(cfg, &t, checks, isolation);
+        }
+        exc
+    }
+
+    /// The baseline's buckets, and the joints whose error passes it.
+    fn trigger(&mut self, cfg: &JointCheckConfig, error_rad: &[f32; J]) {
+        for i in 0..J {
+            if cfg.self_test_periods > 0
+                && self.warm
+                && self.now.saturating_sub(self.tested_at[i]) >= u64::from(cfg.self_test_periods)
+            {
+                self.pending[i] = true;
+            }
+            let e = error_rad[i].abs();
+            if !e.is_finite() {
+                continue;
+            }
+            let peaks = &mut self.peak_rad[i];
+            let base = self.base_rad[i];
+            let tested = self.test.as_ref().is_some_and(|t| t.joint == i);
+            if self.warm
+                && self.now >= self.holdoff_until[i]
+                && !tested
+                && e > cfg.trigger_floor_rad
+                && e > cfg.trigger_factor * base
+            {
+                self.pending[i] = true;
+            }
+            if e > peaks[self.at] {
+                peaks[self.at] = e;
+            }
+        }
+        self.in_bucket = self.in_bucket.saturating_add(1);
+        if self.in_bucket >= cfg.bucket_periods.max(1) {
+            self.in_bucket = 0;
+            self.at = (self.at + 1) % BUCKETS;
+            self.warm |= self.at == 0;
+            for (p, b) in self.peak_rad.iter_mut().zip(&mut self.base_rad) {
+                p[self.at] = 0.0;
+                *b = p.iter().fold(0.0f32, |m, &x| if x > m { x } else { m });
+            }
+        }
+    }
+
+    /// Starts the next test: a triggered joint's first two healthy drives (usable, not isolated
+    /// by the check), else an isolated drive in control due for its test, against its joint's
+    /// first healthy one.
+    fn start(
+        &mut self,
+        error_rad: &[f32; J],
+        usable: &impl Fn(usize, usize) -> bool,
+        checks: &mut [Option<CheckEvent>; J],
+    ) {
+        let healthy = |i: usize, j: usize| self.isolated[i][j].is_none() && usable(i, j);
+        let mut next = None;
+        for i in 0..J {
+            if !self.pending[i] {
+                continue;
+            }
+            let mut it = (0..M).filter(|&j| healthy(i, j));
+            if let (Some(a), Some(b)) = (it.next(), it.next()) {
+                next = Some((i, a, b, false));
+                break;
+            }
+        }
+        if let Some((i, ..)) = next {
+            self.pending[i] = false;
+        } else {
+            // A triggered joint without a healthy pair waits no longer.
+            self.pending = [false; J];
+            'due: for i in 0..J {
+                for j in 0..M {
+                    if self.isolated[i][j].is_some_and(|h| self.now >= h.retest_at)
+                        && usable(i, j)
+                        && let Some(b) = (0..M).find(|&b| healthy(i, b))
+                    {
+                        next = Some((i, j, b, true));
+                        break 'due;
+                    }
+                }
+            }
+        }
+        let Some((joint, plus, minus, retest)) = next else {
+            return;
+        };
+        self.tested_at[joint] = self.now;
+        self.test = Some(Test {
+            joint,
+            plus,
+            minus,
+            retest,
+            k: 0,
+            v0: 0.0,
+            sv: 0.0,
+            smv: 0.0,
+            svv: 0.0,
+            y: 0.0,
+            yp1: 0.0,
+            yp2: 0.0,
+            yy: 0.0,
+            ys: 0.0,
+            within: 0.0,
+        });
+        checks[joint] = Some(CheckEvent::Started {
+            plus,
+            minus,
+            error_rad: if retest {
+                f32::NAN
+            } else {
+                error_rad[joint].abs()
+            },
+        });
+    }
+
+    /// The test's verdict, and what it changes.
+    fn finish(
+        &mut self,
+        cfg: &JointCheckConfig,
+        t: &Test,
+        checks: &mut [Option<CheckEvent>; J],
+        isolation: &mut [[Option<IsolationEvent>; M]; J],
+    ) {
+        // The slopes y_n = c0 + c1 P1_n + c2 P2_n + r s_n + noise: r is their mean signed by s
+        // (s is orthogonal to the rest), and two estimates of its standard error, the larger
+        // taken: from the four residuals of that fit (the arm's motion the fit leaves), and from
+        // the velocities about their halves' lines (the sensing's noise, with many more degrees
+        // of freedom).
+        let n = HALVES as f32;
+        let mean = t.ys / n;
+        let fit = t.y * t.y / n + (t.yp1 * t.yp1 + t.yp2 * t.yp2) / P_SS + n * mean * mean;
+        let between = (t.yy - fit) / (n - 4.0) / n;
+        let hf = cfg.half() as f32;
+        let sxx = index_ss(hf);
+        let within = t.within / (n * (hf - 2.0)) / sxx / n;
+        let var = if between > within { between } else { within };
+        let se = if var > 0.0 { var.root() } else { 0.0 };
+        let tstat = if se > 0.0 {
+            mean / se
+        } else if mean == 0.0 {
+            0.0
+        } else {
+            mean * f32::INFINITY
+        };
+        let response_rad_s2 = mean / cfg.period_s;
+        let named = (response_rad_s2.abs() >= cfg.min_response_rad_s2 && tstat.abs() >= cfg.t_crit)
+            .then_some(if mean < 0.0 { t.plus } else { t.minus });
+        checks[t.joint] = Some(CheckEvent::Finished {
+            response_rad_s2,
+            t: tstat,
+            named,
+        });
+        self.holdoff_until[t.joint] = self.now.saturating_add(cfg.holdoff_periods.into());
+        let retest_at = self.now.saturating_add(cfg.retest_periods.into());
+        let isolate = |slot: &mut Option<Hidden>, ev: &mut Option<IsolationEvent>| {
+            let h = Hidden {
+                response_rad_s2,
+                retest_at,
+                passes: 0,
+            };
+            *slot = Some(h);
+            *ev = Some(IsolationEvent::Flagged(FailureKind::Hidden {
+                response_rad_s2,
+            }));
+        };
+        if !t.retest {
+            if let Some(j) = named {
+                isolate(&mut self.isolated[t.joint][j], &mut isolation[t.joint][j]);
+            }
+            return;
+        }
+        // An isolated drive's test judges that drive only: its partner carries the joint, and a
+        // response against it is the pair's difference, not a verdict on the partner (a stuck
+        // drive's test once named its healthy partner so, leaving the joint no drive).
+        let Some(h) = &mut self.isolated[t.joint][t.plus] else {
+            return;
+        };
+        h.retest_at = retest_at;
+        // A pass is evidence of health, not only the lack of evidence of a failure: the response
+        // below a quarter of the one that named the drive, and within PASS_T standard errors of
+        // none (a stuck drive's response that merely missed t_crit, or one the loop's gain has
+        // shrunk but not its sign, is no pass).
+        let pass = response_rad_s2.abs() < 0.25 * h.response_rad_s2.abs() && tstat.abs() < PASS_T;
+        if !pass {
+            h.passes = 0;
+            if named == Some(t.plus) {
+                h.response_rad_s2 = response_rad_s2;
+            }
+            return;
+        }
+        h.passes = h.passes.saturating_add(1);
+        if h.passes >= cfg.clear_tests.max(1) {
+            self.isolated[t.joint][t.plus] = None;
+            isolation[t.joint][t.plus] = Some(IsolationEvent::Cleared);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const DT: f32 = 0.001;
+
+    /// The excitation as each drive's part, Nm.
+    fn parts<const J: usize>(x: Option<Excitation>) -> [[f32; 2]; J] {
+        let mut a = [[0.0; 2]; J];
+        if let Some(x) = x {
+            a[x.joint][x.plus] += x.nm;
+            a[x.joint][x.minus] -= x.nm;
+        }
+        a
+    }
+
+    fn cfg() -> JointCheckConfig {
+        JointCheckConfig {
+            enabled: true,
+            ..JointCheckConfig::DEFAULT
+        }
+    }
+
+    /// A one-joint, two-drive arm of inverse inertia `g` (1/(kg m^2)) under a smooth
+    /// acceleration `arm(t)`, where drive j delivers `gain[j]` of its excitation (the commands
+    /// themselves are the arm's), with the response `lag` periods late and velocity noise from
+    /// `noise(k)`; runs `periods` of the check with `error(t)` as the law's error. Returns every
+    /// event with its period.
+    #[allow(clippy::type_complexity)]
+    fn run(
+        c: &JointCheckConfig,
+        g: f32,
+        gain: [f32; 2],
+        arm: impl Fn(f32) -> f32,
+        error: impl Fn(f32) -> f32,
+        noise: impl Fn(u32) -> f32,
+        periods: u32,
+    ) -> (
+        Vec<(u32, CheckEvent)>,
+        Vec<(u32, usize, IsolationEvent)>,
+        f32,
+    ) {
+        let mut ch = JointChecks::<1, 2>::new();
+        let mut v = 0.0f32;
+        let mut pending = [0.0f32; 4];
+        let (mut checks, mut isos) = (Vec::new(), Vec::new());
+        let mut max_exc = 0.0f32;
+        for k in 0..periods {
+            let t = k as f32 * DT;
+            let mut ev = [None];
+            let mut iso = [[None; 2]];
+            let exc = parts::<1>(ch.period(
+                c,
+                &[error(t)],
+                &[v + noise(k)],
+                &|_, _| true,
+                &mut ev,
+                &mut iso,
+            ));
+            let net = gain[0] * exc[0][0] + gain[1] * exc[0][1];
+            max_exc = max_exc.max(exc[0][0].abs());
+            // The net excitation reaches the velocity `lag` periods later.
+            pending.rotate_left(1);
+            pending[3] = net;
+            v += (arm(t) + g * pending[4 - c.lag_periods as usize]) * DT;
+            if let Some(e) = ev[0] {
+                checks.push((k, e));
+            }
+            for (j, e) in iso[0].iter().enumerate() {
+                if let Some(e) = e {
+                    isos.push((k, j, *e));
+                }
+            }
+        }
+        (checks, isos, max_exc)
+    }
+
+    /// |e| steady at 1 mrad, a step to 5 mrad at 1.5 s.
+    fn bump(t: f32) -> f32 {
+        if t < 1.5 { 0.001 } else { 0.005 }
+    }
+
+    fn arm(t: f32) -> f32 {
+        // The paper's reference is slow; its acceleration and its derivatives are what the
+        // Thue-Morse order must cancel, here with a fault's ramp on top.
+        3.0 * (2.0 * t).sin() + 40.0 * (t - 1.5).max(0.0)
+    }
+
+    #[test]
+    fn a_drive_that_does_not_deliver_its_part_is_named_by_the_sign_of_the_response() {
+        let c = cfg();
+        for (gain, culprit) in [([0.0, 1.0], 0), ([1.0, 0.0], 1), ([1.0, 0.5], 1)] {
+            let (checks, isos, max_exc) = run(&c, 0.7, gain, arm, bump, |_| 0.0, 2000);
+            let started = checks
+                .iter()
+                .find(|(_, e)| matches!(e, CheckEvent::Started { .. }))
+                .expect("the bump triggers a test");
+            assert_eq!(started.0, 1500, "triggered in the bump's first period");
+            assert!(!isos.is_empty(), "{gain:?}: {checks:?}");
+            let (k, j, e) = isos[0];
+            assert_eq!(j, culprit, "{gain:?}: {checks:?}");
+            assert!(matches!(
+                e,
+                IsolationEvent::Flagged(FailureKind::Hidden { .. })
+            ));
+            assert_eq!(k, 1500 + c.test_periods() - 1, "named when the test ends");
+            assert!(max_exc <= c.excitation_nm);
+            let CheckEvent::Finished {
+                response_rad_s2, ..
+            } = checks[1].1
+            else {
+                panic!("{checks:?}")
+            };
+            // The joint's response: g times the part the weak drive did not deliver.
+            let expect = 0.7 * (gain[0] - gain[1]) * c.excitation_nm;
+            assert!(
+                (response_rad_s2 - expect).abs() < 0.1 * expect.abs(),
+                "{response_rad_s2} against {expect}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_healthy_pair_is_named_by_no_test_under_the_arms_own_motion_and_noise() {
+        let c = cfg();
+        // Noise of the soak's size (0.02 rad/s per report), from a fixed generator.
+        let noise = |k: u32| {
+            let x = k.wrapping_mul(2_654_435_761).rotate_left(13) as f32 / u32::MAX as f32;
+            0.04 * (x - 0.5) * 1.7
+        };
+        // A bump every half second: many tests.
+        // A bump every 1.1 s (the baseline spans 1 s): many tests.
+        let e = |t: f32| 0.001 + 0.01 * ((t / 1.1).fract() > 0.95) as u8 as f32;
+        let (checks, isos, _) = run(&c, 0.7, [1.0, 1.0], arm, e, noise, 60_000);
+        let finished = checks
+            .iter()
+            .filter(|(_, e)| matches!(e, CheckEvent::Finished { .. }))
+            .count();
+        assert!(finished >= 30, "{finished} tests");
+        assert!(isos.is_empty(), "{isos:?}");
+    }
+
+    #[test]
+    fn an_isolated_drive_is_readmitted_after_passing_its_tests_again() {
+        let c = cfg();
+        let mut ch = JointChecks::<1, 2>::new();
+        // Drive 1 dead until 2 s.
+        let mut v = 0.0f32;
+        let mut pending = [0.0f32; 4];
+        let mut log = Vec::new();
+        for k in 0..6000u32 {
+            let t = k as f32 * DT;
+            let gain = if t < 2.0 { [0.0, 1.0] } else { [1.0, 1.0] };
+            let (mut ev, mut iso) = ([None], [[None; 2]]);
+            let exc = parts::<1>(ch.period(&c, &[bump(t)], &[v], &|_, _| true, &mut ev, &mut iso));
+            pending.rotate_left(1);
+            pending[3] = gain[0] * exc[0][0] + gain[1] * exc[0][1];
+            v += 0.7 * pending[2] * DT;
+            for (j, e) in iso[0].iter().enumerate() {
+                if let Some(e) = e {
+                    log.push((k, j, *e));
+                }
+            }
+        }
+        assert!(
+            matches!(log[0], (_, 0, IsolationEvent::Flagged(_))),
+            "{log:?}"
+        );
+        let (k, j, e) = log[1];
+        assert_eq!((j, e), (0, IsolationEvent::Cleared), "{log:?}");
+        // Tested at 2.57 s (still dead: the first after 1.57 s is before 2 s), then passes at
+        // about 2.6 s and 3.6 s.
+        assert!((3000..4000).contains(&k), "cleared at period {k}");
+        assert_eq!(log.len(), 2);
+    }
+
+    #[test]
+    fn a_test_whose_drive_leaves_control_is_aborted_and_names_nobody() {
+        let c = cfg();
+        let mut ch = JointChecks::<1, 2>::new();
+        let mut got = Vec::new();
+        for k in 0..2000u32 {
+            let t = k as f32 * DT;
+            let usable = |_: usize, j: usize| j == 0 || k < 1520;
+            let (mut ev, mut iso) = ([None], [[None; 2]]);
+            let exc = parts::<1>(ch.period(&c, &[bump(t)], &[0.0], &usable, &mut ev, &mut iso));
+            if k > 1520 {
+                assert_eq!(exc, [[0.0; 2]], "no excitation once aborted");
+            }
+            assert_eq!(iso, [[None; 2]]);
+            got.extend(ev[0]);
+        }
+        assert!(
+            matches!(got[..], [CheckEvent::Started { .. }, CheckEvent::Aborted]),
+            "{got:?}"
+        );
+    }
+
+    #[test]
+    fn off_it_excites_nothing_and_no_input_makes_it_panic() {
+        let mut ch = JointChecks::<2, 2>::new();
+        let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
+        let off = JointCheckConfig::DEFAULT;
+        let x = ch.period(&off, &[1.0; 2], &[1.0; 2], &|_, _| true, &mut ev, &mut iso);
+        assert_eq!(x, None);
+        let c = JointCheckConfig {
+            half_periods: 0,
+            bucket_periods: 0,
+            lag_periods: 0,
+            ..cfg()
+        };
+        for k in 0..5000u32 {
+            let bad = [f32::NAN, f32::INFINITY, -0.0, 1e38, f32::MIN_POSITIVE][k as usize % 5];
+            let x = ch.period(
+                &c,
+                &[bad, 1.0],
+                &[bad; 2],
+                &|_, _| k % 7 != 0,
+                &mut ev,
+                &mut iso,
+            );
+            assert!(parts::<2>(x).iter().flatten().all(|v| v.is_finite()));
+        }
+    }
+}

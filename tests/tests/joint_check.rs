@@ -1,0 +1,197 @@
+//! Faults the drives' estimates hide (`cycle::joint_check`), closed loop: the paper's two stuck
+//! drives, each reporting the torque it was asked for, are invisible to the torque monitors and
+//! named by the joint check within 200 ms of their onset, and re-admitted once repaired; the
+//! excitation leaves the tracking as it was; a run without faults, tested every 0.4 s, names
+//! nobody.
+
+use closed_loop_tests::{Outcome, run};
+use cycle::{CheckEvent, FailureKind, IsolationEvent};
+use host_sim::{ControllerKind, Precision, Scenario};
+
+/// The paper's scenario, its faults hidden from the drives' estimates, the check `on` or off.
+fn hidden(on: bool) -> Scenario {
+    let mut s = Scenario::paper();
+    for f in &mut s.faults {
+        f.hides_torque = true;
+    }
+    s.joint_check.enabled = on;
+    s
+}
+
+fn go(s: &Scenario) -> Outcome {
+    run(s, ControllerKind::Paper, Precision::F64)
+}
+
+fn flags(o: &Outcome) -> Vec<(f64, usize, usize, FailureKind)> {
+    o.run
+        .isolation_events
+        .iter()
+        .filter_map(|&(t, i, j, e)| match e {
+            IsolationEvent::Flagged(k) => Some((t, i, j, k)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Both joints' max |e| over `[a, b)` s of `b_run` within `frac` of `a_run`'s.
+fn tracks_as(a_run: &Outcome, b_run: &Outcome, (a, b): (f64, f64), frac: f64, what: &str) {
+    for i in 0..2 {
+        let col = a_run.run.trace.joint(i).e();
+        let (ea, eb) = (a_run.max_abs(col, a, b), b_run.max_abs(col, a, b));
+        assert!(
+            (eb - ea).abs() <= frac * ea,
+            "joint {}: max |e| {eb} {what}, {ea} without",
+            i + 1
+        );
+    }
+}
+
+#[test]
+fn hidden_stuck_drives_are_named_by_the_joint_check_within_200_ms_and_readmitted_after_repair() {
+    let off = go(&hidden(false));
+    assert_eq!(
+        flags(&off),
+        vec![],
+        "the monitors cannot see a fault the estimate hides"
+    );
+    let on = go(&hidden(true));
+    let f = flags(&on);
+    assert_eq!(f.len(), 2, "{f:?}\n{:?}", on.run.check_events);
+    for (t, i, j, k) in &f {
+        assert_eq!(*j, 1, "drive 2 of joint {} is the stuck one: {f:?}", i + 1);
+        assert!(matches!(k, FailureKind::Hidden { .. }), "{k:?}");
+        assert!(
+            (5.0..=5.2).contains(t),
+            "joint {} named at {t} s, not within 200 ms of 5 s",
+            i + 1
+        );
+    }
+    assert_eq!(
+        f.iter().map(|x| x.1).collect::<Vec<_>>(),
+        vec![0, 1],
+        "both joints"
+    );
+    // Tested again every second while stuck (named each time), cleared after two passes once
+    // repaired at 10 s.
+    let cleared: Vec<_> = on
+        .run
+        .isolation_events
+        .iter()
+        .filter(|e| e.3 == IsolationEvent::Cleared)
+        .collect();
+    assert_eq!(cleared.len(), 2, "{:?}", on.run.isolation_events);
+    for (t, _, j, _) in cleared {
+        assert_eq!(*j, 1);
+        assert!(
+            (10.0..12.5).contains(t),
+            "cleared at {t} s: {:?}",
+            on.run.check_events
+        );
+    }
+    // The excitation leaves the tracking as it was: report only (no re-allocation), the
+    // fault window's max |e| within 5 % of the run without the check.
+    tracks_as(&off, &on, (5.0, 10.0), 0.05, "with the check");
+}
+
+#[test]
+fn a_run_without_faults_tested_every_400_ms_names_nobody_and_tracks_as_without() {
+    let mut s = Scenario::paper();
+    s.faults.clear();
+    let plain = go(&s);
+    s.joint_check.enabled = true;
+    s.joint_check.self_test_ms = 400.0;
+    let tested = go(&s);
+    let finished: Vec<_> = tested
+        .run
+        .check_events
+        .iter()
+        .filter_map(|e| match e.2 {
+            CheckEvent::Finished { named, t, .. } => Some((named, t)),
+            _ => None,
+        })
+        .collect();
+    assert!(finished.len() >= 80, "{} tests", finished.len());
+    assert!(finished.iter().all(|(n, _)| n.is_none()), "{finished:?}");
+    assert_eq!(flags(&tested), vec![]);
+    // Healthy pairs cancel: the tracking after the funnel's transient is the untested run's,
+    // within a tenth of its error.
+    tracks_as(&plain, &tested, (2.0, 20.0), 0.1, "tested");
+}
+
+/// `scenarios/hidden.toml` is the scenario these tests build: the paper's, its faults hidden,
+/// the check on with its defaults.
+#[test]
+fn the_shipped_hidden_scenario_is_the_one_tested() {
+    let file = Scenario::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/hidden.toml"
+    )))
+    .expect("scenarios/hidden.toml loads");
+    let built = hidden(true);
+    assert_eq!(file.faults, built.faults);
+    assert_eq!(file.joint_check, built.joint_check);
+    assert_eq!(file.isolation, built.isolation);
+    assert_eq!(file.controller, built.controller);
+}
+
+/// `scenarios/campaign-hidden.toml`: 7 hidden faults on each drive at 4 start times, with and
+/// without re-allocation, the trigger alone or with a self-test every 0.4 s (448 cases). Every
+/// case holds its bounds and no drive but the faulted one is ever named; what the trigger names
+/// it names within 200 ms; with the self-test, at least 200 of the 224 faults are named.
+#[test]
+fn the_hidden_campaign_names_only_faulted_drives_and_the_trigger_within_200_ms() {
+    let (c, r) = closed_loop_tests::campaign("campaign-hidden.toml");
+    assert_eq!(r.results.len(), 448);
+    let self_test = c
+        .axes
+        .iter()
+        .position(|a| a.key == "joint_check.self_test_ms")
+        .expect("axis");
+    let mut named_self_tested = 0;
+    for case in &r.results {
+        let what = format!("{:?}", case.values);
+        assert_eq!(case.verdict.as_str(), "held", "{what}");
+        assert_eq!(case.false_flags, 0, "{what}");
+        let Some(ms) = case.isolation_ms else {
+            continue;
+        };
+        if case.values[self_test] == "0" {
+            assert!(ms <= 200.0, "{ms} ms: {what}");
+        } else {
+            named_self_tested += 1;
+        }
+    }
+    assert!(named_self_tested >= 200, "{named_self_tested} of 224");
+}
+
+/// Re-allocating with `idle_hold_ms`, a drive the check names is sent IDLE as one its monitor
+/// flags is: in the paper scenario with both stuck drives hidden, joint 1's goes IDLE in the
+/// period it is named, its trial comes a hold later, and each trial while stuck names it again.
+/// (Joint 2's test, which starts the period after, is spoiled by that step on joint 1 through the
+/// arm's coupling: 3.1 standard errors, named by no test in this run.)
+#[test]
+fn a_drive_the_check_names_goes_idle_like_a_flagged_one() {
+    use cycle::DriveHealth;
+    let mut s = hidden(true);
+    s.isolation.reallocate = true;
+    s.isolation.idle_hold_ms = Some(1000);
+    let o = go(&s);
+    assert!(o.inside());
+    let named: Vec<_> = flags(&o).iter().filter(|x| x.1 == 0).map(|x| x.0).collect();
+    assert!(
+        named.len() >= 2 && (5.0..=5.2).contains(&named[0]),
+        "{named:?}"
+    );
+    let h: Vec<_> = o
+        .run
+        .health_events
+        .iter()
+        .filter(|e| e.1 == 0 && e.2 == 1 && e.0 > 1.0)
+        .map(|e| (e.0, e.3))
+        .collect();
+    assert_eq!(h[0], (named[0], DriveHealth::Idle), "{h:?}");
+    assert_eq!(h[1].1, DriveHealth::Settling, "{h:?}");
+    assert!(h[1].0 - h[0].0 >= 1.0, "{h:?}");
+    // Named again at a trial: IDLE in that period too.
+    assert!(h.contains(&(named[1], DriveHealth::Idle)), "{h:?}");
+}
