@@ -21,6 +21,9 @@ ODRIVE_DBC = "odrive-cansimple-0.6.10.dbc"
 INTENDED = {
     ("Set_Axis_State", "length"): "sent as 4 bytes, as ODrive's own Python CAN example does and "
     "firmware 0.6 takes; the codec takes ODrive's 8-byte form too",
+    ("Get_Version", "cycle time"): "sent on request (RTR) or at version_msg_rate_ms, which "
+    "host-sim odrive-setup sets to 0 (a version is read once, not every 100 ms); the emulated drives "
+    "send it so",
     ("Set_Input_Torque", "length"): "sent as 4 bytes (ODrive's Python example; firmware 0.6 takes "
     "it): 69.0 % instead of 84.9 % worst-case bus load at 1 kHz with four drives and Get_Torques every 15 ms; the codec "
     "takes ODrive's 8-byte form too",

@@ -87,21 +87,25 @@ pub fn commands(s: &Scenario, bench: Bench) -> Result<String, String> {
                 "axis0.config.can.encoder_msg_rate_ms",
                 format!("{encoder_ms:.0}"),
             );
-            for (name, ms) in [("torques", s.bus.torques_ms), ("error", s.bus.error_ms)] {
+            // The cycle uses Get_Torques and Get_Error; the rest only as the scenario asks (an
+            // operator's tools), off by default so the bus carries what the cycle needs.
+            let b = &s.bus;
+            for (name, ms) in [
+                ("torques", b.torques_ms),
+                ("error", b.error_ms),
+                ("iq", b.iq_ms),
+                ("temperature", b.temperature_ms),
+                ("bus_voltage", b.bus_voltage_ms),
+                ("powers", b.powers_ms),
+            ] {
                 set(
                     &mut o,
                     &format!("axis0.config.can.{name}_msg_rate_ms"),
                     ms.to_string(),
                 );
             }
-            // Not used by the cycle: off, so the bus carries what it needs.
-            for off in ["iq", "temperature", "bus_voltage", "version"] {
-                set(
-                    &mut o,
-                    &format!("axis0.config.can.{off}_msg_rate_ms"),
-                    "0".into(),
-                );
-            }
+            // Read once by a tool that wants it, on request.
+            set(&mut o, "axis0.config.can.version_msg_rate_ms", "0".into());
             set(
                 &mut o,
                 "axis0.controller.config.control_mode",

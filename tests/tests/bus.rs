@@ -41,6 +41,49 @@ fn bus_load_stays_within_budget() {
     assert_eq!((b.rejected, b.unknown_node, b.dropped), (0, 0, 0));
 }
 
+/// The drives' other reports at rates a ros_odrive user might set (Get_Iq and Get_Powers every
+/// 10 ms, Get_Temperature and Get_Bus_Voltage_Current every 100 ms): on the bus at those rates
+/// and counted in the load, while the cycle, which does not use them, runs to the bit as
+/// without them. The load they add is what makes them off by default.
+#[test]
+fn telemetry_at_its_rates_is_on_the_bus_and_changes_nothing_the_cycle_does() {
+    let base = Scenario::paper();
+    let mut s = base.clone();
+    s.bus.iq_ms = 10;
+    s.bus.powers_ms = 10;
+    s.bus.temperature_ms = 100;
+    s.bus.bus_voltage_ms = 100;
+    let a = run(&base, ControllerKind::Paper, Precision::F64);
+    let o = run(&s, ControllerKind::Paper, Precision::F64);
+    let b = &o.summary.bus;
+    let fps = |name: &str| b.frames_per_s.get(name).copied().unwrap_or(0.0);
+    for (name, per_s) in [
+        ("GetIq", 400.0),
+        ("GetPowers", 400.0),
+        ("GetTemperature", 40.0),
+        ("GetBusVoltageCurrent", 40.0),
+    ] {
+        assert!(
+            (fps(name) - per_s).abs() < 0.01 * per_s,
+            "{name}: {:?}",
+            b.frames_per_s
+        );
+    }
+    assert!(!a.summary.bus.frames_per_s.contains_key("GetIq"));
+    // 880 more 8-byte frames a second, at most 135 bits each with stuffing: 11.9 % of 1 Mbit/s.
+    let added = b.load_percent - a.summary.bus.load_percent;
+    assert!((11.0..=11.9).contains(&added), "{added} %");
+    assert!(o.summary.fault.is_none() && o.inside());
+    let rows = |x: &closed_loop_tests::Outcome| {
+        x.run
+            .trace
+            .iter_rows()
+            .map(<[f64]>::to_vec)
+            .collect::<Vec<_>>()
+    };
+    assert!(rows(&a) == rows(&o), "the cycle's run changed");
+}
+
 /// The paper's fault on a real bus is silent: the stuck drives keep reporting CLOSED_LOOP with no
 /// error, so the cycle never flags them, and the adaptive law alone compensates.
 #[test]
@@ -337,9 +380,10 @@ fn a_drive_whose_error_clears_is_readmitted_after_it_settles() {
     assert!(!o.run.health_events.iter().any(|e| readmit(&e)));
 }
 
-/// A remote request on the bus (another host polling a drive, as odrivetool or a CAN tool may)
-/// is answered by the emulated drive at its next report, and reaches the cycle as another
-/// host's frame, not as feedback.
+/// A remote request on the bus (another host polling a drive, as odrivetool, ros_odrive or a
+/// CAN tool may) is answered by the emulated drive at its next report, for every Get_* message
+/// of firmware 0.6 but the heartbeat, and reaches the cycle as another host's frame, not as
+/// feedback.
 #[test]
 fn remote_requests_are_answered_by_the_drive() {
     use canproto::{CmdId, Message, NodeId};
@@ -350,7 +394,16 @@ fn remote_requests_are_answered_by_the_drive() {
     arm.emit(t(0), &mut wire.a());
     while wire.b().try_recv().is_some() {}
     let node = NodeId::new(1).unwrap();
-    for cmd in [CmdId::GetTorques, CmdId::GetError] {
+    let asked = [
+        CmdId::GetTorques,
+        CmdId::GetError,
+        CmdId::GetVersion,
+        CmdId::GetIq,
+        CmdId::GetTemperature,
+        CmdId::GetBusVoltageCurrent,
+        CmdId::GetPowers,
+    ];
+    for cmd in asked {
         arm.receive(t(500), &Message::request_frame(node, cmd));
     }
     arm.emit(t(1000), &mut wire.a());
@@ -358,7 +411,7 @@ fn remote_requests_are_answered_by_the_drive() {
     while let Some(f) = wire.b().try_recv() {
         if let Ok((n, m)) = Message::parse(&f)
             && n == node
-            && matches!(m, Message::Torques { .. } | Message::Error { .. })
+            && asked.contains(&m.cmd())
         {
             answers.push(m);
         }
@@ -373,8 +426,31 @@ fn remote_requests_are_answered_by_the_drive() {
             Message::Error {
                 active_errors: 0,
                 disarm_reason: 0
-            }
+            },
+            // An ODrive S1 on firmware 0.6.11, idle, at ambient temperature on a 48 V bus.
+            Message::Version(canproto::Version {
+                protocol: 2,
+                hw: [5, 2, 0],
+                fw: [0, 6, 11],
+                fw_unreleased: 0
+            }),
+            Message::Iq {
+                setpoint_a: 0.0,
+                measured_a: 0.0
+            },
+            Message::Temperature {
+                fet_c: 25.0,
+                motor_c: 25.0
+            },
+            Message::BusVoltageCurrent {
+                voltage_v: 48.0,
+                current_a: 0.0
+            },
+            Message::Powers {
+                electrical_w: 0.0,
+                mechanical_w: 0.0
+            },
         ],
-        "drive 1 answers both requests at 1 ms (its cyclic Get_Torques starts at 0, the next is at 15 ms)"
+        "drive 1 answers every request at 1 ms (its cyclic Get_Torques starts at 0, the next is at 15 ms)"
     );
 }

@@ -16,10 +16,13 @@ impl NodeId {
     }
 }
 
-/// The command ids of CAN Simple that this product uses.
+/// The command ids of CAN Simple that this product uses, or answers as an emulated drive.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[repr(u8)]
 pub enum CmdId {
+    /// Drive -> host, on request or every `version_msg_rate_ms`: protocol, hardware and
+    /// firmware versions.
+    GetVersion = 0x00,
     /// Drive -> host, every 100 ms by default: axis error, axis state.
     Heartbeat = 0x01,
     /// Host -> drive: emergency stop (no data).
@@ -34,16 +37,28 @@ pub enum CmdId {
     SetControllerMode = 0x0B,
     /// Host -> drive: torque setpoint, Nm.
     SetInputTorque = 0x0E,
+    /// Drive -> host, on request or every `iq_msg_rate_ms`: q-axis current setpoint and
+    /// measurement, A.
+    GetIq = 0x14,
+    /// Drive -> host, on request or every `temperature_msg_rate_ms`: FET and motor
+    /// temperatures, deg C.
+    GetTemperature = 0x15,
+    /// Drive -> host, on request or every `bus_voltage_msg_rate_ms`: DC bus voltage and current.
+    GetBusVoltageCurrent = 0x17,
     /// Host -> drive: clear latched errors.
     ClearErrors = 0x18,
     /// Drive -> host: torque target and estimate, Nm.
     GetTorques = 0x1C,
+    /// Drive -> host, on request or every `powers_msg_rate_ms`: electrical and mechanical
+    /// power, W.
+    GetPowers = 0x1D,
 }
 
 impl CmdId {
     /// The command with id `raw` (0-31), if this product uses it.
     pub const fn from_raw(raw: u8) -> Option<Self> {
         Some(match raw {
+            0x00 => Self::GetVersion,
             0x01 => Self::Heartbeat,
             0x02 => Self::Estop,
             0x03 => Self::GetError,
@@ -51,8 +66,12 @@ impl CmdId {
             0x09 => Self::GetEncoderEstimates,
             0x0B => Self::SetControllerMode,
             0x0E => Self::SetInputTorque,
+            0x14 => Self::GetIq,
+            0x15 => Self::GetTemperature,
+            0x17 => Self::GetBusVoltageCurrent,
             0x18 => Self::ClearErrors,
             0x1C => Self::GetTorques,
+            0x1D => Self::GetPowers,
             _ => return None,
         })
     }

@@ -36,7 +36,7 @@ pub mod stuffing;
 
 pub use id::{CmdId, NodeId};
 pub use meter::BusMeter;
-pub use odrive::{AxisState, DecodeError, Message, axis_error, procedure_result};
+pub use odrive::{AxisState, DecodeError, Message, Version, axis_error, procedure_result};
 pub use protocol::{DriveCommand, DriveEvent, DriveProtocol, OdriveCanSimple};
 pub use seam::RawFrame;
 pub use stuffing::exact_bits;

@@ -1,9 +1,10 @@
-//! The ODrive CAN Simple messages in use (firmware 0.6 layout), with a zero-copy-free codec:
+//! The ODrive CAN Simple messages in use or answered (firmware 0.6 layout), with a codec:
 //! `parse` checks the id and the exact length before reading any field, so no accessor can panic;
 //! `emit` writes a frame of the exact length.
 //!
 //! | id | message | payload (little-endian) |
 //! |---|---|---|
+//! | 0x000 | Get_Version | u8 protocol, u8 hw major, minor, variant, u8 fw major, minor, revision, unreleased |
 //! | 0x001 | Heartbeat | u32 axis_error, u8 axis_state, u8 procedure_result, u8 trajectory_done, u8 reserved |
 //! | 0x002 | Estop | none |
 //! | 0x003 | Get_Error | u32 active errors, u32 disarm reason |
@@ -11,8 +12,15 @@
 //! | 0x009 | Get_Encoder_Estimates | f32 pos (turns), f32 vel (turns/s) |
 //! | 0x00B | Set_Controller_Mode | u32 control mode, u32 input mode |
 //! | 0x00E | Set_Input_Torque | f32 torque (Nm) |
+//! | 0x014 | Get_Iq | f32 Iq setpoint, f32 Iq measured (A) |
+//! | 0x015 | Get_Temperature | f32 FET, f32 motor temperature (deg C) |
+//! | 0x017 | Get_Bus_Voltage_Current | f32 bus voltage (V), f32 bus current (A) |
 //! | 0x018 | Clear_Errors | u8 identify |
 //! | 0x01C | Get_Torques | f32 torque target, f32 torque estimate (Nm) |
+//! | 0x01D | Get_Powers | f32 electrical power, f32 mechanical power (W) |
+//!
+//! The cycle uses the heartbeat, the encoder estimates, Get_Error and Get_Torques; the other
+//! Get_* messages are what an emulated drive answers (an operator's tools ask for them).
 //!
 //! The 0.5 firmware's heartbeat has the axis state as a u32 at byte 4; 0.6 splits those bytes
 //! into state, procedure result and trajectory-done flag. Decoding a 0.6 heartbeat with the 0.5
@@ -153,6 +161,49 @@ pub enum Message {
         /// Estimate, Nm.
         estimate_nm: f32,
     },
+    /// Protocol, hardware and firmware versions.
+    Version(Version),
+    /// The q-axis (torque-producing) current.
+    Iq {
+        /// What the current controller is asked for, A.
+        setpoint_a: f32,
+        /// What it measures, A.
+        measured_a: f32,
+    },
+    /// Temperatures.
+    Temperature {
+        /// The inverter's power stage, deg C.
+        fet_c: f32,
+        /// The motor's thermistor, deg C (NaN on ODrive with none configured).
+        motor_c: f32,
+    },
+    /// The DC bus.
+    BusVoltageCurrent {
+        /// Voltage, V.
+        voltage_v: f32,
+        /// Current drawn (negative: regenerating), A.
+        current_a: f32,
+    },
+    /// Powers.
+    Powers {
+        /// Drawn from the bus (negative: regenerating), W.
+        electrical_w: f32,
+        /// Delivered at the shaft, torque times speed, W.
+        mechanical_w: f32,
+    },
+}
+
+/// A Get_Version payload: one byte each, in wire order.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Version {
+    /// CAN Simple protocol version (2 on firmware 0.6).
+    pub protocol: u8,
+    /// Hardware major, minor, variant.
+    pub hw: [u8; 3],
+    /// Firmware major, minor, revision.
+    pub fw: [u8; 3],
+    /// 1 for a firmware build that was not released.
+    pub fw_unreleased: u8,
 }
 
 /// Why a frame is not a valid message.
@@ -237,6 +288,11 @@ impl Message {
             Self::SetInputTorque { .. } => CmdId::SetInputTorque,
             Self::ClearErrors { .. } => CmdId::ClearErrors,
             Self::Torques { .. } => CmdId::GetTorques,
+            Self::Version(_) => CmdId::GetVersion,
+            Self::Iq { .. } => CmdId::GetIq,
+            Self::Temperature { .. } => CmdId::GetTemperature,
+            Self::BusVoltageCurrent { .. } => CmdId::GetBusVoltageCurrent,
+            Self::Powers { .. } => CmdId::GetPowers,
         }
     }
 
@@ -253,7 +309,12 @@ impl Message {
             | CmdId::GetError
             | CmdId::GetEncoderEstimates
             | CmdId::SetControllerMode
-            | CmdId::GetTorques => 8,
+            | CmdId::GetTorques
+            | CmdId::GetVersion
+            | CmdId::GetIq
+            | CmdId::GetTemperature
+            | CmdId::GetBusVoltageCurrent
+            | CmdId::GetPowers => 8,
             CmdId::SetAxisState | CmdId::SetInputTorque => 4,
             CmdId::ClearErrors => 1,
             CmdId::Estop => 0,
@@ -325,6 +386,28 @@ impl Message {
             CmdId::GetTorques => Self::Torques {
                 target_nm: f32_at(d, 0),
                 estimate_nm: f32_at(d, 4),
+            },
+            CmdId::GetVersion => Self::Version(Version {
+                protocol: byte(d, 0),
+                hw: [byte(d, 1), byte(d, 2), byte(d, 3)],
+                fw: [byte(d, 4), byte(d, 5), byte(d, 6)],
+                fw_unreleased: byte(d, 7),
+            }),
+            CmdId::GetIq => Self::Iq {
+                setpoint_a: f32_at(d, 0),
+                measured_a: f32_at(d, 4),
+            },
+            CmdId::GetTemperature => Self::Temperature {
+                fet_c: f32_at(d, 0),
+                motor_c: f32_at(d, 4),
+            },
+            CmdId::GetBusVoltageCurrent => Self::BusVoltageCurrent {
+                voltage_v: f32_at(d, 0),
+                current_a: f32_at(d, 4),
+            },
+            CmdId::GetPowers => Self::Powers {
+                electrical_w: f32_at(d, 0),
+                mechanical_w: f32_at(d, 4),
             },
         };
         Ok((node, m))
@@ -399,11 +482,32 @@ impl Message {
             Self::SetInputTorque { torque_nm } => put(0, torque_nm.to_le_bytes()),
             Self::ClearErrors { identify } => d[0] = u8::from(identify),
             Self::Torques {
-                target_nm,
-                estimate_nm,
+                target_nm: a,
+                estimate_nm: b,
+            }
+            | Self::Iq {
+                setpoint_a: a,
+                measured_a: b,
+            }
+            | Self::Temperature {
+                fet_c: a,
+                motor_c: b,
+            }
+            | Self::BusVoltageCurrent {
+                voltage_v: a,
+                current_a: b,
+            }
+            | Self::Powers {
+                electrical_w: a,
+                mechanical_w: b,
             } => {
-                put(0, target_nm.to_le_bytes());
-                put(4, estimate_nm.to_le_bytes());
+                put(0, a.to_le_bytes());
+                put(4, b.to_le_bytes());
+            }
+            Self::Version(v) => {
+                let [h0, h1, h2] = v.hw;
+                let [f0, f1, f2] = v.fw;
+                d = [v.protocol, h0, h1, h2, f0, f1, f2, v.fw_unreleased];
             }
         }
         let cmd = self.cmd();
@@ -627,9 +731,31 @@ mod tests {
             f.clone()
                 .prop_map(|t| Message::SetInputTorque { torque_nm: t }),
             any::<bool>().prop_map(|i| Message::ClearErrors { identify: i }),
-            (f.clone(), f).prop_map(|(a, b)| Message::Torques {
+            (f.clone(), f.clone()).prop_map(|(a, b)| Message::Torques {
                 target_nm: a,
                 estimate_nm: b
+            }),
+            any::<[u8; 8]>().prop_map(|b| Message::Version(Version {
+                protocol: b[0],
+                hw: [b[1], b[2], b[3]],
+                fw: [b[4], b[5], b[6]],
+                fw_unreleased: b[7],
+            })),
+            (f.clone(), f.clone()).prop_map(|(a, b)| Message::Iq {
+                setpoint_a: a,
+                measured_a: b
+            }),
+            (f.clone(), f.clone()).prop_map(|(a, b)| Message::Temperature {
+                fet_c: a,
+                motor_c: b
+            }),
+            (f.clone(), f.clone()).prop_map(|(a, b)| Message::BusVoltageCurrent {
+                voltage_v: a,
+                current_a: b
+            }),
+            (f.clone(), f).prop_map(|(a, b)| Message::Powers {
+                electrical_w: a,
+                mechanical_w: b
             }),
         ]
     }

@@ -56,6 +56,9 @@ pub enum DriveEvent {
         /// Estimate, Nm.
         estimate_nm: f32,
     },
+    /// A drive's report the cycle does not act on (version, current, temperatures, bus voltage
+    /// and current, powers: what an operator's tools ask for).
+    Telemetry,
     /// A frame addressed by the host to a drive (seen on a shared bus); not feedback.
     HostCommand,
 }
@@ -146,6 +149,11 @@ impl DriveProtocol for OdriveCanSimple {
                 target_nm,
                 estimate_nm,
             },
+            Message::Version(_)
+            | Message::Iq { .. }
+            | Message::Temperature { .. }
+            | Message::BusVoltageCurrent { .. }
+            | Message::Powers { .. } => DriveEvent::Telemetry,
             Message::Estop
             | Message::SetAxisState { .. }
             | Message::SetControllerMode { .. }

@@ -9,7 +9,7 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::process::Command;
 
-use canproto::{AxisState, Message, NodeId, RawFrame, axis_error};
+use canproto::{AxisState, Message, NodeId, RawFrame, Version, axis_error};
 
 fn signals(m: &Message) -> (&'static str, String) {
     let f = |x: f32| f64::from(x);
@@ -75,6 +75,55 @@ fn signals(m: &Message) -> (&'static str, String) {
                 f(estimate_nm)
             ),
         ),
+        Message::Version(v) => (
+            "Get_Version",
+            format!(
+                "Protocol_Version={} Hw_Version_Major={} Hw_Version_Minor={} Hw_Version_Variant={} \
+                 Fw_Version_Major={} Fw_Version_Minor={} Fw_Version_Revision={} Fw_Version_Unreleased={}",
+                v.protocol, v.hw[0], v.hw[1], v.hw[2], v.fw[0], v.fw[1], v.fw[2], v.fw_unreleased
+            ),
+        ),
+        Message::Iq {
+            setpoint_a,
+            measured_a,
+        } => (
+            "Get_Iq",
+            format!(
+                "Iq_Setpoint={:?} Iq_Measured={:?}",
+                f(setpoint_a),
+                f(measured_a)
+            ),
+        ),
+        Message::Temperature { fet_c, motor_c } => (
+            "Get_Temperature",
+            format!(
+                "FET_Temperature={:?} Motor_Temperature={:?}",
+                f(fet_c),
+                f(motor_c)
+            ),
+        ),
+        Message::BusVoltageCurrent {
+            voltage_v,
+            current_a,
+        } => (
+            "Get_Bus_Voltage_Current",
+            format!(
+                "Bus_Voltage={:?} Bus_Current={:?}",
+                f(voltage_v),
+                f(current_a)
+            ),
+        ),
+        Message::Powers {
+            electrical_w,
+            mechanical_w,
+        } => (
+            "Get_Powers",
+            format!(
+                "Electrical_Power={:?} Mechanical_Power={:?}",
+                f(electrical_w),
+                f(mechanical_w)
+            ),
+        ),
     }
 }
 
@@ -130,6 +179,28 @@ fn dbc_round_trip_with_cantools() {
         Message::Error {
             active_errors: 0,
             disarm_reason: u32::MAX,
+        },
+        Message::Version(Version {
+            protocol: 2,
+            hw: [5, 2, 0],
+            fw: [0, 6, 11],
+            fw_unreleased: 1,
+        }),
+        Message::Iq {
+            setpoint_a: 6.25,
+            measured_a: -0.031_25,
+        },
+        Message::Temperature {
+            fet_c: 41.5,
+            motor_c: 87.125,
+        },
+        Message::BusVoltageCurrent {
+            voltage_v: 48.0,
+            current_a: -1.75,
+        },
+        Message::Powers {
+            electrical_w: 43.75,
+            mechanical_w: -12.5,
         },
     ];
     let mut text = String::new();

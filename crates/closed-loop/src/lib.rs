@@ -60,6 +60,9 @@ pub struct WorldSpec<'a, T, A, const J: usize, const M: usize> {
     pub torques_period: Duration,
     /// The drives' Get_Error interval (`error_msg_rate_ms`; zero: off), staggered the same way.
     pub error_period: Duration,
+    /// The drives' Get_Iq, Get_Temperature, Get_Bus_Voltage_Current and Get_Powers intervals,
+    /// in that order (zero: off), staggered the same way.
+    pub telemetry_periods: [Duration; 4],
     /// The drives' watchdog timeout.
     pub watchdog: Duration,
     /// Dropped and delayed frames.
@@ -114,6 +117,18 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> WorldSpec<'_, T
                     ),
                     torques: staggered(self.torques_period, i, j),
                     errors: staggered(self.error_period, i, j),
+                    telemetry: {
+                        let [iq, temperature, bus_voltage, powers] =
+                            self.telemetry_periods.map(|p| staggered(p, i, j));
+                        drive_emu::Telemetry {
+                            version: None,
+                            iq,
+                            temperature,
+                            bus_voltage,
+                            powers,
+                        }
+                    },
+                    motor: drive_emu::MotorModel::DEFAULT,
                     watchdog_timeout: self.watchdog,
                     rad_per_turn: core::f32::consts::TAU,
                 })

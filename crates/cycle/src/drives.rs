@@ -170,7 +170,7 @@ impl DriveState {
                     self.implausible = self.implausible.wrapping_add(1);
                 }
             }
-            DriveEvent::HostCommand => {}
+            DriveEvent::Telemetry | DriveEvent::HostCommand => {}
         }
     }
 

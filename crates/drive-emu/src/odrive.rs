@@ -22,12 +22,52 @@
 //!   report per joint per period, not one per drive), and where set Get_Torques
 //!   (`torques_msg_rate_ms`: the torque target and the drive's estimate of what it delivers)
 //!   and Get_Error (`error_msg_rate_ms`). A rate of zero is off, as on ODrive.
-//! - A remote request (RTR) for Get_Error, Get_Encoder_Estimates or Get_Torques is answered at
-//!   the next poll, whatever the rates (the other Get_* messages of firmware 0.6, version,
-//!   Iq, temperatures, bus voltage and current, powers, are not emulated).
+//! - Get_Version, Get_Iq, Get_Temperature, Get_Bus_Voltage_Current and Get_Powers at their
+//!   rates where set (`version_msg_rate_ms`, `iq_msg_rate_ms`, ...; off by default), from the
+//!   drive's [`MotorModel`]: the current and powers of its torque estimate, its temperatures.
+//! - A remote request (RTR) for any of the Get_* messages above is answered at the next poll,
+//!   whatever the rates (the heartbeat is not requested: it is cyclic).
 
 use canproto::{AxisState, CmdId, Message, NodeId, RawFrame, axis_error, procedure_result};
 use seam::{Duration, Instant};
+
+use crate::motor::{MotorModel, Thermal};
+
+/// The reports a drive sends only where configured (each an interval and the offset of the
+/// first; None: off, ODrive's default) and always on request.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Telemetry {
+    /// Get_Version (`version_msg_rate_ms`).
+    pub version: Option<(Duration, Duration)>,
+    /// Get_Iq (`iq_msg_rate_ms`).
+    pub iq: Option<(Duration, Duration)>,
+    /// Get_Temperature (`temperature_msg_rate_ms`).
+    pub temperature: Option<(Duration, Duration)>,
+    /// Get_Bus_Voltage_Current (`bus_voltage_msg_rate_ms`).
+    pub bus_voltage: Option<(Duration, Duration)>,
+    /// Get_Powers (`powers_msg_rate_ms`).
+    pub powers: Option<(Duration, Duration)>,
+}
+
+impl Telemetry {
+    /// None sent unasked.
+    pub const OFF: Self = Self {
+        version: None,
+        iq: None,
+        temperature: None,
+        bus_voltage: None,
+        powers: None,
+    };
+}
+
+/// The commands of [`Telemetry`], in its order (and the order they go out in one poll).
+const TELEMETRY: [CmdId; 5] = [
+    CmdId::GetVersion,
+    CmdId::GetIq,
+    CmdId::GetTemperature,
+    CmdId::GetBusVoltageCurrent,
+    CmdId::GetPowers,
+];
 
 /// Timing and identity of one drive.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -44,6 +84,10 @@ pub struct OdriveConfig {
     pub torques: Option<(Duration, Duration)>,
     /// Get_Error interval and the offset of the first (None: off, ODrive's default).
     pub errors: Option<(Duration, Duration)>,
+    /// The other Get_* reports' rates.
+    pub telemetry: Telemetry,
+    /// The motor, power stage and supply behind them.
+    pub motor: MotorModel,
     /// Watchdog timeout.
     pub watchdog_timeout: Duration,
     /// Joint radians per motor turn.
@@ -82,6 +126,14 @@ impl Cyclic {
         }
     }
 
+    /// A schedule at a configured rate, if there is one.
+    const fn at(rate: Option<(Duration, Duration)>) -> Option<Self> {
+        match rate {
+            Some((p, ph)) => Some(Self::new(p, ph)),
+            None => None,
+        }
+    }
+
     /// Whether it is due at `now` (the first poll starts the schedule, `phase` later).
     fn due(&mut self, now: Instant) -> bool {
         let at = *self.next.get_or_insert(now + self.phase);
@@ -109,6 +161,8 @@ pub struct OdriveEmu {
     encoder: Cyclic,
     torques: Option<Cyclic>,
     errors: Option<Cyclic>,
+    telemetry: [Option<Cyclic>; TELEMETRY.len()],
+    thermal: Thermal,
     /// Remote requests to answer at the next poll, one bit per command id.
     requested: u32,
 }
@@ -127,14 +181,19 @@ impl OdriveEmu {
             last_rx: None,
             heartbeat: Cyclic::new(cfg.heartbeat_period, Duration::ZERO),
             encoder: Cyclic::new(cfg.encoder_period, cfg.encoder_phase),
-            torques: match cfg.torques {
-                Some((p, ph)) => Some(Cyclic::new(p, ph)),
-                None => None,
+            torques: Cyclic::at(cfg.torques),
+            errors: Cyclic::at(cfg.errors),
+            telemetry: {
+                let t = cfg.telemetry;
+                [
+                    Cyclic::at(t.version),
+                    Cyclic::at(t.iq),
+                    Cyclic::at(t.temperature),
+                    Cyclic::at(t.bus_voltage),
+                    Cyclic::at(t.powers),
+                ]
             },
-            errors: match cfg.errors {
-                Some((p, ph)) => Some(Cyclic::new(p, ph)),
-                None => None,
-            },
+            thermal: cfg.motor.thermal(),
             requested: 0,
         }
     }
@@ -195,7 +254,14 @@ impl OdriveEmu {
         self.feed(now);
         let answered = matches!(
             cmd,
-            CmdId::GetError | CmdId::GetEncoderEstimates | CmdId::GetTorques
+            CmdId::GetError
+                | CmdId::GetEncoderEstimates
+                | CmdId::GetTorques
+                | CmdId::GetVersion
+                | CmdId::GetIq
+                | CmdId::GetTemperature
+                | CmdId::GetBusVoltageCurrent
+                | CmdId::GetPowers
         );
         if answered {
             self.requested |= 1 << (cmd as u32);
@@ -237,7 +303,12 @@ impl OdriveEmu {
             Message::Heartbeat { .. }
             | Message::Error { .. }
             | Message::EncoderEstimates { .. }
-            | Message::Torques { .. } => {}
+            | Message::Torques { .. }
+            | Message::Version(_)
+            | Message::Iq { .. }
+            | Message::Temperature { .. }
+            | Message::BusVoltageCurrent { .. }
+            | Message::Powers { .. } => {}
         }
         false
     }
@@ -263,6 +334,7 @@ impl OdriveEmu {
                 send(m.emit(node));
             }
         };
+        let asked = |c: CmdId| self.requested & (1 << (c as u32)) != 0;
         if self.heartbeat.due(now) {
             out(Message::Heartbeat {
                 axis_error: self.error_bits(),
@@ -271,12 +343,12 @@ impl OdriveEmu {
                 trajectory_done: true,
             });
         }
-        let asked = |c: CmdId| self.requested & (1 << (c as u32)) != 0;
         let (ask_encoder, ask_torques, ask_error) = (
             asked(CmdId::GetEncoderEstimates),
             asked(CmdId::GetTorques),
             asked(CmdId::GetError),
         );
+        let ask_telemetry = TELEMETRY.map(asked);
         self.requested = 0;
         if self.encoder.due(now) | ask_encoder {
             let k = 1.0 / self.cfg.rad_per_turn;
@@ -297,6 +369,38 @@ impl OdriveEmu {
                 disarm_reason: self.disarm_reason,
             });
         }
+        let motor = self.cfg.motor;
+        let e = motor.electrical(self.commanded_nm(), x.torque_nm, x.q_dot_rad_s);
+        motor.heat(&mut self.thermal, now, e.iq_measured_a);
+        for ((c, cyclic), ask) in TELEMETRY.iter().zip(&mut self.telemetry).zip(ask_telemetry) {
+            if !(cyclic.as_mut().is_some_and(|s| s.due(now)) | ask) {
+                continue;
+            }
+            out(match c {
+                CmdId::GetVersion => Message::Version(motor.version),
+                CmdId::GetIq => Message::Iq {
+                    setpoint_a: e.iq_setpoint_a,
+                    measured_a: e.iq_measured_a,
+                },
+                CmdId::GetTemperature => Message::Temperature {
+                    fet_c: self.thermal.fet_c,
+                    motor_c: self.thermal.motor_c,
+                },
+                CmdId::GetBusVoltageCurrent => Message::BusVoltageCurrent {
+                    voltage_v: e.bus_voltage_v,
+                    current_a: e.bus_current_a,
+                },
+                _ => Message::Powers {
+                    electrical_w: e.electrical_w,
+                    mechanical_w: e.mechanical_w,
+                },
+            });
+        }
+    }
+
+    /// Its motor's and power stage's temperatures now.
+    pub fn thermal(&self) -> Thermal {
+        self.thermal
     }
 }
 
@@ -312,6 +416,8 @@ mod tests {
             encoder_phase: Duration::from_millis(1),
             torques: None,
             errors: None,
+            telemetry: Telemetry::OFF,
+            motor: MotorModel::DEFAULT,
             watchdog_timeout: Duration::from_millis(50),
             rad_per_turn: core::f32::consts::TAU,
         }
@@ -590,6 +696,90 @@ mod tests {
         assert!(
             matches!(got[..], [Message::EncoderEstimates { .. }]),
             "{got:?}"
+        );
+    }
+
+    /// The other Get_* reports: each on request, and at its rate where one is set; what they
+    /// carry agrees with the drive's torque estimate (its current, its powers) and its
+    /// temperatures rise with the current it measures.
+    #[test]
+    fn version_current_bus_powers_and_temperatures_on_request_and_at_their_rates() {
+        let slow = Duration::from_millis(1_000_000);
+        let mut d = arm(OdriveEmu::new(OdriveConfig {
+            heartbeat_period: slow,
+            encoder_period: slow,
+            encoder_phase: slow,
+            telemetry: Telemetry {
+                temperature: Some((Duration::from_millis(100), Duration::from_millis(50))),
+                ..Telemetry::OFF
+            },
+            ..config()
+        }));
+        d.handle(ms(0), &Message::SetInputTorque { torque_nm: 24.0 });
+        // It delivers 20 of the 24 Nm asked, at 2 rad/s.
+        let x = AxisInputs {
+            q_dot_rad_s: 2.0,
+            torque_nm: 20.0,
+            ..QUIET
+        };
+        // The first poll starts the schedules (and sends the first heartbeat).
+        d.poll(ms(0), &x, |_| {});
+        let mut got = Vec::new();
+        for c in TELEMETRY {
+            assert!(d.request(ms(1), c), "{c:?}");
+        }
+        d.poll(ms(1), &x, |f| got.push(Message::parse(&f).unwrap().1));
+        let m = MotorModel::DEFAULT;
+        let copper_w = 1.5 * 0.1 * 25.0;
+        assert_eq!(got.len(), 5, "{got:?}");
+        assert_eq!(got[0], Message::Version(m.version));
+        assert_eq!(
+            got[1],
+            Message::Iq {
+                setpoint_a: 6.0,
+                measured_a: 5.0
+            }
+        );
+        // 1 ms after power-up: the ambient temperature still.
+        assert!(
+            matches!(got[2], Message::Temperature { fet_c, motor_c }
+                if (fet_c - 25.0).abs() < 1e-3 && (motor_c - 25.0).abs() < 1e-3),
+            "{:?}",
+            got[2]
+        );
+        assert!(
+            matches!(got[3], Message::BusVoltageCurrent { voltage_v, current_a }
+                if voltage_v == 48.0 && (current_a - (40.0 + copper_w) / 48.0).abs() < 1e-5),
+            "{:?}",
+            got[3]
+        );
+        assert!(
+            matches!(got[4], Message::Powers { electrical_w, mechanical_w }
+                if mechanical_w == 40.0 && (electrical_w - 40.0 - copper_w).abs() < 1e-4),
+            "{:?}",
+            got[4]
+        );
+        // Unasked, only the temperature goes out, every 100 ms from 50 ms, and rises.
+        let mut temps = Vec::new();
+        for t in 2..=400 {
+            d.feed(ms(t));
+            d.poll(ms(t), &x, |f| match Message::parse(&f).unwrap().1 {
+                Message::Temperature { fet_c, motor_c } => temps.push((t, fet_c, motor_c)),
+                other => panic!("unasked {other:?} at {t} ms"),
+            });
+        }
+        assert_eq!(
+            temps.iter().map(|r| r.0).collect::<Vec<_>>(),
+            [50, 150, 250, 350]
+        );
+        assert!(
+            temps.windows(2).all(|w| w[1].1 > w[0].1 && w[1].2 > w[0].2),
+            "{temps:?}"
+        );
+        let th = d.thermal();
+        assert!(
+            th.fet_c > 25.0 && th.motor_c > 25.0 && th.motor_c < 25.1,
+            "{th:?}"
         );
     }
 

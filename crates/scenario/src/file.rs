@@ -296,6 +296,20 @@ fn check_bus(b: &BusSpec, drives: usize, control_period_s: f64) -> Result<(), St
         ("bus.watchdog_ms", b.watchdog_ms, limits::MAX_BUS_MS, "ms"),
         ("bus.torques_ms", b.torques_ms, limits::MAX_BUS_MS, "ms"),
         ("bus.error_ms", b.error_ms, limits::MAX_BUS_MS, "ms"),
+        ("bus.iq_ms", b.iq_ms, limits::MAX_BUS_MS, "ms"),
+        (
+            "bus.temperature_ms",
+            b.temperature_ms,
+            limits::MAX_BUS_MS,
+            "ms",
+        ),
+        (
+            "bus.bus_voltage_ms",
+            b.bus_voltage_ms,
+            limits::MAX_BUS_MS,
+            "ms",
+        ),
+        ("bus.powers_ms", b.powers_ms, limits::MAX_BUS_MS, "ms"),
         (
             "bus.heartbeat_timeout_ms",
             b.heartbeat_timeout_ms,

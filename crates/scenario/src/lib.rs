@@ -427,6 +427,19 @@ pub struct BusSpec {
     /// Get_Error interval of each drive, ms (`error_msg_rate_ms`; default 0: off).
     #[serde(default)]
     pub error_ms: u64,
+    /// Get_Iq interval of each drive, ms (`iq_msg_rate_ms`; default 0: off). This and the
+    /// three below are not used by the cycle: what an operator's tools would see on the bus.
+    #[serde(default)]
+    pub iq_ms: u64,
+    /// Get_Temperature interval, ms (`temperature_msg_rate_ms`; default 0: off).
+    #[serde(default)]
+    pub temperature_ms: u64,
+    /// Get_Bus_Voltage_Current interval, ms (`bus_voltage_msg_rate_ms`; default 0: off).
+    #[serde(default)]
+    pub bus_voltage_ms: u64,
+    /// Get_Powers interval, ms (`powers_msg_rate_ms`; default 0: off).
+    #[serde(default)]
+    pub powers_ms: u64,
     /// Drive watchdog timeout, ms.
     pub watchdog_ms: u64,
     /// Encoder reports older than this are not used by the cycle, ms.

@@ -366,6 +366,7 @@ fn arm() -> Arm {
         encoder_period: Duration::from_micros(c::ENCODER_PERIOD_US),
         torques_period: Duration::from_millis(c::TORQUES_MS),
         error_period: Duration::from_millis(c::ERROR_MS),
+        telemetry_periods: c::TELEMETRY_MS.map(Duration::from_millis),
         watchdog: Duration::from_millis(c::WATCHDOG_MS),
         bus_faults: BusFaults {
             drop_rate: c::DROP_RATE,
