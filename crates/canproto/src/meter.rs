@@ -17,10 +17,12 @@ impl BusMeter {
     /// Counts one frame.
     #[inline]
     pub fn count(&mut self, f: &RawFrame) {
+        // Wrapping, not saturating: 64 bits of a 1 Mbit/s bus last 580,000 years, and the
+        // saturation's compare costs each frame a few instructions on the MCU.
         if let Some(c) = self.frames_by_cmd.get_mut(usize::from(f.id() & 0x1F)) {
-            *c = c.saturating_add(1);
+            *c = c.wrapping_add(1);
         }
-        self.bits = self.bits.saturating_add(u64::from(f.worst_case_bits()));
+        self.bits = self.bits.wrapping_add(u64::from(f.worst_case_bits()));
     }
 
     /// Total frames counted.

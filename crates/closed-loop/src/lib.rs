@@ -330,10 +330,15 @@ where
             while self.wire.b().try_recv().is_some() {}
         }
         let frames_in = self.wire.pending_for_b();
+        let mut report = CycleReport::new(self.cycle.phase());
         timer.start();
-        let report = self
-            .cycle
-            .poll(now, lateness, &mut self.wire.b(), &mut self.law);
+        self.cycle.poll_into(
+            now,
+            lateness,
+            &mut self.wire.b(),
+            &mut self.law,
+            &mut report,
+        );
         timer.stop(frames_in, report.law.is_some());
         // Off the bus, the cycle's frames wait in its queue (a full queue refuses more, which the
         // cycle counts) and go out once it is back.
@@ -367,10 +372,15 @@ where
             while self.wire.b().try_recv().is_some() {}
         }
         let frames_in = self.wire.pending_for_b();
+        let mut report = CycleReport::new(self.cycle.phase());
         timer.start();
-        let report = self
-            .cycle
-            .poll(now, lateness, &mut self.wire.b(), &mut self.law);
+        self.cycle.poll_into(
+            now,
+            lateness,
+            &mut self.wire.b(),
+            &mut self.law,
+            &mut report,
+        );
         timer.stop(frames_in, report.law.is_some());
         if !self.severed {
             for f in self.wire.queued_for_a() {

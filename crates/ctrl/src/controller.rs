@@ -315,9 +315,10 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
 
         let cfg = &self.cfg;
         let dt = cfg.dt_s;
-        // Every field is written below: starting from `self.last` would copy it in as well as
-        // out (two 88-byte copies a period on the M4F, for J = 2).
-        let mut d = [JointDiag::zero(); J];
+        // The diagnostics are written in place, field by field (a local array cleared and copied
+        // out cost 130 instructions a period on the M4F, for J = 2). Until the second half below,
+        // `self.last` holds last period's f_hat, which R4 reads; a NonFiniteState fault leaves
+        // this period's first half beside last period's second.
         let mut zvec = [[T::zero(); J]; 4];
         let mut z = [T::zero(); J];
         let mut zeta = [T::zero(); J];
@@ -342,13 +343,14 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             zvec[1][i] = q_dot_rad_s[i];
             zvec[2][i] = a.alpha;
             zvec[3][i] = a.alpha_dot;
-            d[i].e_rad = e;
-            d[i].xi_lo_rad = b.lo;
-            d[i].xi_hi_rad = b.hi;
-            d[i].theta = a.theta;
-            d[i].alpha_rad_s = a.alpha;
-            d[i].alpha_dot_rad_s2 = a.alpha_dot;
-            d[i].z_rad_s = z[i];
+            let d = &mut self.last[i];
+            d.e_rad = e;
+            d.xi_lo_rad = b.lo;
+            d.xi_hi_rad = b.hi;
+            d.theta = a.theta;
+            d.alpha_rad_s = a.alpha;
+            d.alpha_dot_rad_s2 = a.alpha_dot;
+            d.z_rad_s = z[i];
         }
 
         // One sweep reads the weights for f_hat and applies [50] to them (z does not depend on
@@ -405,15 +407,15 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
             let th = tau_hat(
                 &g,
                 z[i],
-                d[i].e_rad,
+                self.last[i].e_rad,
                 zeta[i],
                 self.h_hat[i],
                 f_hat[i],
                 layer_w,
             );
             cmd[i] = command(self.lambda_hat[i], th);
-            d[i].tau_hat_nm = th;
-            d[i].f_hat_nm = f_hat[i];
+            self.last[i].tau_hat_nm = th;
+            self.last[i].f_hat_nm = f_hat[i];
             let guard = Guard {
                 saturated: self.saturation(i, cmd[i]),
                 ..self.guards[i]
@@ -437,14 +439,13 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         self.h_hat = h;
         self.saturated = sat;
         for i in 0..J {
-            d[i].lambda_hat = lam[i];
-            d[i].h_hat_nm = h[i];
+            self.last[i].lambda_hat = lam[i];
+            self.last[i].h_hat_nm = h[i];
         }
-        self.last = d;
         Output {
             command_nm: cmd,
             fault: None,
-            joints: d,
+            joints: self.last,
         }
     }
 

@@ -282,6 +282,24 @@ pub struct CycleReport<T, const J: usize, const M: usize> {
     pub checks: [Option<CheckEvent>; J],
 }
 
+impl<T, const J: usize, const M: usize> CycleReport<T, J, M> {
+    /// A period that did nothing yet, in `phase`: every drive silent, no law, no events.
+    pub const fn new(phase: Phase) -> Self {
+        Self {
+            phase,
+            command_nm: None,
+            drive_command_nm: None,
+            saturated: [false; J],
+            feedback: [None; J],
+            law: None,
+            health: [[DriveHealth::Silent; M]; J],
+            outside: None,
+            isolation: [[None; M]; J],
+            checks: [None; J],
+        }
+    }
+}
+
 /// The control cycle.
 #[derive(Debug)]
 pub struct Cycle<P, const J: usize, const M: usize> {
@@ -327,6 +345,10 @@ pub struct Cycle<P, const J: usize, const M: usize> {
     pub checks: JointChecks<J, M>,
     /// When each drive was sent IDLE on its flag ([`IsolationConfig::idle_hold`]).
     idled_at: [[Option<Instant>; M]; J],
+    /// Joint i and drive j of each node id, as i M + j (u16::MAX: none): a frame finds its drive in one load, not a
+    /// search of every drive (a period's heartbeats, encoder and torque reports, seven frames,
+    /// searched at about 15 instructions each on the M4F).
+    slot_of_node: [u16; 64],
 }
 
 /// A drive's place in its joint's share.
@@ -350,7 +372,17 @@ pub const RESPONSE_PERIODS: usize = 8;
 impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
     /// A cycle that starts bringing the drives up at `now`.
     pub fn new(cfg: CycleConfig<J, M>, proto: P, now: Instant) -> Self {
+        // The first drive of a node id wins, as the search it replaces found it.
+        let mut slot_of_node = [u16::MAX; 64];
+        for (i, row) in cfg.nodes.iter().enumerate().rev() {
+            for (j, n) in row.iter().enumerate().rev() {
+                if let Some(s) = slot_of_node.get_mut(usize::from(n.as_raw())) {
+                    *s = u16::try_from(i * M + j).unwrap_or(u16::MAX);
+                }
+            }
+        }
         Self {
+            slot_of_node,
             drives: cfg.nodes.map(|row| row.map(DriveState::new)),
             cfg,
             proto,
@@ -372,7 +404,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             recent_command_nm: [[[0.0; RESPONSE_PERIODS]; M]; J],
             recent_at: 0,
             share: [[Share::Full; M]; J],
-            checks: JointChecks::new(),
+            checks: JointChecks::new(&cfg.joint_check),
             idled_at: [[None; M]; J],
         }
     }
@@ -436,15 +468,16 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             return;
         };
         self.rx.count(frame);
-        let feedback = &self.cfg.feedback;
-        let found = self.drives.iter_mut().enumerate().find_map(|(i, row)| {
-            let d = row.iter_mut().find(|d| d.node == node)?;
-            Some((d, &feedback[i]))
-        });
-        match found {
-            Some((d, limits)) => d.apply(now, event, limits),
-            None if matches!(event, canproto::DriveEvent::HostCommand) => {}
-            None => self.unknown_node = self.unknown_node.wrapping_add(1),
+        let k = self
+            .slot_of_node
+            .get(usize::from(node.as_raw()))
+            .map_or(usize::MAX, |&k| usize::from(k));
+        let (i, j) = (k / M.max(1), k % M.max(1));
+        let found = self.drives.get_mut(i).and_then(|row| row.get_mut(j));
+        match (found, self.cfg.feedback.get(i)) {
+            (Some(d), Some(limits)) => d.apply(now, event, limits),
+            _ if matches!(event, canproto::DriveEvent::HostCommand) => {}
+            _ => self.unknown_node = self.unknown_node.wrapping_add(1),
         }
     }
 
@@ -492,6 +525,22 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         bus: &mut impl Bus,
         law: &mut L,
     ) -> CycleReport<L::Scalar, J, M> {
+        let mut report = CycleReport::new(self.phase);
+        self.poll_into(now, lateness, bus, law, &mut report);
+        report
+    }
+
+    /// [`Cycle::poll`], writing the period's report over `report` in place: the MCU's shell
+    /// calls this, since returning the report copied its 200-odd bytes inside the period (about
+    /// 220 instructions on the M4F).
+    pub fn poll_into<L: ControlLaw<J> + ?Sized>(
+        &mut self,
+        now: Instant,
+        lateness: Duration,
+        bus: &mut impl Bus,
+        law: &mut L,
+        report: &mut CycleReport<L::Scalar, J, M>,
+    ) {
         while let Some(f) = bus.try_recv() {
             self.receive(now, &f);
         }
@@ -499,24 +548,24 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         let timeout = self.cfg.heartbeat_timeout;
         // By index, not `self.drives.map`: that copies every DriveState first (about 80
         // instructions a period on the M4F).
-        let mut health: [[DriveHealth; M]; J] = core::array::from_fn(|i| {
-            core::array::from_fn(|j| self.drives[i][j].health(now, since, timeout))
-        });
-        if matches!(self.phase, Phase::Running { .. } | Phase::Holding { .. }) {
-            self.admit(now, bus, &mut health);
+        for (row, h) in self.drives.iter().zip(&mut report.health) {
+            for (d, h) in row.iter().zip(h) {
+                *h = d.health(now, since, timeout);
+            }
         }
-        let mut report = CycleReport {
-            phase: self.phase,
-            command_nm: None,
-            drive_command_nm: None,
-            saturated: [false; J],
-            feedback: [None; J],
-            law: None,
-            health,
-            outside: None,
-            isolation: [[None; M]; J],
-            checks: [None; J],
-        };
+        if matches!(self.phase, Phase::Running { .. } | Phase::Holding { .. }) {
+            self.admit(now, bus, &mut report.health);
+        }
+        // Field by field: a struct written whole is built on the stack and copied.
+        report.phase = self.phase;
+        report.command_nm = None;
+        report.drive_command_nm = None;
+        report.saturated = [false; J];
+        report.feedback = [None; J];
+        report.law = None;
+        report.outside = None;
+        report.isolation = [[None; M]; J];
+        report.checks = [None; J];
 
         if lateness > self.cfg.max_lateness && !matches!(self.phase, Phase::Stopped(_)) {
             self.stop(
@@ -568,7 +617,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                         }
                     }
                     self.phase = Phase::Running { t0: now };
-                    self.run_period(now, bus, law, &mut report);
+                    self.run_period(now, bus, law, report);
                 } else if now.saturating_since(since) > self.cfg.startup_timeout {
                     let missing = not_ready;
                     self.stop(bus, now, CycleFault::StartupTimeout { missing });
@@ -587,8 +636,8 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                     }
                 }
             }
-            Phase::Running { .. } => self.run_period(now, bus, law, &mut report),
-            Phase::Holding { .. } => self.hold_period(now, bus, &mut report),
+            Phase::Running { .. } => self.run_period(now, bus, law, report),
+            Phase::Holding { .. } => self.hold_period(now, bus, report),
             Phase::Stopped(_) => {
                 if self.retry_due(now) {
                     self.last_retry = Some(now);
@@ -597,7 +646,6 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             }
         }
         report.phase = self.phase;
-        report
     }
 
     /// Drops drives that stopped being healthy from control, asks dropped drives that are on the
@@ -768,7 +816,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
         let mut cmd = self.drive_commands(now, &command_nm);
         if self.cfg.joint_check.enabled {
             // With room for the excitation under its limit: a clamped part would not cancel.
-            let jc = self.cfg.joint_check;
+            let jc = &self.cfg.joint_check;
             let limits = &self.cfg.torque_limit_nm;
             let (drives, monitors, health) = (&self.drives, &self.monitors, &report.health);
             let usable = |i: usize, j: usize| {
@@ -778,7 +826,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                     && cmd[i][j].abs() + jc.excitation_nm <= limits[i][j]
             };
             let exc = self.checks.period(
-                &jc,
+                jc,
                 &out.error_rad,
                 &qd,
                 &usable,
@@ -855,7 +903,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
     /// estimate what it delivered since, behind it by the drive's response: the departure is
     /// measured from the range of the drive's commands over [`RESPONSE_PERIODS`].
     fn monitor<T>(&mut self, report: &mut CycleReport<T, J, M>) {
-        let cfg = self.cfg.isolation;
+        let cfg = &self.cfg.isolation;
         for i in 0..J {
             for j in 0..M {
                 let d = &self.drives[i][j];
@@ -872,7 +920,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                 let lo_hi = recent.iter().fold((recent[0], recent[0]), |(l, h), &c| {
                     (if c < l { c } else { l }, if c > h { c } else { h })
                 });
-                report.isolation[i][j] = m.report(&cfg, target_nm, estimate_nm, lo_hi);
+                report.isolation[i][j] = m.report(cfg, target_nm, estimate_nm, lo_hi);
                 if matches!(report.isolation[i][j], Some(IsolationEvent::Flagged(_))) {
                     self.checks.forget(i, j);
                 }
@@ -885,7 +933,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
     /// share over the drives that follow their commands ([`crate::allocation`]).
     fn drive_commands(&mut self, now: Instant, command_nm: &[f32; J]) -> [[f32; M]; J] {
         let mut cmd = self.paper_allocation(command_nm);
-        let iso = self.cfg.isolation;
+        let iso = &self.cfg.isolation;
         if !iso.reallocate {
             return cmd;
         }

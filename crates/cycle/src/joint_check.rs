@@ -246,6 +246,9 @@ pub struct JointChecks<const J: usize, const M: usize> {
     peak_rad: [[f32; BUCKETS]; J],
     /// The largest of the buckets before the current one.
     base_rad: [f32; J],
+    /// The next bucket's baseline, folded a bucket a period (the largest of the buckets that
+    /// stay in it; the current one joins at the change): no period folds all sixteen.
+    next_base_rad: [f32; J],
     at: usize,
     in_bucket: u16,
     /// Every bucket has been filled once: before, no baseline (the start-up's transient).
@@ -254,8 +257,10 @@ pub struct JointChecks<const J: usize, const M: usize> {
     now: u64,
     /// Joint i may trigger again from this period.
     holdoff_until: [u64; J],
-    /// Joint i's last test started in this period.
-    tested_at: [u64; J],
+    /// Joint i is tested without a trigger from this period ([`JointCheckConfig::self_test_periods`]
+    /// after its last test started, or after the check started): a deadline, one compare a
+    /// period.
+    self_test_at: [u64; J],
     /// A joint triggered, waiting for the test in progress on another.
     pending: [bool; J],
     test: Option<Test>,
@@ -264,22 +269,23 @@ pub struct JointChecks<const J: usize, const M: usize> {
 
 impl<const J: usize, const M: usize> Default for JointChecks<J, M> {
     fn default() -> Self {
-        Self::new()
+        Self::new(&JointCheckConfig::DEFAULT)
     }
 }
 
 impl<const J: usize, const M: usize> JointChecks<J, M> {
-    /// No baseline, nothing isolated.
-    pub const fn new() -> Self {
+    /// No baseline, nothing isolated; `cfg` schedules the first self-tests.
+    pub const fn new(cfg: &JointCheckConfig) -> Self {
         Self {
             peak_rad: [[0.0; BUCKETS]; J],
             base_rad: [0.0; J],
+            next_base_rad: [0.0; J],
             at: 0,
             in_bucket: 0,
             warm: false,
             now: 0,
             holdoff_until: [0; J],
-            tested_at: [0; J],
+            self_test_at: [cfg.self_test_periods as u64; J],
             pending: [false; J],
             test: None,
             isolated: [[None; M]; J],
@@ -319,10 +325,12 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         if !cfg.enabled {
             return None;
         }
-        self.now = self.now.saturating_add(1);
+        // Wrapping: 64 bits of periods last 580 million years at 1 kHz, and saturating costs
+        // a compare on the MCU.
+        self.now = self.now.wrapping_add(1);
         self.trigger(cfg, error_rad);
         if self.test.is_none() {
-            self.start(error_rad, usable, checks);
+            self.start(cfg, error_rad, usable, checks);
         }
         let mut exc = None;
         // In place: the test is 60 bytes, a copy in and out each period a memcpy on the MCU.
@@ -394,40 +402,64 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
 
     /// The baseline's buckets, and the joints whose error passes it.
     fn trigger(&mut self, cfg: &JointCheckConfig, error_rad: &[f32; J]) {
+        let tested = self.test.as_ref().map(|t| t.joint);
+        let at = self.at;
         for i in 0..J {
-            if cfg.self_test_periods > 0
-                && self.warm
-                && self.now.saturating_sub(self.tested_at[i]) >= u64::from(cfg.self_test_periods)
-            {
+            if self.now >= self.self_test_at[i] && cfg.self_test_periods > 0 && self.warm {
                 self.pending[i] = true;
             }
             let e = error_rad[i].abs();
-            if !e.is_finite() {
-                continue;
-            }
-            let peaks = &mut self.peak_rad[i];
-            let base = self.base_rad[i];
-            let tested = self.test.as_ref().is_some_and(|t| t.joint == i);
-            if self.warm
+            // The error's thresholds first: they fail in almost every period. A NaN fails them
+            // all; an infinite error is no peak (the law stops the cycle on it).
+            if e > cfg.trigger_floor_rad
+                && e > cfg.trigger_factor * self.base_rad[i]
+                && e.is_finite()
+                && self.warm
                 && self.now >= self.holdoff_until[i]
-                && !tested
-                && e > cfg.trigger_floor_rad
-                && e > cfg.trigger_factor * base
+                && tested != Some(i)
             {
                 self.pending[i] = true;
             }
-            if e > peaks[self.at] {
-                peaks[self.at] = e;
+            let peak = &mut self.peak_rad[i][at];
+            if e > *peak && e.is_finite() {
+                *peak = e;
             }
+        }
+        // The next baseline is every bucket but the one the change clears (the oldest, after
+        // the current) and the current one, fourteen complete buckets: one a period.
+        let k = usize::from(self.in_bucket);
+        if k < BUCKETS - 2 {
+            self.fold_next(k);
         }
         self.in_bucket = self.in_bucket.saturating_add(1);
         if self.in_bucket >= cfg.bucket_periods.max(1) {
+            // A bucket shorter than fourteen periods folds the rest at its end.
+            for k in usize::from(self.in_bucket)..BUCKETS - 2 {
+                self.fold_next(k);
+            }
             self.in_bucket = 0;
+            let done = self.at;
             self.at = (self.at + 1) % BUCKETS;
             self.warm |= self.at == 0;
-            for (p, b) in self.peak_rad.iter_mut().zip(&mut self.base_rad) {
+            for ((p, b), next) in self
+                .peak_rad
+                .iter_mut()
+                .zip(&mut self.base_rad)
+                .zip(&mut self.next_base_rad)
+            {
+                *b = if p[done] > *next { p[done] } else { *next };
+                *next = 0.0;
                 p[self.at] = 0.0;
-                *b = p.iter().fold(0.0f32, |m, &x| if x > m { x } else { m });
+            }
+        }
+    }
+
+    /// Folds the k-th of the fourteen complete buckets that stay in the next baseline into it.
+    fn fold_next(&mut self, k: usize) {
+        let n = (self.at + 2 + k) % BUCKETS;
+        for (p, m) in self.peak_rad.iter().zip(&mut self.next_base_rad) {
+            if p[n] > *m {
+                *m = p[n];
             }
         }
     }
@@ -437,6 +469,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
     /// first healthy one.
     fn start(
         &mut self,
+        cfg: &JointCheckConfig,
         error_rad: &[f32; J],
         usable: &impl Fn(usize, usize) -> bool,
         checks: &mut [Option<CheckEvent>; J],
@@ -473,7 +506,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         let Some((joint, plus, minus, retest)) = next else {
             return;
         };
-        self.tested_at[joint] = self.now;
+        self.self_test_at[joint] = self.now.saturating_add(u64::from(cfg.self_test_periods));
         self.test = Some(Test {
             joint,
             plus,
@@ -627,7 +660,7 @@ mod tests {
         Vec<(u32, usize, IsolationEvent)>,
         f32,
     ) {
-        let mut ch = JointChecks::<1, 2>::new();
+        let mut ch = JointChecks::<1, 2>::new(c);
         let mut v = 0.0f32;
         let mut pending = [0.0f32; 4];
         let (mut checks, mut isos) = (Vec::new(), Vec::new());
@@ -660,6 +693,40 @@ mod tests {
             }
         }
         (checks, isos, max_exc)
+    }
+
+    /// The baseline folded a bucket a period is, in every period, the largest of every bucket
+    /// but the current one, whatever the bucket's length.
+    #[test]
+    fn the_baseline_folded_a_bucket_a_period_is_the_largest_of_the_others() {
+        for bucket_periods in [1u16, 2, 13, 14, 15, 62] {
+            let c = JointCheckConfig {
+                bucket_periods,
+                ..cfg()
+            };
+            let mut ch = JointChecks::<2, 2>::new(&c);
+            let mut x = 12345u32;
+            let mut e = || {
+                x = x.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (x >> 8) as f32 / (1u32 << 24) as f32 * 0.01
+            };
+            for k in 0..40 * u32::from(bucket_periods) {
+                // Joint 2's error is joint 1's halved: each joint has a baseline of its own.
+                let a = e();
+                ch.trigger(&c, &[a, 0.5 * a]);
+                for i in 0..2 {
+                    let others = (0..BUCKETS)
+                        .filter(|&b| b != ch.at)
+                        .map(|b| ch.peak_rad[i][b])
+                        .fold(0.0f32, f32::max);
+                    assert_eq!(
+                        ch.base_rad[i], others,
+                        "bucket {bucket_periods}, period {k}"
+                    );
+                }
+            }
+            assert!(ch.warm && ch.base_rad[0] > 0.0);
+        }
     }
 
     /// |e| steady at 1 mrad, a step to 5 mrad at 1.5 s.
@@ -730,7 +797,7 @@ mod tests {
     #[test]
     fn an_isolated_drive_is_readmitted_after_passing_its_tests_again() {
         let c = cfg();
-        let mut ch = JointChecks::<1, 2>::new();
+        let mut ch = JointChecks::<1, 2>::new(&c);
         // Drive 1 dead until 2 s.
         let mut v = 0.0f32;
         let mut pending = [0.0f32; 4];
@@ -764,7 +831,7 @@ mod tests {
     #[test]
     fn a_test_whose_drive_leaves_control_is_aborted_and_names_nobody() {
         let c = cfg();
-        let mut ch = JointChecks::<1, 2>::new();
+        let mut ch = JointChecks::<1, 2>::new(&c);
         let mut got = Vec::new();
         for k in 0..2000u32 {
             let t = k as f32 * DT;
@@ -785,7 +852,7 @@ mod tests {
 
     #[test]
     fn off_it_excites_nothing_and_no_input_makes_it_panic() {
-        let mut ch = JointChecks::<2, 2>::new();
+        let mut ch = JointChecks::<2, 2>::new(&JointCheckConfig::DEFAULT);
         let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
         let off = JointCheckConfig::DEFAULT;
         let x = ch.period(&off, &[1.0; 2], &[1.0; 2], &|_, _| true, &mut ev, &mut iso);
