@@ -92,7 +92,9 @@ with open(f"{work}/q.log", "rb") as f:
                 total_runs.update(window)
                 if window_n > worst_n:
                     worst_n, worst, worst_at = window_n, window, periods
-def by_function(runs, with_caller=False):
+def symbolized(runs):
+    """Instructions executed per pc in `runs` (block executions), each pc with its symbolizer
+    answer (function and location lines, innermost first)."""
     counts = collections.Counter()
     for b, k in runs.items():
         for p in blocks[b]:
@@ -100,8 +102,11 @@ def by_function(runs, with_caller=False):
     pcs = sorted(counts)
     out = subprocess.run(["llvm-symbolizer", f"--obj={work}/fw.elf", "--inlining", "--demangle"],
                          input="\n".join(hex(p) for p in pcs) + "\n", capture_output=True, text=True).stdout
+    return counts, zip(pcs, out.strip("\n").split("\n\n"))
+def by_function(runs, with_caller=False):
+    counts, answers = symbolized(runs)
     by = collections.Counter()
-    for p, s in zip(pcs, out.strip("\n").split("\n\n")):
+    for p, s in answers:
         frames = s.split("\n")
         name = re.sub(r"::h[0-9a-f]{16}$", "", frames[0])[-100:]
         if with_caller and len(frames) >= 4:
@@ -141,15 +146,9 @@ if worst is not None:
     # from (directly or through what was inlined there).
     target = os.environ.get("PROFILE_FILE")
     if target:
-        counts = collections.Counter()
-        for b, k in worst.items():
-            for p in blocks[b]:
-                counts[p] += k
-        pcs = sorted(counts)
-        out = subprocess.run(["llvm-symbolizer", f"--obj={work}/fw.elf", "--inlining", "--demangle"],
-                             input="\n".join(hex(p) for p in pcs) + "\n", capture_output=True, text=True).stdout
+        counts, answers = symbolized(worst)
         lines = collections.Counter()
-        for p, s in zip(pcs, out.strip("\n").split("\n\n")):
+        for p, s in answers:
             locs = [l.split("/")[-1] for l in s.split("\n")[1::2]]
             hit = next((l for l in locs if l.startswith(target + ":")), None)
             if hit:

@@ -317,6 +317,30 @@ where
         self.cycle.fail(&mut self.wire.b(), now, fault)
     }
 
+    /// The cycle's period between the timer's two reads (frames in, controller step, frames
+    /// out), the report written in place inside them: returned by value from the cycle it was
+    /// copied inside the measured window.
+    #[inline(always)]
+    fn timed_poll(
+        &mut self,
+        now: Instant,
+        lateness: Duration,
+        timer: &mut impl CycleTimer,
+    ) -> CycleReport<L::Scalar, J, M> {
+        let frames_in = self.wire.pending_for_b();
+        let mut report = CycleReport::new(self.cycle.phase());
+        timer.start();
+        self.cycle.poll_into(
+            now,
+            lateness,
+            &mut self.wire.b(),
+            &mut self.law,
+            &mut report,
+        );
+        timer.stop(frames_in, report.law.is_some());
+        report
+    }
+
     /// One period at `now`, which started `lateness` after its deadline.
     #[inline]
     pub fn step(
@@ -329,17 +353,7 @@ where
         if self.severed {
             while self.wire.b().try_recv().is_some() {}
         }
-        let frames_in = self.wire.pending_for_b();
-        let mut report = CycleReport::new(self.cycle.phase());
-        timer.start();
-        self.cycle.poll_into(
-            now,
-            lateness,
-            &mut self.wire.b(),
-            &mut self.law,
-            &mut report,
-        );
-        timer.stop(frames_in, report.law.is_some());
+        let report = self.timed_poll(now, lateness, timer);
         // Off the bus, the cycle's frames wait in its queue (a full queue refuses more, which the
         // cycle counts) and go out once it is back.
         while !self.severed
@@ -371,17 +385,7 @@ where
         if self.severed {
             while self.wire.b().try_recv().is_some() {}
         }
-        let frames_in = self.wire.pending_for_b();
-        let mut report = CycleReport::new(self.cycle.phase());
-        timer.start();
-        self.cycle.poll_into(
-            now,
-            lateness,
-            &mut self.wire.b(),
-            &mut self.law,
-            &mut report,
-        );
-        timer.stop(frames_in, report.law.is_some());
+        let report = self.timed_poll(now, lateness, timer);
         if !self.severed {
             for f in self.wire.queued_for_a() {
                 tap(false, f);
