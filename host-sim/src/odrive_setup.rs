@@ -90,14 +90,8 @@ pub fn commands(s: &Scenario, bench: Bench) -> Result<String, String> {
             // The cycle uses Get_Torques and Get_Error; the rest only as the scenario asks (an
             // operator's tools), off by default so the bus carries what the cycle needs.
             let b = &s.bus;
-            for (name, ms) in [
-                ("torques", b.torques_ms),
-                ("error", b.error_ms),
-                ("iq", b.iq_ms),
-                ("temperature", b.temperature_ms),
-                ("bus_voltage", b.bus_voltage_ms),
-                ("powers", b.powers_ms),
-            ] {
+            let used = [("torques", b.torques_ms), ("error", b.error_ms)];
+            for (name, ms) in used.into_iter().chain(b.telemetry_ms()) {
                 set(
                     &mut o,
                     &format!("axis0.config.can.{name}_msg_rate_ms"),

@@ -297,8 +297,7 @@ pub fn emulated_arm<const M: usize>(s: &Scenario) -> EmulatedArm<f64, TwoLinkArm
         encoder_period: Duration::from_micros((1e6 / b.encoder_hz).round() as u64),
         torques_period: Duration::from_millis(b.torques_ms),
         error_period: Duration::from_millis(b.error_ms),
-        telemetry_periods: [b.iq_ms, b.temperature_ms, b.bus_voltage_ms, b.powers_ms]
-            .map(Duration::from_millis),
+        telemetry_periods: b.telemetry_ms().map(|(_, ms)| Duration::from_millis(ms)),
         watchdog: Duration::from_millis(b.watchdog_ms),
         bus_faults: BusFaults {
             drop_rate: b.drop_rate,

@@ -316,9 +316,9 @@ impl<T: Real, const J: usize, const N: usize, B: Basis<T, J, N>> Controller<T, J
         let cfg = &self.cfg;
         let dt = cfg.dt_s;
         // The diagnostics are written in place, field by field (a local array cleared and copied
-        // out cost 130 instructions a period on the M4F, for J = 2). Until the second half below,
+        // out cost 130 instructions a period on the M4F, for J = 2). Until the second loop below,
         // `self.last` holds last period's f_hat, which R4 reads; a NonFiniteState fault leaves
-        // this period's first half beside last period's second.
+        // this period's e, bounds, z, tau_hat and f_hat beside last period's lambda_hat and h_hat.
         let mut zvec = [[T::zero(); J]; 4];
         let mut z = [T::zero(); J];
         let mut zeta = [T::zero(); J];

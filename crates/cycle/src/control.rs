@@ -345,9 +345,9 @@ pub struct Cycle<P, const J: usize, const M: usize> {
     pub checks: JointChecks<J, M>,
     /// When each drive was sent IDLE on its flag ([`IsolationConfig::idle_hold`]).
     idled_at: [[Option<Instant>; M]; J],
-    /// Joint i and drive j of each node id, as i M + j (u16::MAX: none): a frame finds its drive in one load, not a
-    /// search of every drive (a period's heartbeats, encoder and torque reports, seven frames,
-    /// searched at about 15 instructions each on the M4F).
+    /// Joint i and drive j of each node id, as i M + j (u16::MAX: none): a frame finds its drive
+    /// in one load, not a search of every drive (about 12 instructions a frame on the M4F, seven
+    /// frames in the worst period).
     slot_of_node: [u16; 64],
 }
 

@@ -447,7 +447,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
                 .zip(&mut self.base_rad)
                 .zip(&mut self.next_base_rad)
             {
-                *b = if p[done] > *next { p[done] } else { *next };
+                *b = next.max_cmp(p[done]);
                 *next = 0.0;
                 p[self.at] = 0.0;
             }
@@ -458,9 +458,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
     fn fold_next(&mut self, k: usize) {
         let n = (self.at + 2 + k) % BUCKETS;
         for (p, m) in self.peak_rad.iter().zip(&mut self.next_base_rad) {
-            if p[n] > *m {
-                *m = p[n];
-            }
+            *m = m.max_cmp(p[n]);
         }
     }
 

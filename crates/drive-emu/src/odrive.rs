@@ -254,15 +254,8 @@ impl OdriveEmu {
         self.feed(now);
         let answered = matches!(
             cmd,
-            CmdId::GetError
-                | CmdId::GetEncoderEstimates
-                | CmdId::GetTorques
-                | CmdId::GetVersion
-                | CmdId::GetIq
-                | CmdId::GetTemperature
-                | CmdId::GetBusVoltageCurrent
-                | CmdId::GetPowers
-        );
+            CmdId::GetError | CmdId::GetEncoderEstimates | CmdId::GetTorques
+        ) || TELEMETRY.contains(&cmd);
         if answered {
             self.requested |= 1 << (cmd as u32);
         }
@@ -390,10 +383,11 @@ impl OdriveEmu {
                     voltage_v: e.bus_voltage_v,
                     current_a: e.bus_current_a,
                 },
-                _ => Message::Powers {
+                CmdId::GetPowers => Message::Powers {
                     electrical_w: e.electrical_w,
                     mechanical_w: e.mechanical_w,
                 },
+                _ => continue,
             });
         }
     }

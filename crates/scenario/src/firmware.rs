@@ -336,13 +336,10 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
     let encoder_us = (1e6 / b.encoder_hz).round() as u64;
     let _ = writeln!(
         w,
-        "/// The emulated drives' timing and the bus faults (QEMU board).\npub const ENCODER_PERIOD_US: u64 = {encoder_us};\npub const TORQUES_MS: u64 = {};\npub const ERROR_MS: u64 = {};\npub const TELEMETRY_MS: [u64; 4] = [{}, {}, {}, {}];\npub const WATCHDOG_MS: u64 = {};\npub const DROP_RATE: f64 = {};\npub const DELAY_RATE: f64 = {};\npub const DELAY_US: u64 = {};\npub const SEED: u64 = {};",
+        "/// The emulated drives' timing and the bus faults (QEMU board).\npub const ENCODER_PERIOD_US: u64 = {encoder_us};\npub const TORQUES_MS: u64 = {};\npub const ERROR_MS: u64 = {};\npub const TELEMETRY_MS: [u64; 4] = {:?};\npub const WATCHDOG_MS: u64 = {};\npub const DROP_RATE: f64 = {};\npub const DELAY_RATE: f64 = {};\npub const DELAY_US: u64 = {};\npub const SEED: u64 = {};",
         b.torques_ms,
         b.error_ms,
-        b.iq_ms,
-        b.temperature_ms,
-        b.bus_voltage_ms,
-        b.powers_ms,
+        b.telemetry_ms().map(|(_, ms)| ms),
         b.watchdog_ms,
         f(b.drop_rate),
         f(b.delay_rate),

@@ -408,6 +408,20 @@ impl Default for IsolationSpec {
     }
 }
 
+impl BusSpec {
+    /// The reports the cycle does not use, as ODrive names their rates
+    /// (`axis0.config.can.{name}_msg_rate_ms`) with their intervals, ms (0: off): Get_Iq,
+    /// Get_Temperature, Get_Bus_Voltage_Current, Get_Powers, in that order.
+    pub fn telemetry_ms(&self) -> [(&'static str, u64); 4] {
+        [
+            ("iq", self.iq_ms),
+            ("temperature", self.temperature_ms),
+            ("bus_voltage", self.bus_voltage_ms),
+            ("powers", self.powers_ms),
+        ]
+    }
+}
+
 /// The drives on the bus and the cycle's timing, the `[bus]` table.
 #[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
