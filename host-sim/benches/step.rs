@@ -88,8 +88,8 @@ fn bench_scenario(c: &mut Criterion) {
     }
     // As `host-sim run` does it: every row handed to the CSV writer's thread as it is made (into
     // a sink, so the disk does not enter the figure) and fed to the running summary, every frame
-    // to the exact-stuffing counter's thread; timed until both threads are done.
-    struct Csv(host_sim::trace::CsvStream, host_sim::bus_load::ExactLoad);
+    // to the same thread for the exact-stuffing count; timed until the thread is done.
+    struct Csv(host_sim::trace::CsvStream);
     impl host_sim::sim::RunSink for Csv {
         fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
             self.0
@@ -100,7 +100,7 @@ fn bench_scenario(c: &mut Criterion) {
             true
         }
         fn frame(&mut self, _now: seam::Instant, _from_drives: bool, f: &seam::RawFrame) {
-            self.1.frame(f);
+            let _ = self.0.frame(f);
         }
     }
     let names = host_sim::trace::Trace::new(2, 2, 0).names().to_vec();
@@ -126,17 +126,12 @@ fn bench_scenario(c: &mut Criterion) {
     };
     g.bench_function("f64_streamed", |b| {
         b.iter(|| {
-            let mut csv = Csv(
-                host_sim::trace::CsvStream::spawn(std::io::sink(), &names)
-                    .map_err(|e| host_sim::Error::io("sink", e))?,
-                host_sim::bus_load::ExactLoad::spawn()
-                    .map_err(|e| host_sim::Error::io("sink", e))?,
-            );
+            let mut csv = Csv(host_sim::trace::CsvStream::spawn(std::io::sink(), &names)
+                .map_err(|e| host_sim::Error::io("sink", e))?);
             let rows = streamed(&mut csv);
-            // Until the last row is formatted and the last frame counted: the threads' time
+            // Until the last row is formatted and the last frame counted: the thread's time
             // counts.
-            csv.0.finish().map_err(|e| host_sim::Error::io("sink", e))?;
-            black_box(csv.1.finish());
+            black_box(csv.0.finish().map_err(|e| host_sim::Error::io("sink", e))?);
             rows
         })
     });

@@ -10,35 +10,104 @@ use std::sync::mpsc;
 /// Batches that may wait for the worker.
 const QUEUED: usize = 4;
 
+/// What goes to the worker at a time: a vector of items ([`Lane`]) or a struct of several, so
+/// that one worker takes several kinds of item (the trace's rows and the bus's frames: two busy
+/// threads on two cores rather than three).
+pub trait Batch: Send + 'static {
+    /// Whether the batch is to go to the worker now.
+    fn full(&self) -> bool;
+    /// Whether the batch holds nothing.
+    fn is_empty(&self) -> bool;
+    /// Empties the batch, keeping its memory.
+    fn clear(&mut self);
+    /// A new empty batch of the same capacity.
+    fn fresh(&self) -> Self;
+}
+
+/// Items of one kind, full at a fixed count.
+#[derive(Debug)]
+pub struct Lane<T> {
+    items: Vec<T>,
+    cap: usize,
+}
+
+impl<T> Lane<T> {
+    /// An empty lane full at `cap` items (at least one).
+    #[must_use]
+    pub fn new(cap: usize) -> Self {
+        let cap = cap.max(1);
+        Self {
+            items: Vec::with_capacity(cap),
+            cap,
+        }
+    }
+
+    /// The items.
+    #[must_use]
+    pub fn items(&self) -> &[T] {
+        &self.items
+    }
+
+    /// Appends `items`.
+    #[inline]
+    pub fn extend(&mut self, items: &[T])
+    where
+        T: Copy,
+    {
+        self.items.extend_from_slice(items);
+    }
+
+    /// Whether it holds `cap` items or more.
+    #[must_use]
+    #[inline]
+    pub fn full(&self) -> bool {
+        self.items.len() >= self.cap
+    }
+}
+
+impl<T: Send + 'static> Batch for Lane<T> {
+    fn full(&self) -> bool {
+        Lane::full(self)
+    }
+    fn is_empty(&self) -> bool {
+        self.items.is_empty()
+    }
+    fn clear(&mut self) {
+        self.items.clear();
+    }
+    fn fresh(&self) -> Self {
+        Self::new(self.cap)
+    }
+}
+
 /// The worker and the batch being filled.
 #[derive(Debug)]
-pub struct Batched<T, R> {
-    tx: Option<mpsc::SyncSender<Vec<T>>>,
-    spare: mpsc::Receiver<Vec<T>>,
-    batch: Vec<T>,
-    cap: usize,
+pub struct Batched<B, R> {
+    tx: Option<mpsc::SyncSender<B>>,
+    spare: mpsc::Receiver<B>,
+    batch: B,
     /// What the worker is, for errors ("the trace writer").
     what: &'static str,
     worker: Option<std::thread::JoinHandle<io::Result<R>>>,
 }
 
-impl<T: Copy + Send + 'static, R: Send + 'static> Batched<T, R> {
-    /// Starts the thread `name`, which runs `each` on every batch (of `cap` items, the last
-    /// one shorter) with its `state`, and when the last is done returns `end(state)`.
+impl<B: Batch, R: Send + 'static> Batched<B, R> {
+    /// Starts the thread `name`, which runs `each` on every batch (the first as `batch` comes,
+    /// the others made by [`Batch::fresh`]; the last may not be full) with its `state`, and when
+    /// the last is done returns `end(state)`.
     ///
     /// # Errors
     /// The thread cannot be started.
     pub fn spawn<S: Send + 'static>(
         what: &'static str,
         name: &str,
-        cap: usize,
+        batch: B,
         mut state: S,
-        mut each: impl FnMut(&mut S, &[T]) -> io::Result<()> + Send + 'static,
+        mut each: impl FnMut(&mut S, &B) -> io::Result<()> + Send + 'static,
         end: impl FnOnce(S) -> io::Result<R> + Send + 'static,
     ) -> io::Result<Self> {
-        let cap = cap.max(1);
-        let (tx, rx) = mpsc::sync_channel::<Vec<T>>(QUEUED);
-        let (back, spare) = mpsc::sync_channel::<Vec<T>>(QUEUED);
+        let (tx, rx) = mpsc::sync_channel::<B>(QUEUED);
+        let (back, spare) = mpsc::sync_channel::<B>(QUEUED);
         let worker = std::thread::Builder::new()
             .name(name.into())
             .spawn(move || {
@@ -52,31 +121,27 @@ impl<T: Copy + Send + 'static, R: Send + 'static> Batched<T, R> {
         Ok(Self {
             tx: Some(tx),
             spare,
-            batch: Vec::with_capacity(cap),
-            cap,
+            batch,
             what,
             worker: Some(worker),
         })
     }
 
-    /// Queues `items`; a full batch goes to the worker.
+    /// Lets `fill` add to the batch being filled; a full batch then goes to the worker.
     ///
     /// # Errors
     /// The worker stopped (its error comes from [`Batched::finish`]).
     #[inline]
-    pub fn extend(&mut self, items: &[T]) -> io::Result<()> {
-        self.batch.extend_from_slice(items);
-        if self.batch.len() >= self.cap {
+    pub fn fill(&mut self, fill: impl FnOnce(&mut B)) -> io::Result<()> {
+        fill(&mut self.batch);
+        if self.batch.full() {
             self.send()?;
         }
         Ok(())
     }
 
     fn send(&mut self) -> io::Result<()> {
-        let next = self
-            .spare
-            .try_recv()
-            .unwrap_or_else(|_| Vec::with_capacity(self.cap));
+        let next = self.spare.try_recv().unwrap_or_else(|_| self.batch.fresh());
         let full = std::mem::replace(&mut self.batch, next);
         match &self.tx {
             Some(tx) if tx.send(full).is_ok() => Ok(()),
@@ -116,17 +181,17 @@ mod tests {
         let mut b = Batched::spawn(
             "the test worker",
             "test",
-            7,
+            Lane::new(7),
             Vec::new(),
-            |seen: &mut Vec<u32>, items: &[u32]| {
-                seen.extend_from_slice(items);
+            |seen: &mut Vec<u32>, lane: &Lane<u32>| {
+                seen.extend_from_slice(lane.items());
                 Ok(())
             },
             Ok,
         )
         .unwrap();
         for k in 0..100u32 {
-            b.extend(&[k]).unwrap();
+            b.fill(|l| l.extend(&[k])).unwrap();
         }
         assert_eq!(b.finish().unwrap(), (0..100).collect::<Vec<_>>());
     }
@@ -137,15 +202,15 @@ mod tests {
         let mut b = Batched::spawn(
             "the test worker",
             "test",
-            1,
+            Lane::new(1),
             (),
-            |(), _: &[u8]| Err(io::Error::other("disk full")),
+            |(), _: &Lane<u8>| Err(io::Error::other("disk full")),
             |()| Ok(()),
         )
         .unwrap();
         let mut refused = false;
         for _ in 0..100 {
-            refused |= b.extend(&[0]).is_err();
+            refused |= b.fill(|l| l.extend(&[0])).is_err();
         }
         assert!(refused, "the hand-over fails once the worker stopped");
         assert_eq!(b.finish().unwrap_err().to_string(), "disk full");

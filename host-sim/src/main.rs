@@ -794,7 +794,6 @@ struct RunOutputs {
 /// `--foxglove`.
 struct Outputs {
     csv: CsvSink,
-    exact: host_sim::bus_load::ExactLoad,
     mcap: Option<host_sim::mcap_file::McapSink>,
     live: Option<host_sim::live::LiveView>,
 }
@@ -820,7 +819,8 @@ impl host_sim::sim::RunSink for Outputs {
     }
 
     fn frame(&mut self, now: seam::Instant, from_drives: bool, f: &seam::RawFrame) {
-        self.exact.frame(f);
+        // Counted on the CSV writer's thread; should it have stopped, the next row says why.
+        let _ = self.csv.csv.frame(f);
         if let Some(m) = self.mcap.as_mut() {
             m.frame(now, from_drives, f);
         }
@@ -900,14 +900,7 @@ fn run(
             foxglove_wait_s,
         )?),
     };
-    let exact = host_sim::bus_load::ExactLoad::spawn()
-        .map_err(|e| Error::Run(format!("cannot start the bus-load thread: {e}")))?;
-    let mut sink = Outputs {
-        csv,
-        exact,
-        mcap,
-        live,
-    };
+    let mut sink = Outputs { csv, mcap, live };
     // SIGINT and SIGTERM only set a flag; the loop ends at the end of the period it is in.
     let stop = stop_on_signals()?;
 
@@ -936,11 +929,10 @@ fn run(
         end_on_fault: false,
     };
     let mut run = host_sim::sim::run(&s, law, controller, precision, &mut progress, opts)?;
-    run.bus.exact = sink.exact.finish();
     if shown {
         eprintln!();
     }
-    sink.csv.csv.finish().map_err(|e| Error::io(&tmp, e))?;
+    run.bus.exact = Some(sink.csv.csv.finish().map_err(|e| Error::io(&tmp, e))?);
     std::fs::rename(&tmp, &csv_path).map_err(|e| Error::io(&csv_path, e))?;
     if let Some(l) = sink.live.take() {
         l.close();

@@ -62,7 +62,7 @@ pub struct BusStats {
     /// Bus time the figures cover, s.
     pub elapsed_s: f64,
     /// The frames that crossed the bus with their exact stuffing, where counted
-    /// ([`crate::bus_load::ExactLoad`]: `host-sim run` does).
+    /// ([`crate::trace::CsvStream::frame`]: `host-sim run` does).
     pub exact: Option<crate::bus_load::ExactBits>,
 }
 

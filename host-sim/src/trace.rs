@@ -11,6 +11,11 @@
 
 use std::io::{self, Write};
 
+use seam::RawFrame;
+
+use crate::batched::{Batch, Lane};
+use crate::bus_load::ExactBits;
+
 /// Per-joint columns, in order, after `t_s`.
 pub const JOINT_COLUMNS: [&str; 10] = [
     "q",
@@ -213,12 +218,45 @@ impl Trace {
 
 /// The CSV written on a thread of its own ([`crate::batched::Batched`]): the run hands over
 /// rows in batches of 1,000 (a copy), the thread formats and writes them, so formatting (about
-/// 0.6 us a row) runs on the other core instead of in the simulation loop.
+/// 0.6 us a row) runs on the other core instead of in the simulation loop. The same thread counts
+/// the exact bits of the CAN frames handed to it ([`CsvStream::frame`]): one helper thread busy
+/// beside the loop on two cores rather than two (a third busy thread had made the streamed
+/// paper run a quarter slower than the run in memory, and its time vary most).
 #[derive(Debug)]
-pub struct CsvStream(crate::batched::Batched<f64, ()>);
+pub struct CsvStream(crate::batched::Batched<StreamBatch, ExactBits>);
 
 /// Rows per batch handed to the writing thread.
 const BATCH_ROWS: usize = 1000;
+
+/// Frames per batch handed to the writing thread (the paper run's 1,000 periods carry about
+/// 6,000; a batch goes when either lane is full).
+const BATCH_FRAMES: usize = 8192;
+
+/// What goes to the writing thread at a time: rows' cells and the frames to count.
+#[derive(Debug)]
+pub struct StreamBatch {
+    cells: Lane<f64>,
+    frames: Lane<RawFrame>,
+}
+
+impl Batch for StreamBatch {
+    fn full(&self) -> bool {
+        self.cells.full() || self.frames.full()
+    }
+    fn is_empty(&self) -> bool {
+        self.cells.items().is_empty() && self.frames.items().is_empty()
+    }
+    fn clear(&mut self) {
+        self.cells.clear();
+        self.frames.clear();
+    }
+    fn fresh(&self) -> Self {
+        Self {
+            cells: self.cells.fresh(),
+            frames: self.frames.fresh(),
+        }
+    }
+}
 
 impl CsvStream {
     /// Writes the header to `w` and starts the thread writing the rows.
@@ -228,13 +266,23 @@ impl CsvStream {
     pub fn spawn<W: Write + Send + 'static>(w: W, names: &[String]) -> io::Result<Self> {
         let width = names.len().max(1);
         let csv = CsvWriter::new(w, names)?;
+        let batch = StreamBatch {
+            cells: Lane::new(BATCH_ROWS * width),
+            frames: Lane::new(BATCH_FRAMES),
+        };
         crate::batched::Batched::spawn(
             "the trace writer",
             "trace-csv",
-            BATCH_ROWS * width,
-            csv,
-            move |csv, cells| cells.chunks_exact(width).try_for_each(|row| csv.row(row)),
-            |csv| csv.finish().map(|_| ()),
+            batch,
+            (csv, ExactBits::default()),
+            move |(csv, bits), b: &StreamBatch| {
+                bits.count(b.frames.items());
+                b.cells
+                    .items()
+                    .chunks_exact(width)
+                    .try_for_each(|row| csv.row(row))
+            },
+            |(csv, bits)| csv.finish().map(|_| bits),
         )
         .map(Self)
     }
@@ -243,15 +291,26 @@ impl CsvStream {
     ///
     /// # Errors
     /// The writing thread stopped (its error comes from [`CsvStream::finish`]).
+    #[inline]
     pub fn row(&mut self, cells: &[f64]) -> io::Result<()> {
-        self.0.extend(cells)
+        self.0.fill(|b| b.cells.extend(cells))
     }
 
-    /// Writes what is queued, flushes, and returns the thread's first error, if any.
+    /// Queues one CAN frame for the exact bus-load count.
+    ///
+    /// # Errors
+    /// The writing thread stopped (its error comes from [`CsvStream::finish`]).
+    #[inline]
+    pub fn frame(&mut self, f: &RawFrame) -> io::Result<()> {
+        self.0.fill(|b| b.frames.extend(core::slice::from_ref(f)))
+    }
+
+    /// Writes what is queued, flushes, and returns the frames' exact count or the thread's
+    /// first error.
     ///
     /// # Errors
     /// The writer's I/O error.
-    pub fn finish(self) -> io::Result<()> {
+    pub fn finish(self) -> io::Result<ExactBits> {
         self.0.finish()
     }
 }
@@ -365,6 +424,8 @@ mod tests {
         assert_eq!(t.joint(1).w_norm(), 20);
     }
 
+    /// Rows and frames interleaved, more of each than a batch holds: the file is the direct
+    /// writer's to the byte and every frame is counted.
     #[test]
     fn the_threaded_writer_writes_what_the_direct_one_does() {
         let mut t = Trace::new(1, 1, 0);
@@ -386,10 +447,23 @@ mod tests {
             }
         }
         let mut s = CsvStream::spawn(Shared(out.clone()), t.names()).unwrap();
+        let zero = RawFrame::new(0, &[]).unwrap();
+        let mut frames = 0u64;
         for r in t.iter_rows() {
             s.row(r).unwrap();
+            for _ in 0..7 {
+                s.frame(&zero).unwrap();
+                frames += 1;
+            }
         }
-        s.finish().unwrap();
+        assert!(frames > 2 * BATCH_FRAMES as u64);
+        assert_eq!(
+            s.finish().unwrap(),
+            ExactBits {
+                frames,
+                bits: 53 * frames
+            }
+        );
         assert_eq!(*out.lock().unwrap(), direct);
     }
 
