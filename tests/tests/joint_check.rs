@@ -135,9 +135,10 @@ fn the_shipped_hidden_scenario_is_the_one_tested() {
 }
 
 /// `scenarios/campaign-hidden.toml`: 7 hidden faults on each drive at 4 start times, with and
-/// without re-allocation, the trigger alone or with a self-test every 0.4 s (448 cases). Every
+/// without re-allocation, the trigger alone or with a self-test every 0.1 s (448 cases). Every
 /// case holds its bounds and no drive but the faulted one is ever named; what the trigger names
-/// it names within 200 ms; with the self-test, at least 200 of the 224 faults are named.
+/// it names within 200 ms; with the self-test every fault is named, 220 of the 224 within 200 ms
+/// and all within 250 ms.
 #[test]
 fn the_hidden_campaign_names_only_faulted_drives_and_the_trigger_within_200_ms() {
     let (c, r) = closed_loop_tests::campaign("campaign-hidden.toml");
@@ -147,7 +148,7 @@ fn the_hidden_campaign_names_only_faulted_drives_and_the_trigger_within_200_ms()
         .iter()
         .position(|a| a.key == "joint_check.self_test_ms")
         .expect("axis");
-    let mut named_self_tested = 0;
+    let (mut named_self_tested, mut within_200) = (0, 0);
     for case in &r.results {
         let what = format!("{:?}", case.values);
         assert_eq!(case.verdict.as_str(), "held", "{what}");
@@ -158,10 +159,14 @@ fn the_hidden_campaign_names_only_faulted_drives_and_the_trigger_within_200_ms()
         if case.values[self_test] == "0" {
             assert!(ms <= 200.0, "{ms} ms: {what}");
         } else {
+            // The slowest: a 20 Nm stuck drive whose partner saturates, which aborts a test.
+            assert!(ms <= 250.0, "{ms} ms: {what}");
             named_self_tested += 1;
+            within_200 += usize::from(ms <= 200.0);
         }
     }
-    assert!(named_self_tested >= 200, "{named_self_tested} of 224");
+    assert_eq!(named_self_tested, 224);
+    assert!(within_200 >= 220, "{within_200} of 224 within 200 ms");
 }
 
 /// Re-allocating with `idle_hold_ms`, a drive the check names is sent IDLE as one its monitor

@@ -14,14 +14,27 @@
 //! 2. **Excitation**: drive a of the joint gets `+d s(t)` on top of its command, drive b `-d s(t)`,
 //!    s = +-1 over eight halves of `half_periods` in the Thue-Morse order (+ - - + - + + -). A
 //!    healthy pair cancels at the joint (its torque, and the tracking, do not change); a drive
-//!    that does not deliver its part leaves the other's, and the joint accelerates with s. Each
-//!    half's slope of the joint's velocity (least squares over its samples, `lag_periods` after
-//!    the half's commands) times the half's sign is one sample of the response; the Thue-Morse
-//!    order makes their mean blind to the arm's own acceleration and its ramp and curvature over
-//!    the test. A mean beyond `min_response_rad_s2` and `t_crit` standard errors (from the eight
-//!    samples' own spread) names the drive: a negative response (the joint missed a's part) is
-//!    a, a positive one b. The sign needs only that a positive torque accelerates the joint
-//!    positively, true of every inertia matrix.
+//!    that does not deliver its part leaves the other's, and the joint accelerates with s. The
+//!    joint's velocity over the test is fitted by least squares to a quartic in time (the arm's
+//!    own motion; a cubic left enough of another joint's transient to reach 7 standard errors)
+//!    plus the response to s: four lagged copies of s (the response's shape in the
+//!    first periods after each sign change, whatever the loop and the arm make of it: a jump
+//!    that the other joint's and this joint's feedback then shrink, a lag of the drives'
+//!    current loops) and the integral of s (the acceleration that persists after them). The
+//!    response is the velocity the fit gives four periods after a unit step of s, as a mean
+//!    acceleration; beyond `min_response_rad_s2` and `t_crit` standard errors (from the fit's
+//!    residuals, 39 degrees of freedom with 6 ms halves) it names the drive: a negative response
+//!    (the joint missed a's part) is a, a positive one b. The sign needs only that a positive
+//!    torque accelerates the joint positively in the first periods, before any feedback acts:
+//!    true of every inertia matrix. The design (the regressors' normal matrix, inverted) depends
+//!    only on the halves and the lag: it is built once, with the check, and a period adds its
+//!    sample to eleven sums.
+//!
+//!    An earlier form fitted a line to each half and compared the eight slopes: where the
+//!    feedback shrinks the jump within a few periods (joint 1 of the paper's arm, joint 2's loop
+//!    holding it), the slopes follow the sign changes rather than the signs, their scatter about
+//!    the model grew with the response itself, and a clear response stayed at 6 to 7 standard
+//!    errors for seconds (the fit above puts the same tests at 40 to 80).
 //!
 //! One joint is tested at a time: the arm's coupling (the inverse inertia's off-diagonal) would
 //! show one joint's net excitation in another's acceleration. A named drive is isolated like a
@@ -37,14 +50,17 @@ use crate::isolation::{FailureKind, IsolationEvent};
 /// Halves of one test.
 pub const HALVES: usize = 8;
 /// Thue-Morse signs of the halves: orthogonal to a constant, a ramp and a parabola in the half's
-/// index, so the arm's acceleration and its first two derivatives leave the response's mean.
+/// index, so the arm's acceleration and its first two derivatives leave the response.
 const SIGNS: [f32; HALVES] = [1.0, -1.0, -1.0, 1.0, -1.0, 1.0, 1.0, -1.0];
-/// The halves' orthogonal polynomials (Chebyshev's, over 0..8): twice the index less 7, and
-/// its square's, which with a constant span what the Thue-Morse order is blind to.
-const P1: [f32; HALVES] = [-7.0, -5.0, -3.0, -1.0, 1.0, 3.0, 5.0, 7.0];
-const P2: [f32; HALVES] = [7.0, 1.0, -3.0, -5.0, -5.0, -3.0, 1.0, 7.0];
-/// Their sums of squares.
-const P_SS: f32 = 168.0;
+/// Periods after a sign change over which the response takes any shape (lagged copies of s in
+/// the fit); from then on it is taken as settled (the integral of s).
+const SHAPE: usize = 4;
+/// Terms of the polynomial in time for the arm's own motion.
+const POLY: usize = 5;
+/// Parameters of the fit: the polynomial, the shape, the settled part.
+const PARAMS: usize = POLY + SHAPE + 1;
+/// Entries of a symmetric PARAMS x PARAMS matrix's upper triangle.
+const PACKED: usize = PARAMS * (PARAMS + 1) / 2;
 /// An isolated drive's test passes within this many standard errors of no response.
 const PASS_T: f32 = 3.0;
 /// Buckets of the trigger's baseline.
@@ -89,9 +105,10 @@ impl JointCheckConfig {
     /// Off. When on, for the paper's arm at 1 kHz: a test when |e| passes 1.5 times its largest
     /// of the second before the last 62 ms, and 2 mrad; 1 Nm in halves of 6 ms (a 49 ms test:
     /// the shorter the test, the less of the arm's own motion the fit leaves), the response
-    /// read 1 ms behind (the paper's sensing has no latency); a drive named beyond 8 standard
-    /// errors (the largest of 288,000 tests of healthy pairs under the 8-hour soaks' noise was
-    /// 6.5) and 0.1 rad/s^2; half a second between tests of a joint, a second between tests of
+    /// read from 1 ms behind (the paper's sensing has no latency); a drive named beyond 10
+    /// standard errors (the largest of 143,971 tests of healthy pairs under the 8-hour soak's
+    /// noise was 7.2; a fault's response in the noiseless campaign is 40 to 80) and 0.1
+    /// rad/s^2; half a second between tests of a joint, a second between tests of
     /// an isolated drive, two passes to re-admit it; no self-test.
     pub const DEFAULT: Self = Self {
         enabled: false,
@@ -102,7 +119,7 @@ impl JointCheckConfig {
         excitation_nm: 1.0,
         half_periods: 6,
         lag_periods: 1,
-        t_crit: 8.0,
+        t_crit: 10.0,
         min_response_rad_s2: 0.1,
         holdoff_periods: 500,
         retest_periods: 1000,
@@ -115,15 +132,10 @@ impl JointCheckConfig {
         self.half() * HALVES as u32 + u32::from(self.lag_periods)
     }
 
-    /// Periods of one half: at least three, for a slope and its scatter.
+    /// Periods of one half: at least three (the fit then keeps 15 degrees of freedom).
     fn half(&self) -> u32 {
         u32::from(self.half_periods.max(3))
     }
-}
-
-/// The sum of squares of a half's sample indices about their mean, for `h` samples.
-fn index_ss(h: f32) -> f32 {
-    h * (h * h - 1.0) / 12.0
 }
 
 /// What a period changed in a joint's check.
@@ -223,20 +235,159 @@ struct Test {
     retest: bool,
     /// Periods since it started.
     k: u32,
-    /// The current half's first velocity, and sums of the velocities since (relative to it),
-    /// of their index times them and of their squares.
+    /// The test's first velocity and its change from the period before: the samples are taken
+    /// relative to the line they make (the fit has a line of its own, so this changes nothing
+    /// but the sums' range: f32 keeps the residuals' digits when the arm's motion is large).
     v0: f32,
-    sv: f32,
-    smv: f32,
-    svv: f32,
-    /// The halves' slopes y (rad/s per period): sums of y, y P1, y P2, y^2 and y s.
-    y: f32,
-    yp1: f32,
-    yp2: f32,
+    slope0: f32,
+    /// The excitation's recent signs and its integral (the shape's and the settled part's
+    /// regressors).
+    signs: Signs,
+    /// The regressors times the samples, summed ...
+    xy: [f32; PARAMS],
+    /// ... and the samples' squares.
     yy: f32,
-    ys: f32,
-    /// The velocities' sum of squares about their halves' lines.
-    within: f32,
+}
+
+/// The fit's design for one test geometry: the inverse of the regressors' normal matrix, and
+/// what the response and its variance take of it. It depends only on the halves and the lag,
+/// so it is built with the check, away from the control period.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Design {
+    /// The geometry it is for: the halves' and the lag's periods.
+    half: u32,
+    lag: u32,
+    /// Samples, and 2 / (samples - 1): time on [-1, 1] for the cubic.
+    n: u32,
+    x_scale: f32,
+    /// (X'X)^-1, its upper triangle by rows, the off-diagonal terms doubled: the quadratic
+    /// form b' (X'X)^-1 b in 55 multiply-adds instead of 100 (the test's last period has
+    /// room for no more on the MCU).
+    inv: [f32; PACKED],
+    /// The response (the shape's coefficients summed) is `gain . X'y` ...
+    gain: [f32; PARAMS],
+    /// ... and its variance `var_factor` sigma^2.
+    var_factor: f32,
+}
+
+impl Design {
+    /// The design for `cfg`'s halves and lag (none if the normal matrix is singular, which no
+    /// geometry the check accepts makes).
+    fn new(cfg: &JointCheckConfig) -> Self {
+        let half = cfg.half();
+        let lag = u32::from(cfg.lag_periods);
+        let n = half * HALVES as u32 + lag;
+        let x_scale = 2.0 / (n.max(2) - 1) as f32;
+        let mut d = Self {
+            half,
+            lag,
+            n,
+            x_scale,
+            inv: [0.0; PACKED],
+            gain: [0.0; PARAMS],
+            var_factor: 0.0,
+        };
+        // The normal matrix in f64 (a once-only cost; f32 would lose the lagged copies'
+        // differences, which are what the shape's coefficients rest on), then Gauss-Jordan with
+        // partial pivoting.
+        let mut a = [[0.0f64; 2 * PARAMS]; PARAMS];
+        let mut signs = Signs::default();
+        for k in 0..n {
+            let r = d.regressors(k, &mut signs);
+            for (i, row) in a.iter_mut().enumerate() {
+                for j in 0..PARAMS {
+                    row[j] += f64::from(r[i]) * f64::from(r[j]);
+                }
+            }
+        }
+        for (i, row) in a.iter_mut().enumerate() {
+            row[PARAMS + i] = 1.0;
+        }
+        for col in 0..PARAMS {
+            let mut pivot = col;
+            for r in col + 1..PARAMS {
+                if abs64(a[r][col]) > abs64(a[pivot][col]) {
+                    pivot = r;
+                }
+            }
+            a.swap(col, pivot);
+            let p = a[col][col];
+            if abs64(p) < 1e-12 {
+                return d;
+            }
+            for x in a[col].iter_mut() {
+                *x /= p;
+            }
+            let pivot_row = a[col];
+            for (r, row) in a.iter_mut().enumerate() {
+                if r != col {
+                    let f = row[col];
+                    for (x, pr) in row.iter_mut().zip(pivot_row) {
+                        *x -= f * pr;
+                    }
+                }
+            }
+        }
+        let mut var = 0.0f64;
+        let mut at = 0;
+        for i in 0..PARAMS {
+            let mut g = 0.0f64;
+            for j in 0..PARAMS {
+                if j >= i {
+                    let twice = if j > i { 2.0 } else { 1.0 };
+                    d.inv[at] = (twice * a[i][PARAMS + j]) as f32;
+                    at += 1;
+                }
+                if (POLY..POLY + SHAPE).contains(&j) {
+                    g += a[i][PARAMS + j];
+                }
+            }
+            d.gain[i] = g as f32;
+            if (POLY..POLY + SHAPE).contains(&i) {
+                var += g;
+            }
+        }
+        d.var_factor = var as f32;
+        d
+    }
+
+    /// Sample k's regressors: 1, x .. x^4 (x: time on [-1, 1]), s of the periods `lag` to
+    /// `lag + SHAPE - 1` before (0 outside the test), and the integral of s up to `lag + SHAPE`
+    /// periods before, which `signs` carries from sample to sample (one sign looked up a
+    /// period, the others shifted along).
+    #[inline(always)]
+    fn regressors(&self, k: u32, signs: &mut Signs) -> [f32; PARAMS] {
+        let recent = &mut signs.recent;
+        recent.copy_within(0..SHAPE, 1);
+        recent[0] = match k.checked_sub(self.lag) {
+            Some(m) if m < self.half * HALVES as u32 => SIGNS[(m / self.half) as usize],
+            _ => 0.0,
+        };
+        signs.integral += recent[SHAPE];
+        let x = k as f32 * self.x_scale - 1.0;
+        let mut r = [0.0; PARAMS];
+        let mut p = 1.0;
+        for slot in &mut r[..POLY] {
+            *slot = p;
+            p *= x;
+        }
+        r[POLY..POLY + SHAPE].copy_from_slice(&recent[..SHAPE]);
+        r[PARAMS - 1] = signs.integral;
+        r
+    }
+}
+
+/// The excitation's signs of the last SHAPE + 1 samples' lags, newest first, and the integral of
+/// the older ones.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+struct Signs {
+    recent: [f32; SHAPE + 1],
+    integral: f32,
+}
+
+/// |x| without std or libm.
+fn abs64(x: f64) -> f64 {
+    if x < 0.0 { -x } else { x }
 }
 
 /// The check of every joint.
@@ -265,6 +416,10 @@ pub struct JointChecks<const J: usize, const M: usize> {
     pending: [bool; J],
     test: Option<Test>,
     isolated: [[Option<Hidden>; M]; J],
+    /// The fit's design for the configuration's test geometry.
+    design: Design,
+    /// Each joint's velocity of the period before (a test's first samples' line).
+    last_v_rad_s: [f32; J],
 }
 
 impl<const J: usize, const M: usize> Default for JointChecks<J, M> {
@@ -274,8 +429,9 @@ impl<const J: usize, const M: usize> Default for JointChecks<J, M> {
 }
 
 impl<const J: usize, const M: usize> JointChecks<J, M> {
-    /// No baseline, nothing isolated; `cfg` schedules the first self-tests.
-    pub const fn new(cfg: &JointCheckConfig) -> Self {
+    /// No baseline, nothing isolated; `cfg` schedules the first self-tests and sets the fit's
+    /// design (some 5,000 multiply-adds in f64: build the check at start-up, not in a period).
+    pub fn new(cfg: &JointCheckConfig) -> Self {
         Self {
             peak_rad: [[0.0; BUCKETS]; J],
             base_rad: [0.0; J],
@@ -289,6 +445,8 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             pending: [false; J],
             test: None,
             isolated: [[None; M]; J],
+            design: Design::new(cfg),
+            last_v_rad_s: [0.0; J],
         }
     }
 
@@ -328,6 +486,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         // Wrapping: 64 bits of periods last 580 million years at 1 kHz, and saturating costs
         // a compare on the MCU.
         self.now = self.now.wrapping_add(1);
+        let before_rad_s = core::mem::replace(&mut self.last_v_rad_s, *qd_rad_s);
         self.trigger(cfg, error_rad);
         if self.test.is_none() {
             self.start(cfg, error_rad, usable, checks);
@@ -350,9 +509,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             return None;
         }
         let h = cfg.half();
-        let lag = u32::from(cfg.lag_periods);
-        let halves = HALVES as u32;
-        if t.k < halves * h {
+        if t.k < HALVES as u32 * h {
             exc = Some(Excitation {
                 joint: t.joint,
                 plus: t.plus,
@@ -360,37 +517,21 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
                 nm: cfg.excitation_nm * SIGNS[(t.k / h) as usize],
             });
         }
-        let mut done = false;
-        if t.k >= lag {
-            let m = t.k - lag;
-            let (half, idx) = ((m / h) as usize, m % h);
-            let v = qd_rad_s[t.joint];
-            // A non-finite velocity is no sample: the law has stopped the cycle on it before.
-            let v = if v.is_finite() { v } else { t.v0 };
-            if idx == 0 {
-                t.v0 = v;
-                t.sv = 0.0;
-                t.smv = 0.0;
-                t.svv = 0.0;
-            }
-            let dv = v - t.v0;
-            t.sv += dv;
-            t.smv += idx as f32 * dv;
-            t.svv += dv * dv;
-            if idx == h - 1 {
-                let hf = h as f32;
-                let sxx = index_ss(hf);
-                let y = (t.smv - 0.5 * (hf - 1.0) * t.sv) / sxx;
-                let n = half.min(HALVES - 1);
-                t.y += y;
-                t.yp1 += y * P1[n];
-                t.yp2 += y * P2[n];
-                t.yy += y * y;
-                t.ys += y * SIGNS[n];
-                t.within += t.svv - t.sv * t.sv / hf - y * y * sxx;
-                done = half + 1 >= HALVES;
-            }
+        let v = qd_rad_s[t.joint];
+        // A non-finite velocity is no sample: the law has stopped the cycle on it before.
+        let v = if v.is_finite() { v } else { t.v0 };
+        if t.k == 0 {
+            t.v0 = v;
+            let step = v - before_rad_s[t.joint];
+            t.slope0 = if step.is_finite() { step } else { 0.0 };
         }
+        let y = v - t.v0 - t.k as f32 * t.slope0;
+        let r = self.design.regressors(t.k, &mut t.signs);
+        for (s, x) in t.xy.iter_mut().zip(r) {
+            *s += x * y;
+        }
+        t.yy += y * y;
+        let done = t.k + 1 >= self.design.n;
         t.k += 1;
         if done {
             let t = *t;
@@ -504,6 +645,11 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         let Some((joint, plus, minus, retest)) = next else {
             return;
         };
+        // A configuration other than the one the check was built with (never on the MCU, whose
+        // configuration is fixed): its design, once.
+        if self.design.half != cfg.half() || self.design.lag != u32::from(cfg.lag_periods) {
+            self.design = Design::new(cfg);
+        }
         self.self_test_at[joint] = self.now.saturating_add(u64::from(cfg.self_test_periods));
         self.test = Some(Test {
             joint,
@@ -512,15 +658,10 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             retest,
             k: 0,
             v0: 0.0,
-            sv: 0.0,
-            smv: 0.0,
-            svv: 0.0,
-            y: 0.0,
-            yp1: 0.0,
-            yp2: 0.0,
+            slope0: 0.0,
+            signs: Signs::default(),
+            xy: [0.0; PARAMS],
             yy: 0.0,
-            ys: 0.0,
-            within: 0.0,
         });
         checks[joint] = Some(CheckEvent::Started {
             plus,
@@ -541,20 +682,34 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         checks: &mut [Option<CheckEvent>; J],
         isolation: &mut [[Option<IsolationEvent>; M]; J],
     ) {
-        // The slopes y_n = c0 + c1 P1_n + c2 P2_n + r s_n + noise: r is their mean signed by s
-        // (s is orthogonal to the rest), and two estimates of its standard error, the larger
-        // taken: from the four residuals of that fit (the arm's motion the fit leaves), and from
-        // the velocities about their halves' lines (the sensing's noise, with many more degrees
-        // of freedom).
-        let n = HALVES as f32;
-        let mean = t.ys / n;
-        let fit = t.y * t.y / n + (t.yp1 * t.yp1 + t.yp2 * t.yp2) / P_SS + n * mean * mean;
-        let between = (t.yy - fit) / (n - 4.0) / n;
-        let hf = cfg.half() as f32;
-        let sxx = index_ss(hf);
-        let within = t.within / (n * (hf - 2.0)) / sxx / n;
-        let var = if between > within { between } else { within };
+        // The response is gain . X'y; the residuals' sum of squares y'y - c . X'y with
+        // c = (X'X)^-1 X'y (clamped at 0 against rounding).
+        let d = &self.design;
+        let mut g = 0.0f32;
+        let mut fitted = 0.0f32;
+        let mut at = 0;
+        // Constant trip counts: unrolled, every index a constant.
+        for i in 0..PARAMS {
+            let mut c = 0.0f32;
+            for j in i..PARAMS {
+                c += d.inv[at] * t.xy[j];
+                at += 1;
+            }
+            fitted += c * t.xy[i];
+            g += d.gain[i] * t.xy[i];
+        }
+        let dof = d.n.saturating_sub(PARAMS as u32).max(1) as f32;
+        // No less than the sums' own rounding (n terms of f32): a fit cannot resolve residuals
+        // below it, and rounding must not pass for a perfect fit.
+        let floor = d.n as f32 * f32::EPSILON * t.yy;
+        let rss = (t.yy - fitted).max_cmp(floor);
+        let var = if rss > 0.0 {
+            rss / dof * d.var_factor
+        } else {
+            0.0
+        };
         let se = if var > 0.0 { var.root() } else { 0.0 };
+        let mean = g;
         let tstat = if se > 0.0 {
             mean / se
         } else if mean == 0.0 {
@@ -562,7 +717,8 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         } else {
             mean * f32::INFINITY
         };
-        let response_rad_s2 = mean / cfg.period_s;
+        // The velocity SHAPE periods after a unit step, as their mean acceleration.
+        let response_rad_s2 = mean / (SHAPE as f32 * cfg.period_s);
         let named = (response_rad_s2.abs() >= cfg.min_response_rad_s2 && tstat.abs() >= cfg.t_crit)
             .then_some(if mean < 0.0 { t.plus } else { t.minus });
         checks[t.joint] = Some(CheckEvent::Finished {
@@ -598,9 +754,13 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         h.retest_at = retest_at;
         // A pass is evidence of health, not only the lack of evidence of a failure: the response
         // below a quarter of the one that named the drive, and within PASS_T standard errors of
-        // none (a stuck drive's response that merely missed t_crit, or one the loop's gain has
-        // shrunk but not its sign, is no pass).
-        let pass = response_rad_s2.abs() < 0.25 * h.response_rad_s2.abs() && tstat.abs() < PASS_T;
+        // none or below the smallest response that names (a stuck drive's response that merely
+        // missed t_crit, or one the loop's gain has shrunk but not its sign, is no pass; a
+        // noiseless fit's tiny residuals make a healthy drive's tiny response many standard
+        // errors, and that is a pass).
+        let small = response_rad_s2.abs();
+        let pass = small < 0.25 * h.response_rad_s2.abs()
+            && (tstat.abs() < PASS_T || small < cfg.min_response_rad_s2);
         if !pass {
             h.passes = 0;
             if named == Some(t.plus) {
@@ -775,10 +935,17 @@ mod tests {
     #[test]
     fn a_healthy_pair_is_named_by_no_test_under_the_arms_own_motion_and_noise() {
         let c = cfg();
-        // Noise of the soak's size (0.02 rad/s per report), from a fixed generator.
+        // Noise of the soak's size (0.02 rad/s per report, uniform), from xorshift32 seeded by
+        // the period (a multiplicative hash of the period alone, used before, is a lattice: its
+        // consecutive values are anything but independent).
         let noise = |k: u32| {
-            let x = k.wrapping_mul(2_654_435_761).rotate_left(13) as f32 / u32::MAX as f32;
-            0.04 * (x - 0.5) * 1.7
+            let mut x = k.wrapping_mul(2_654_435_761) | 1;
+            for _ in 0..4 {
+                x ^= x << 13;
+                x ^= x >> 17;
+                x ^= x << 5;
+            }
+            0.04 * (x as f32 / u32::MAX as f32 - 0.5) * 1.7
         };
         // A bump every half second: many tests.
         // A bump every 1.1 s (the baseline spans 1 s): many tests.

@@ -718,7 +718,7 @@ impl Scenario {
 }
 
 /// `[joint_check]`, when enabled: a trigger above the baseline, an excitation every drive can carry, halves
-/// long enough for a slope, a lag within one, counts that fit the cycle's.
+/// long enough for the fit, a lag within one, counts that fit the cycle's.
 fn check_joint_check(c: &JointCheckSpec, limits_nm: &[Vec<f64>], dt_s: f64) -> Result<(), String> {
     // Off, its keys are not used: the defaults' 6 ms halves are no halves at 50 Hz.
     if !c.enabled {
@@ -759,7 +759,7 @@ fn check_joint_check(c: &JointCheckSpec, limits_nm: &[Vec<f64>], dt_s: f64) -> R
     let half = p.half;
     if !(3..=u64::from(u16::MAX)).contains(&half) {
         return Err(format!(
-            "joint_check.half_ms = {} is {half} control periods: must be 3 to 65535 (a slope from each half)",
+            "joint_check.half_ms = {} is {half} control periods: must be 3 to 65535 (the fit needs 3 or more)",
             c.half_ms
         ));
     }

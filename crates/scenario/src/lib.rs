@@ -340,7 +340,7 @@ impl Default for JointCheckSpec {
             excitation_nm: 1.0,
             half_ms: 6.0,
             lag_ms: 1.0,
-            t_crit: 8.0,
+            t_crit: 10.0,
             min_response_rad_s2: 0.1,
             holdoff_ms: 500.0,
             retest_ms: 1000.0,
