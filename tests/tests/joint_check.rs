@@ -93,29 +93,38 @@ fn hidden_stuck_drives_are_named_by_the_joint_check_within_200_ms_and_readmitted
     tracks_as(&off, &on, (5.0, 10.0), 0.05, "with the check");
 }
 
+/// The paper scenario without faults, every joint self-tested every 0.4 s, and every 0.1 s (one
+/// joint or the other always under test, as the hidden campaign runs it): no test names a drive,
+/// and the tracking is the untested run's.
 #[test]
 fn a_run_without_faults_tested_every_400_ms_names_nobody_and_tracks_as_without() {
     let mut s = Scenario::paper();
     s.faults.clear();
     let plain = go(&s);
-    s.joint_check.enabled = true;
-    s.joint_check.self_test_ms = 400.0;
-    let tested = go(&s);
-    let finished: Vec<_> = tested
-        .run
-        .check_events
-        .iter()
-        .filter_map(|e| match e.2 {
-            CheckEvent::Finished { named, t, .. } => Some((named, t)),
-            _ => None,
-        })
-        .collect();
-    assert!(finished.len() >= 80, "{} tests", finished.len());
-    assert!(finished.iter().all(|(n, _)| n.is_none()), "{finished:?}");
-    assert_eq!(flags(&tested), vec![]);
-    // Healthy pairs cancel: the tracking after the funnel's transient is the untested run's,
-    // within a tenth of its error.
-    tracks_as(&plain, &tested, (2.0, 20.0), 0.1, "tested");
+    for (self_test_ms, at_least) in [(400.0, 80), (100.0, 300)] {
+        s.joint_check.enabled = true;
+        s.joint_check.self_test_ms = self_test_ms;
+        let tested = go(&s);
+        let finished: Vec<_> = tested
+            .run
+            .check_events
+            .iter()
+            .filter_map(|e| match e.2 {
+                CheckEvent::Finished { named, t, .. } => Some((named, t)),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            finished.len() >= at_least,
+            "{self_test_ms} ms: {} tests",
+            finished.len()
+        );
+        assert!(finished.iter().all(|(n, _)| n.is_none()), "{finished:?}");
+        assert_eq!(flags(&tested), vec![]);
+        // Healthy pairs cancel: the tracking after the funnel's transient is the untested
+        // run's, within a tenth of its error.
+        tracks_as(&plain, &tested, (2.0, 20.0), 0.1, "tested");
+    }
 }
 
 /// `scenarios/hidden.toml` is the scenario these tests build: the paper's, its faults hidden,
@@ -199,4 +208,44 @@ fn a_drive_the_check_names_goes_idle_like_a_flagged_one() {
     assert!(h[1].0 - h[0].0 >= 1.0, "{h:?}");
     // Named again at a trial: IDLE in that period too.
     assert!(h.contains(&(named[1], DriveHealth::Idle)), "{h:?}");
+}
+
+/// `scenarios/campaign-hidden-noisy.toml`: the hidden faults under the soaks' sensing noise, with
+/// the excitation 1, 2 and 5 Nm in halves of 6, 12 and 24 ms (504 cases). No case leaves its
+/// bounds and no healthy drive is ever named, whatever the excitation; what a noisy arm needs to
+/// name its faults: 5 Nm in 12 ms halves names every fault on joint 2 (the lighter link), and
+/// 5 Nm in 24 ms halves most of those on joint 1, where 1 Nm names none.
+#[test]
+fn under_sensing_noise_the_check_names_no_healthy_drive_and_a_larger_excitation_finds_the_faults() {
+    let (c, r) = closed_loop_tests::campaign("campaign-hidden-noisy.toml");
+    assert_eq!(r.results.len(), 504);
+    let axis = |key: &str| {
+        c.axes
+            .iter()
+            .position(|a| a.key == key)
+            .expect("the campaign's axis")
+    };
+    let (joint, exc, half) = (
+        axis("fault.1.joint"),
+        axis("joint_check.excitation_nm"),
+        axis("joint_check.half_ms"),
+    );
+    let named = |j: &str, nm: &str, ms: &str| {
+        r.results
+            .iter()
+            .filter(|case| {
+                case.values[joint] == j && case.values[exc] == nm && case.values[half] == ms
+            })
+            .filter(|case| case.isolation_ms.is_some())
+            .count()
+    };
+    for case in &r.results {
+        let what = format!("{:?}", case.values);
+        assert_eq!(case.verdict.as_str(), "held", "{what}");
+        assert_eq!(case.false_flags, 0, "{what}");
+    }
+    // Each (joint, excitation, half) has 28 cases.
+    assert_eq!(named("2", "5", "12"), 28);
+    assert!(named("1", "5", "24") >= 20, "{}", named("1", "5", "24"));
+    assert_eq!(named("1", "1", "6"), 0);
 }
