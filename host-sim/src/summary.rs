@@ -133,7 +133,8 @@ pub struct Summary {
     /// What the torque monitors found (`cycle::isolation`): "t s: joint i drive j (node n): ...".
     pub isolation_events: Vec<String>,
     /// The joint checks' tests (`cycle::joint_check`): "t s: joint i: ...", the first
-    /// [`CHECK_LINES`].
+    /// [`CHECK_LINES`], then every later test that named a drive or was aborted
+    /// ([`listed_checks`]).
     pub check_events: Vec<String>,
     /// How many tests the joint checks ran.
     pub checks_run: usize,
@@ -316,12 +317,7 @@ impl Summary {
                     format!("{t:.3} s: {}", crate::sim::isolation_line(s, *i, *j, e))
                 })
                 .collect(),
-            check_events: run
-                .check_events
-                .iter()
-                .take(CHECK_LINES)
-                .map(|(t, i, c)| format!("{t:.3} s: joint {}: {c}", i + 1))
-                .collect(),
+            check_events: listed_checks(&run.check_events),
             checks_run: run
                 .check_events
                 .iter()
@@ -409,8 +405,45 @@ impl Summary {
     }
 }
 
-/// Joint-check events the summary lists (a long run's are counted).
+/// Joint-check events the summary lists whatever they say (a long run's are counted).
 pub const CHECK_LINES: usize = 40;
+
+/// Lines of later tests that named a drive or were aborted the summary lists on top (a run
+/// whose check names a drive at every retest for hours is counted beyond them).
+pub const NOTABLE_CHECK_LINES: usize = 400;
+
+/// The joint-check lines of the run's table and `summary.json`: the first [`CHECK_LINES`]
+/// events, then, of the tests after them, those that named a drive or were aborted, each with
+/// the line that started it (a maintenance engineer reads why a drive was isolated at 17 s, not
+/// only that the first second's tests named nobody), at most [`NOTABLE_CHECK_LINES`] more.
+pub fn listed_checks(events: &[(f64, usize, cycle::CheckEvent)]) -> Vec<String> {
+    use cycle::CheckEvent;
+    let line = |(t, i, c): &(f64, usize, CheckEvent)| format!("{t:.3} s: joint {}: {c}", i + 1);
+    let mut out: Vec<String> = events.iter().take(CHECK_LINES).map(line).collect();
+    let mut started: Vec<Option<&(f64, usize, CheckEvent)>> = Vec::new();
+    let mut more = 0;
+    for e in events.iter().skip(CHECK_LINES) {
+        let joint = e.1;
+        if started.len() <= joint {
+            started.resize(joint + 1, None);
+        }
+        let notable = match e.2 {
+            CheckEvent::Started { .. } => {
+                started[joint] = Some(e);
+                continue;
+            }
+            CheckEvent::Finished { named, .. } => named.is_some(),
+            CheckEvent::Aborted => true,
+        };
+        let opening = started[joint].take();
+        if notable && more + 2 <= NOTABLE_CHECK_LINES {
+            out.extend(opening.map(line));
+            out.push(line(e));
+            more += 1 + usize::from(opening.is_some());
+        }
+    }
+    out
+}
 
 /// The line saying whether re-allocation ran (the run's table, `host-sim controller`'s report).
 pub fn reallocation_line(on: bool) -> &'static str {
@@ -418,5 +451,48 @@ pub fn reallocation_line(on: bool) -> &'static str {
         "re-allocation: on (a flagged drive's share goes to its joint's healthy drives)\n"
     } else {
         "re-allocation: off (flagged drives are reported; the paper's compensation alone)\n"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cycle::CheckEvent;
+
+    /// Past the first lines, only the tests that named a drive or were aborted are listed, each
+    /// with its start; the others are left to the count.
+    #[test]
+    fn later_check_lines_are_the_tests_that_named_a_drive_or_were_aborted() {
+        let start = CheckEvent::Started {
+            plus: 0,
+            minus: 1,
+            error_rad: 0.01,
+        };
+        let quiet = CheckEvent::Finished {
+            response_rad_s2: 0.0,
+            t: 0.5,
+            named: None,
+        };
+        let named = CheckEvent::Finished {
+            response_rad_s2: -1.2,
+            t: -40.0,
+            named: Some(0),
+        };
+        let mut ev = Vec::new();
+        for k in 0..100 {
+            let t = f64::from(k);
+            ev.push((t, k as usize % 2, start));
+            let end = match k {
+                70 => named,
+                80 => CheckEvent::Aborted,
+                _ => quiet,
+            };
+            ev.push((t + 0.05, k as usize % 2, end));
+        }
+        let listed = listed_checks(&ev);
+        assert_eq!(listed.len(), CHECK_LINES + 4, "{listed:#?}");
+        assert!(listed[CHECK_LINES].starts_with("70.000 s: joint 1: excites"));
+        assert!(listed[CHECK_LINES + 1].contains("drive 1 misses its part"));
+        assert!(listed[CHECK_LINES + 3].starts_with("80.050 s: joint 1: aborted"));
     }
 }
