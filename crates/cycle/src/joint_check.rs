@@ -328,6 +328,17 @@ impl Design {
                 }
             }
         }
+        // The response: the shape's coefficients summed, the velocity the fit gives SHAPE
+        // periods into a unit step. (Adding the settled part's for the rest of a half, the
+        // velocity a half into the step, named more on joint 1 under noise with long halves and
+        // fewer elsewhere: the noisy campaign's 18 cells split, so the simpler stays.)
+        let weight = |j: usize| {
+            if (POLY..POLY + SHAPE).contains(&j) {
+                1.0
+            } else {
+                0.0
+            }
+        };
         let mut var = 0.0f64;
         let mut at = 0;
         for i in 0..PARAMS {
@@ -338,14 +349,10 @@ impl Design {
                     d.inv[at] = (twice * a[i][PARAMS + j]) as f32;
                     at += 1;
                 }
-                if (POLY..POLY + SHAPE).contains(&j) {
-                    g += a[i][PARAMS + j];
-                }
+                g += weight(j) * a[i][PARAMS + j];
             }
             d.gain[i] = g as f32;
-            if (POLY..POLY + SHAPE).contains(&i) {
-                var += g;
-            }
+            var += weight(i) * g;
         }
         d.var_factor = var as f32;
         d
@@ -414,6 +421,8 @@ pub struct JointChecks<const J: usize, const M: usize> {
     self_test_at: [u64; J],
     /// A joint triggered, waiting for the test in progress on another.
     pending: [bool; J],
+    /// The joint tested last.
+    last_joint: usize,
     test: Option<Test>,
     isolated: [[Option<Hidden>; M]; J],
     /// The fit's design for the configuration's test geometry.
@@ -443,6 +452,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             holdoff_until: [0; J],
             self_test_at: [cfg.self_test_periods as u64; J],
             pending: [false; J],
+            last_joint: J.saturating_sub(1),
             test: None,
             isolated: [[None; M]; J],
             design: Design::new(cfg),
@@ -615,7 +625,11 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
     ) {
         let healthy = |i: usize, j: usize| self.isolated[i][j].is_none() && usable(i, j);
         let mut next = None;
-        for i in 0..J {
+        // Round robin from the joint after the last one tested: with a test longer than the
+        // self-test interval, the first joint would be due again at every start and the others
+        // never tested (seen with 24 ms halves and a 0.1 s self-test).
+        for n in 0..J {
+            let i = (self.last_joint + 1 + n) % J;
             if !self.pending[i] {
                 continue;
             }
@@ -651,6 +665,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             self.design = Design::new(cfg);
         }
         self.self_test_at[joint] = self.now.saturating_add(u64::from(cfg.self_test_periods));
+        self.last_joint = joint;
         self.test = Some(Test {
             joint,
             plus,
@@ -717,7 +732,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         } else {
             mean * f32::INFINITY
         };
-        // The velocity SHAPE periods after a unit step, as their mean acceleration.
+        // The velocity SHAPE periods into a unit step, as their mean acceleration.
         let response_rad_s2 = mean / (SHAPE as f32 * cfg.period_s);
         let named = (response_rad_s2.abs() >= cfg.min_response_rad_s2 && tstat.abs() >= cfg.t_crit)
             .then_some(if mean < 0.0 { t.plus } else { t.minus });
@@ -991,6 +1006,30 @@ mod tests {
         // about 2.6 s and 3.6 s.
         assert!((3000..4000).contains(&k), "cleared at period {k}");
         assert_eq!(log.len(), 2);
+    }
+
+    /// Self-tests take the joints in turn, also when a test outlasts the self-test interval
+    /// (the first joint was then due again at every start, and the second never tested).
+    #[test]
+    fn self_tests_take_the_joints_in_turn() {
+        let c = JointCheckConfig {
+            half_periods: 24,
+            self_test_periods: 100,
+            ..cfg()
+        };
+        assert!(c.test_periods() > c.self_test_periods);
+        let mut ch = JointChecks::<2, 2>::new(&c);
+        let mut started = [0u32; 2];
+        for _ in 0..5000 {
+            let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
+            ch.period(&c, &[0.001; 2], &[0.0; 2], &|_, _| true, &mut ev, &mut iso);
+            for (i, e) in ev.iter().enumerate() {
+                started[i] += u32::from(matches!(e, Some(CheckEvent::Started { .. })));
+            }
+        }
+        // 4 s after the 1 s warm-up, 194 ms a test: about 20, alternating.
+        assert!(started[0] >= 9 && started[1] >= 9, "{started:?}");
+        assert!(started[0].abs_diff(started[1]) <= 1, "{started:?}");
     }
 
     #[test]
