@@ -106,8 +106,8 @@ impl JointCheckConfig {
     /// of the second before the last 62 ms, and 2 mrad; 1 Nm in halves of 6 ms (a 49 ms test:
     /// the shorter the test, the less of the arm's own motion the fit leaves), the response
     /// read from 1 ms behind (the paper's sensing has no latency); a drive named beyond 10
-    /// standard errors (the largest of 143,971 tests of healthy pairs under the 8-hour soak's
-    /// noise was 7.2; a fault's response in the noiseless campaign is 40 to 80) and 0.1
+    /// standard errors (the largest of 287,936 tests of healthy pairs under the 8-hour soaks'
+    /// noise was 7.6; a fault's response in the noiseless campaign is 40 to 80) and 0.1
     /// rad/s^2; half a second between tests of a joint, a second between tests of
     /// an isolated drive, two passes to re-admit it; no self-test.
     pub const DEFAULT: Self = Self {
