@@ -257,7 +257,7 @@ struct Design {
     /// The geometry it is for: the halves' and the lag's periods.
     half: u32,
     lag: u32,
-    /// Samples, and 2 / (samples - 1): time on [-1, 1] for the cubic.
+    /// Samples, and 2 / (samples - 1): time on [-1, 1] for the polynomial.
     n: u32,
     x_scale: f32,
     /// (X'X)^-1, its upper triangle by rows, the off-diagonal terms doubled: the quadratic
