@@ -257,7 +257,15 @@ fn invalid_values_are_rejected_with_the_field_named() {
                 "transfer_ms = 50",
                 "transfer_ms = 50\n\n[joint_check]\nenabled = true\nhalf_ms = 2.0",
             ),
-            "joint_check.half_ms = 2 is 2 control periods: must be 3 to 65535",
+            "joint_check.half_ms = 2 is 2 control periods: must be 3 to 100",
+        ),
+        (
+            "check-half-long",
+            PAPER.replace(
+                "transfer_ms = 50",
+                "transfer_ms = 50\n\n[joint_check]\nenabled = true\nhalf_ms = 101.0",
+            ),
+            "joint_check.half_ms = 101 is 101 control periods: must be 3 to 100",
         ),
         (
             "check-excitation",

@@ -756,10 +756,13 @@ fn check_joint_check(c: &JointCheckSpec, limits_nm: &[Vec<f64>], dt_s: f64) -> R
             c.excitation_nm
         ));
     }
+    // At most 100: the fit's design is built at start-up (in soft float on the MCU, some 100
+    // multiply-adds a sample of the test's 8 halves), and over a longer test the arm's own
+    // motion is no longer a quartic.
     let half = p.half;
-    if !(3..=u64::from(u16::MAX)).contains(&half) {
+    if !(3..=100).contains(&half) {
         return Err(format!(
-            "joint_check.half_ms = {} is {half} control periods: must be 3 to 65535 (the fit needs 3 or more)",
+            "joint_check.half_ms = {} is {half} control periods: must be 3 to 100 (the fit needs 3 or more; longer, the arm's motion is no quartic)",
             c.half_ms
         ));
     }
