@@ -220,8 +220,8 @@ impl Trace {
 /// rows in batches of 1,000 (a copy), the thread formats and writes them, so formatting (about
 /// 0.6 us a row) runs on the other core instead of in the simulation loop. The same thread counts
 /// the exact bits of the CAN frames handed to it ([`CsvStream::frame`]): one helper thread busy
-/// beside the loop on two cores rather than two (a third busy thread had made the streamed
-/// paper run a quarter slower than the run in memory, and its time vary most).
+/// beside the loop on two cores rather than two (with a third busy thread the streamed paper
+/// run took 38 % longer than the run in memory, and varied most; now 8 %).
 #[derive(Debug)]
 pub struct CsvStream(crate::batched::Batched<StreamBatch, ExactBits>);
 

@@ -306,13 +306,13 @@ impl Design {
         for col in 0..PARAMS {
             let mut pivot = col;
             for r in col + 1..PARAMS {
-                if abs64(a[r][col]) > abs64(a[pivot][col]) {
+                if a[r][col].abs() > a[pivot][col].abs() {
                     pivot = r;
                 }
             }
             a.swap(col, pivot);
             let p = a[col][col];
-            if abs64(p) < 1e-12 {
+            if p.abs() < 1e-12 {
                 return d;
             }
             for x in a[col].iter_mut() {
@@ -390,11 +390,6 @@ impl Design {
 struct Signs {
     recent: [f32; SHAPE + 1],
     integral: f32,
-}
-
-/// |x| without std or libm.
-fn abs64(x: f64) -> f64 {
-    if x < 0.0 { -x } else { x }
 }
 
 /// The check of every joint.
@@ -698,9 +693,9 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         isolation: &mut [[Option<IsolationEvent>; M]; J],
     ) {
         // The response is gain . X'y; the residuals' sum of squares y'y - c . X'y with
-        // c = (X'X)^-1 X'y (clamped at 0 against rounding).
+        // c = (X'X)^-1 X'y (floored below).
         let d = &self.design;
-        let mut g = 0.0f32;
+        let mut mean = 0.0f32;
         let mut fitted = 0.0f32;
         let mut at = 0;
         // Constant trip counts: unrolled, every index a constant.
@@ -711,7 +706,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
                 at += 1;
             }
             fitted += c * t.xy[i];
-            g += d.gain[i] * t.xy[i];
+            mean += d.gain[i] * t.xy[i];
         }
         let dof = d.n.saturating_sub(PARAMS as u32).max(1) as f32;
         // No less than the sums' own rounding (n terms of f32): a fit cannot resolve residuals
@@ -724,7 +719,6 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             0.0
         };
         let se = if var > 0.0 { var.root() } else { 0.0 };
-        let mean = g;
         let tstat = if se > 0.0 {
             mean / se
         } else if mean == 0.0 {
