@@ -87,12 +87,12 @@ fuzz_target!(|data: &[u8]| {
         joint_check: cycle::JointCheckConfig {
             enabled: true,
             bucket_periods: 1,
-            half_periods: 3,
+            half_periods: [3],
             lag_periods: 1,
             holdoff_periods: 2,
             retest_periods: 10,
             self_test_periods: 20,
-            excitation_nm: 0.5,
+            excitation_nm: [0.5],
             ..cycle::JointCheckConfig::DEFAULT
         },
     };

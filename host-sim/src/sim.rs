@@ -205,7 +205,7 @@ pub fn cycle_config<const M: usize>(s: &Scenario) -> CycleConfig<JOINTS, M> {
 }
 
 /// The cycle's joint check, from `[joint_check]`, in the scenario's control periods.
-pub fn joint_check_config(s: &Scenario) -> cycle::JointCheckConfig {
+pub fn joint_check_config(s: &Scenario) -> cycle::JointCheckConfig<{ scenario::JOINTS }> {
     let c = &s.joint_check;
     let dt = s.dt_s();
     let p = c.periods_of(dt);
@@ -217,8 +217,8 @@ pub fn joint_check_config(s: &Scenario) -> cycle::JointCheckConfig {
         trigger_factor: c.trigger_factor as f32,
         trigger_floor_rad: c.trigger_floor_rad as f32,
         bucket_periods: u16_of(p.bucket),
-        excitation_nm: c.excitation_nm as f32,
-        half_periods: u16_of(p.half),
+        excitation_nm: c.excitation_nm.0.map(|d| d as f32),
+        half_periods: p.half.map(u16_of),
         lag_periods: u16_of(p.lag),
         t_crit: c.t_crit as f32,
         min_response_rad_s2: c.min_response_rad_s2 as f32,

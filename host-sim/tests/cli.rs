@@ -275,6 +275,30 @@ fn invalid_values_are_rejected_with_the_field_named() {
             ),
             "joint_check.excitation_nm = 80 must be > 0 and within every drive's torque limit (50 Nm)",
         ),
+        (
+            "check-excitation-joint",
+            PAPER.replace(
+                "transfer_ms = 50",
+                "transfer_ms = 50\n\n[joint_check]\nenabled = true\nexcitation_nm = [12.0, 60.0]",
+            ),
+            "joint_check.excitation_nm = [12, 60] on joint 2 must be > 0 and within every drive's torque limit (50 Nm)",
+        ),
+        (
+            "check-half-joint",
+            PAPER.replace(
+                "transfer_ms = 50",
+                "transfer_ms = 50\n\n[joint_check]\nenabled = true\nhalf_ms = [2.0, 12.0]",
+            ),
+            "joint_check.half_ms = [2, 12] is 2 control periods on joint 1: must be 3 to 100",
+        ),
+        (
+            "check-excitation-list",
+            PAPER.replace(
+                "transfer_ms = 50",
+                "transfer_ms = 50\n\n[joint_check]\nenabled = true\nexcitation_nm = [1.0, 2.0, 3.0]",
+            ),
+            "invalid length 3, expected a number, or a list of 2 numbers (one per joint)",
+        ),
     ];
     for (name, toml, msg) in cases {
         assert_rejected(&toml, name, &[msg]);

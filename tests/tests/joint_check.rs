@@ -211,14 +211,16 @@ fn a_drive_the_check_names_goes_idle_like_a_flagged_one() {
 }
 
 /// `scenarios/campaign-hidden-noisy.toml`: the hidden faults under the soaks' sensing noise, with
-/// the excitation 1, 2 and 5 Nm in halves of 6, 12 and 24 ms (504 cases). No case leaves its
-/// bounds and no healthy drive is ever named, whatever the excitation; what a noisy arm needs to
-/// name its faults: 5 Nm in 12 ms halves names every fault on joint 2 (the lighter link), and
-/// 5 Nm in 24 ms halves most of those on joint 1, where 1 Nm names none.
+/// the excitation 1, 2 and 5 Nm or 12 and 5 Nm per joint, in halves of 6, 12 and 24 ms or 16
+/// and 8 ms per joint (896 cases). No case leaves its bounds and no healthy drive is ever named,
+/// whatever the excitation; what a noisy arm needs to name its faults: 5 Nm in 12 ms halves
+/// names every fault on joint 2 (the lighter link), 5 Nm in 24 ms halves most of those on joint
+/// 1, where 1 Nm names none; sized per joint (scenarios/soak.toml's), every fault on both
+/// joints, most within 200 ms, which no setting of both joints alike reaches on joint 1.
 #[test]
 fn under_sensing_noise_the_check_names_no_healthy_drive_and_a_larger_excitation_finds_the_faults() {
     let (c, r) = closed_loop_tests::campaign("campaign-hidden-noisy.toml");
-    assert_eq!(r.results.len(), 504);
+    assert_eq!(r.results.len(), 896);
     let axis = |key: &str| {
         c.axes
             .iter()
@@ -230,15 +232,16 @@ fn under_sensing_noise_the_check_names_no_healthy_drive_and_a_larger_excitation_
         axis("joint_check.excitation_nm"),
         axis("joint_check.half_ms"),
     );
-    let named = |j: &str, nm: &str, ms: &str| {
+    let within = |j: &str, nm: &str, ms: &str, max_ms: f64| {
         r.results
             .iter()
             .filter(|case| {
                 case.values[joint] == j && case.values[exc] == nm && case.values[half] == ms
             })
-            .filter(|case| case.isolation_ms.is_some())
+            .filter(|case| case.isolation_ms.is_some_and(|t| t <= max_ms))
             .count()
     };
+    let named = |j: &str, nm: &str, ms: &str| within(j, nm, ms, f64::INFINITY);
     for case in &r.results {
         let what = format!("{:?}", case.values);
         assert_eq!(case.verdict.as_str(), "held", "{what}");
@@ -248,4 +251,23 @@ fn under_sensing_noise_the_check_names_no_healthy_drive_and_a_larger_excitation_
     assert_eq!(named("2", "5", "12"), 28);
     assert!(named("1", "5", "24") >= 20, "{}", named("1", "5", "24"));
     assert_eq!(named("1", "1", "6"), 0);
+    // Per joint: all 28 on each joint; within 200 ms 17 on joint 1 (at most 13 with both joints
+    // alike) and 23 on joint 2.
+    let (pj_nm, pj_ms) = ("[12.0, 5.0]", "[16.0, 8.0]");
+    assert_eq!(
+        (named("1", pj_nm, pj_ms), named("2", pj_nm, pj_ms)),
+        (28, 28)
+    );
+    let fast = (
+        within("1", pj_nm, pj_ms, 200.0),
+        within("2", pj_nm, pj_ms, 200.0),
+    );
+    assert!(fast.0 >= 16 && fast.1 >= 22, "{fast:?}");
+    for nm in ["1", "2", "5", pj_nm] {
+        for ms in ["6", "12", "24", pj_ms] {
+            if (nm, ms) != (pj_nm, pj_ms) {
+                assert!(within("1", nm, ms, 200.0) < fast.0, "{nm} Nm, {ms} ms");
+            }
+        }
+    }
 }

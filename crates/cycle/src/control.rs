@@ -237,7 +237,7 @@ pub struct CycleConfig<const J: usize, const M: usize> {
     /// Which drive failed, from its Get_Torques reports ([`crate::isolation`]).
     pub isolation: IsolationConfig,
     /// Which drive failed when its reports hide it ([`crate::joint_check`]).
-    pub joint_check: JointCheckConfig,
+    pub joint_check: JointCheckConfig<J>,
 }
 
 /// Re-admission of a drive that was dropped (it reported an error, left closed loop or went
@@ -823,7 +823,7 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
                 drives[i][j].admitted
                     && health[i][j] == DriveHealth::Ok
                     && monitors[i][j].0.flagged().is_none()
-                    && cmd[i][j].abs() + jc.excitation_nm <= limits[i][j]
+                    && cmd[i][j].abs() + jc.excitation_nm[i] <= limits[i][j]
             };
             let exc = self.checks.period(
                 jc,

@@ -12,7 +12,11 @@
 //!    was a bucket before, never what it was a period before), and `trigger_floor_rad`. A fault the drives hide still shows as the error bump the adaptive
 //!    laws need time to absorb. A trigger that was not a drive costs one test and nothing else.
 //! 2. **Excitation**: drive a of the joint gets `+d s(t)` on top of its command, drive b `-d s(t)`,
-//!    s = +-1 over eight halves of `half_periods` in the Thue-Morse order (+ - - + - + + -). A
+//!    s = +-1 over eight halves of `half_periods` in the Thue-Morse order (+ - - + - + + -), 0
+//!    in the first period of a half that changes sign (a missed command frame is then off by d,
+//!    not 2d); d and the halves are the joint's own (a proximal joint carries the distal one's
+//!    inertia, and under sensing noise needs a larger d than it: 12 Nm against 5 on the paper's
+//!    arm under the soaks' 0.02 rad/s). A
 //!    healthy pair cancels at the joint (its torque, and the tracking, do not change); a drive
 //!    that does not deliver its part leaves the other's, and the joint accelerates with s. The
 //!    joint's velocity over the test is fitted by least squares to a quartic in time (the arm's
@@ -66,9 +70,9 @@ const PASS_T: f32 = 3.0;
 /// Buckets of the trigger's baseline.
 const BUCKETS: usize = 16;
 
-/// The check's thresholds, in the cycle's periods.
+/// The check's thresholds, in the cycle's periods; the excitation and its halves per joint (of J).
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct JointCheckConfig {
+pub struct JointCheckConfig<const J: usize> {
     /// Trigger and test; false: neither (the drives' estimates alone).
     pub enabled: bool,
     /// The control period the counts below are of, s.
@@ -79,10 +83,12 @@ pub struct JointCheckConfig {
     pub trigger_floor_rad: f32,
     /// One bucket of the baseline, periods: the baseline spans sixteen.
     pub bucket_periods: u16,
-    /// d, Nm: what each drive of the tested pair gets, + and -, on top of its command.
-    pub excitation_nm: f32,
-    /// One half of the excitation, periods.
-    pub half_periods: u16,
+    /// d of each joint, Nm: what each drive of the tested pair gets, + and -, on top of its
+    /// command. Per joint: the response is d times the inverse inertia's diagonal, and a
+    /// proximal joint carries the distal one's inertia (six times joint 2's on the paper's arm).
+    pub excitation_nm: [f32; J],
+    /// One half of each joint's excitation, periods.
+    pub half_periods: [u16; J],
     /// Periods from a command to its effect in the velocity feedback (the drive's current loop,
     /// the encoder's latency).
     pub lag_periods: u16,
@@ -101,13 +107,14 @@ pub struct JointCheckConfig {
     pub self_test_periods: u32,
 }
 
-impl JointCheckConfig {
+impl<const J: usize> JointCheckConfig<J> {
     /// Off. When on, for the paper's arm at 1 kHz: a test when |e| passes 1.5 times its largest
     /// of the second before the last 62 ms, and 2 mrad; 1 Nm in halves of 6 ms (a 49 ms test:
     /// the shorter the test, the less of the arm's own motion the fit leaves), the response
     /// read from 1 ms behind (the paper's sensing has no latency); a drive named beyond 10
     /// standard errors (the largest of 287,936 tests of healthy pairs under the 8-hour soaks'
-    /// noise was 7.6; a fault's response in the noiseless campaign is 40 to 80) and 0.1
+    /// noise was 8.1, with 12 and 5 Nm on a bus losing 2 % of its frames, 7.6 with 1 Nm; a
+    /// fault's response in the noiseless campaign is 40 to 80) and 0.1
     /// rad/s^2; half a second between tests of a joint, a second between tests of
     /// an isolated drive, two passes to re-admit it; no self-test.
     pub const DEFAULT: Self = Self {
@@ -116,8 +123,8 @@ impl JointCheckConfig {
         trigger_factor: 1.5,
         trigger_floor_rad: 0.002,
         bucket_periods: 62,
-        excitation_nm: 1.0,
-        half_periods: 6,
+        excitation_nm: [1.0; J],
+        half_periods: [6; J],
         lag_periods: 1,
         t_crit: 10.0,
         min_response_rad_s2: 0.1,
@@ -127,14 +134,15 @@ impl JointCheckConfig {
         self_test_periods: 0,
     };
 
-    /// Periods of one test: the eight halves and the lag.
-    pub fn test_periods(&self) -> u32 {
-        self.half() * HALVES as u32 + u32::from(self.lag_periods)
+    /// Periods of one test of joint i (0-based): the eight halves and the lag.
+    pub fn test_periods(&self, i: usize) -> u32 {
+        self.half(i) * HALVES as u32 + u32::from(self.lag_periods)
     }
 
-    /// Periods of one half: at least three (the fit then keeps 15 degrees of freedom).
-    fn half(&self) -> u32 {
-        u32::from(self.half_periods.max(3))
+    /// Periods of one half of joint i's test: at least three (the fit then keeps 15 degrees of
+    /// freedom).
+    fn half(&self, i: usize) -> u32 {
+        u32::from(self.half_periods.get(i).copied().unwrap_or(0).max(3))
     }
 }
 
@@ -271,11 +279,9 @@ struct Design {
 }
 
 impl Design {
-    /// The design for `cfg`'s halves and lag (none if the normal matrix is singular, which no
-    /// geometry the check accepts makes).
-    fn new(cfg: &JointCheckConfig) -> Self {
-        let half = cfg.half();
-        let lag = u32::from(cfg.lag_periods);
+    /// The design for halves of `half` periods and a lag of `lag` (none if the normal matrix is
+    /// singular, which no geometry the check accepts makes).
+    fn new(half: u32, lag: u32) -> Self {
         let n = half * HALVES as u32 + lag;
         let x_scale = 2.0 / (n.max(2) - 1) as f32;
         let mut d = Self {
@@ -358,6 +364,25 @@ impl Design {
         d
     }
 
+    /// s in the test's period m (0 after the eight halves): the half's sign, but 0 in the first
+    /// period of a half whose sign differs from the one before. A command frame a drive misses
+    /// leaves it at its last setpoint for a period; across a sign change from +d to -d that is a
+    /// one-period impulse of 2d at the joint, which a healthy pair's test would take for a
+    /// response (on a bus losing 2 % of its frames, 9.4 standard errors in 144,000 tests of a
+    /// 5 Nm excitation on the paper's joint 2). Through 0 a missed frame is off by d.
+    #[inline(always)]
+    fn sign(&self, m: u32) -> f32 {
+        let i = m / self.half;
+        let Some(&s) = SIGNS.get(i as usize) else {
+            return 0.0;
+        };
+        if m == i * self.half && i > 0 && SIGNS[i as usize - 1] != s {
+            0.0
+        } else {
+            s
+        }
+    }
+
     /// Sample k's regressors: 1, x .. x^4 (x: time on [-1, 1]), s of the periods `lag` to
     /// `lag + SHAPE - 1` before (0 outside the test), and the integral of s up to `lag + SHAPE`
     /// periods before, which `signs` carries from sample to sample (one sign looked up a
@@ -367,7 +392,7 @@ impl Design {
         let recent = &mut signs.recent;
         recent.copy_within(0..SHAPE, 1);
         recent[0] = match k.checked_sub(self.lag) {
-            Some(m) if m < self.half * HALVES as u32 => SIGNS[(m / self.half) as usize],
+            Some(m) => self.sign(m),
             _ => 0.0,
         };
         signs.integral += recent[SHAPE];
@@ -420,22 +445,23 @@ pub struct JointChecks<const J: usize, const M: usize> {
     last_joint: usize,
     test: Option<Test>,
     isolated: [[Option<Hidden>; M]; J],
-    /// The fit's design for the configuration's test geometry.
-    design: Design,
+    /// The fit's design for each joint's test geometry.
+    designs: [Design; J],
     /// Each joint's velocity of the period before (a test's first samples' line).
     last_v_rad_s: [f32; J],
 }
 
 impl<const J: usize, const M: usize> Default for JointChecks<J, M> {
     fn default() -> Self {
-        Self::new(&JointCheckConfig::DEFAULT)
+        Self::new(&JointCheckConfig::<J>::DEFAULT)
     }
 }
 
 impl<const J: usize, const M: usize> JointChecks<J, M> {
     /// No baseline, nothing isolated; `cfg` schedules the first self-tests and sets the fit's
-    /// design (some 5,000 multiply-adds in f64: build the check at start-up, not in a period).
-    pub fn new(cfg: &JointCheckConfig) -> Self {
+    /// designs (some 5,000 multiply-adds in f64 a joint with 6 ms halves: build the check at
+    /// start-up, not in a period).
+    pub fn new(cfg: &JointCheckConfig<J>) -> Self {
         Self {
             peak_rad: [[0.0; BUCKETS]; J],
             base_rad: [0.0; J],
@@ -450,7 +476,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             last_joint: J.saturating_sub(1),
             test: None,
             isolated: [[None; M]; J],
-            design: Design::new(cfg),
+            designs: core::array::from_fn(|i| Design::new(cfg.half(i), u32::from(cfg.lag_periods))),
             last_v_rad_s: [0.0; J],
         }
     }
@@ -478,7 +504,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
     /// events to `checks` and the drives' isolation to `isolation`.
     pub fn period(
         &mut self,
-        cfg: &JointCheckConfig,
+        cfg: &JointCheckConfig<J>,
         error_rad: &[f32; J],
         qd_rad_s: &[f32; J],
         usable: &impl Fn(usize, usize) -> bool,
@@ -513,13 +539,14 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             checks[joint] = Some(CheckEvent::Aborted);
             return None;
         }
-        let h = cfg.half();
+        let design = &self.designs[t.joint];
+        let h = design.half;
         if t.k < HALVES as u32 * h {
             exc = Some(Excitation {
                 joint: t.joint,
                 plus: t.plus,
                 minus: t.minus,
-                nm: cfg.excitation_nm * SIGNS[(t.k / h) as usize],
+                nm: cfg.excitation_nm[t.joint] * design.sign(t.k),
             });
         }
         let v = qd_rad_s[t.joint];
@@ -531,12 +558,12 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             t.slope0 = if step.is_finite() { step } else { 0.0 };
         }
         let y = v - t.v0 - t.k as f32 * t.slope0;
-        let r = self.design.regressors(t.k, &mut t.signs);
+        let r = design.regressors(t.k, &mut t.signs);
         for (s, x) in t.xy.iter_mut().zip(r) {
             *s += x * y;
         }
         t.yy += y * y;
-        let done = t.k + 1 >= self.design.n;
+        let done = t.k + 1 >= design.n;
         t.k += 1;
         if done {
             let t = *t;
@@ -547,7 +574,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
     }
 
     /// The baseline's buckets, and the joints whose error passes it.
-    fn trigger(&mut self, cfg: &JointCheckConfig, error_rad: &[f32; J]) {
+    fn trigger(&mut self, cfg: &JointCheckConfig<J>, error_rad: &[f32; J]) {
         let tested = self.test.as_ref().map(|t| t.joint);
         let at = self.at;
         for i in 0..J {
@@ -613,7 +640,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
     /// first healthy one.
     fn start(
         &mut self,
-        cfg: &JointCheckConfig,
+        cfg: &JointCheckConfig<J>,
         error_rad: &[f32; J],
         usable: &impl Fn(usize, usize) -> bool,
         checks: &mut [Option<CheckEvent>; J],
@@ -656,8 +683,10 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         };
         // A configuration other than the one the check was built with (never on the MCU, whose
         // configuration is fixed): its design, once.
-        if self.design.half != cfg.half() || self.design.lag != u32::from(cfg.lag_periods) {
-            self.design = Design::new(cfg);
+        let (half, lag) = (cfg.half(joint), u32::from(cfg.lag_periods));
+        let design = &mut self.designs[joint];
+        if design.half != half || design.lag != lag {
+            *design = Design::new(half, lag);
         }
         self.self_test_at[joint] = self.now.saturating_add(u64::from(cfg.self_test_periods));
         self.last_joint = joint;
@@ -687,14 +716,14 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
     /// The test's verdict, and what it changes.
     fn finish(
         &mut self,
-        cfg: &JointCheckConfig,
+        cfg: &JointCheckConfig<J>,
         t: &Test,
         checks: &mut [Option<CheckEvent>; J],
         isolation: &mut [[Option<IsolationEvent>; M]; J],
     ) {
         // The response is gain . X'y; the residuals' sum of squares y'y - c . X'y with
         // c = (X'X)^-1 X'y (floored below).
-        let d = &self.design;
+        let d = &self.designs[t.joint];
         let mut mean = 0.0f32;
         let mut fitted = 0.0f32;
         let mut at = 0;
@@ -801,7 +830,7 @@ mod tests {
         a
     }
 
-    fn cfg() -> JointCheckConfig {
+    fn cfg<const J: usize>() -> JointCheckConfig<J> {
         JointCheckConfig {
             enabled: true,
             ..JointCheckConfig::DEFAULT
@@ -815,7 +844,7 @@ mod tests {
     /// event with its period.
     #[allow(clippy::type_complexity)]
     fn run(
-        c: &JointCheckConfig,
+        c: &JointCheckConfig<1>,
         g: f32,
         gain: [f32; 2],
         arm: impl Fn(f32) -> f32,
@@ -924,8 +953,8 @@ mod tests {
                 e,
                 IsolationEvent::Flagged(FailureKind::Hidden { .. })
             ));
-            assert_eq!(k, 1500 + c.test_periods() - 1, "named when the test ends");
-            assert!(max_exc <= c.excitation_nm);
+            assert_eq!(k, 1500 + c.test_periods(0) - 1, "named when the test ends");
+            assert!(max_exc <= c.excitation_nm[0]);
             let CheckEvent::Finished {
                 response_rad_s2, ..
             } = checks[1].1
@@ -933,7 +962,7 @@ mod tests {
                 panic!("{checks:?}")
             };
             // The joint's response: g times the part the weak drive did not deliver.
-            let expect = 0.7 * (gain[0] - gain[1]) * c.excitation_nm;
+            let expect = 0.7 * (gain[0] - gain[1]) * c.excitation_nm[0];
             assert!(
                 (response_rad_s2 - expect).abs() < 0.1 * expect.abs(),
                 "{response_rad_s2} against {expect}"
@@ -1007,11 +1036,11 @@ mod tests {
     #[test]
     fn self_tests_take_the_joints_in_turn() {
         let c = JointCheckConfig {
-            half_periods: 24,
+            half_periods: [24; 2],
             self_test_periods: 100,
             ..cfg()
         };
-        assert!(c.test_periods() > c.self_test_periods);
+        assert!(c.test_periods(0) > c.self_test_periods);
         let mut ch = JointChecks::<2, 2>::new(&c);
         let mut started = [0u32; 2];
         for _ in 0..5000 {
@@ -1024,6 +1053,77 @@ mod tests {
         // 4 s after the 1 s warm-up, 194 ms a test: about 20, alternating.
         assert!(started[0] >= 9 && started[1] >= 9, "{started:?}");
         assert!(started[0].abs_diff(started[1]) <= 1, "{started:?}");
+    }
+
+    /// The excitation is +-d by halves in the Thue-Morse order, 0 in the first period of each
+    /// half that changes sign, and nothing over the lag at the end.
+    #[test]
+    fn the_excitation_passes_through_zero_where_its_sign_changes() {
+        let c = JointCheckConfig {
+            excitation_nm: [2.0],
+            half_periods: [4],
+            self_test_periods: 100,
+            ..cfg()
+        };
+        let mut ch = JointChecks::<1, 2>::new(&c);
+        let mut parts = Vec::new();
+        let mut started = None;
+        for k in 0..2000u32 {
+            let (mut ev, mut iso) = ([None], [[None; 2]]);
+            let x = ch.period(&c, &[0.001], &[0.0], &|_, _| true, &mut ev, &mut iso);
+            if matches!(ev[0], Some(CheckEvent::Started { .. })) && started.is_none() {
+                started = Some(k);
+            }
+            if let Some(s) = started
+                && k - s < c.test_periods(0)
+            {
+                parts.push(x.map_or(0.0, |x| x.nm));
+            }
+        }
+        #[rustfmt::skip]
+        let want = [
+            2.0, 2.0, 2.0, 2.0,  0.0, -2.0, -2.0, -2.0,  -2.0, -2.0, -2.0, -2.0,
+            0.0, 2.0, 2.0, 2.0,  0.0, -2.0, -2.0, -2.0,  0.0, 2.0, 2.0, 2.0,
+            2.0, 2.0, 2.0, 2.0,  0.0, -2.0, -2.0, -2.0,  0.0,
+        ];
+        assert_eq!(parts, want);
+    }
+
+    /// Each joint's test has its own excitation and halves: the tested pair gets that joint's
+    /// d, over eight of that joint's halves and the lag.
+    #[test]
+    fn each_joint_is_excited_with_its_own_size_and_halves() {
+        let c = JointCheckConfig {
+            excitation_nm: [12.0, 2.0],
+            half_periods: [12, 5],
+            self_test_periods: 100,
+            ..cfg()
+        };
+        let mut ch = JointChecks::<2, 2>::new(&c);
+        // Per joint: periods from a start to the next event (its end), the largest part seen.
+        let (mut len, mut peak) = ([Vec::new(), Vec::new()], [0.0f32; 2]);
+        let mut since = [None::<u32>; 2];
+        for k in 0..4000u32 {
+            let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
+            let x = ch.period(&c, &[0.001; 2], &[0.0; 2], &|_, _| true, &mut ev, &mut iso);
+            if let Some(x) = x {
+                peak[x.joint] = peak[x.joint].max(x.nm.abs());
+            }
+            for (i, e) in ev.iter().enumerate() {
+                match e {
+                    Some(CheckEvent::Started { .. }) => since[i] = Some(k),
+                    Some(CheckEvent::Finished { .. }) => {
+                        len[i].extend(since[i].take().map(|s| k - s + 1));
+                    }
+                    _ => {}
+                }
+            }
+        }
+        assert_eq!(peak, [12.0, 2.0]);
+        assert!(len[0].len() >= 5 && len[1].len() >= 5, "{len:?}");
+        assert!(len[0].iter().all(|&n| n == c.test_periods(0)), "{len:?}");
+        assert!(len[1].iter().all(|&n| n == c.test_periods(1)), "{len:?}");
+        assert_eq!((c.test_periods(0), c.test_periods(1)), (97, 41));
     }
 
     #[test]
@@ -1052,11 +1152,11 @@ mod tests {
     fn off_it_excites_nothing_and_no_input_makes_it_panic() {
         let mut ch = JointChecks::<2, 2>::new(&JointCheckConfig::DEFAULT);
         let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
-        let off = JointCheckConfig::DEFAULT;
+        let off = JointCheckConfig::<2>::DEFAULT;
         let x = ch.period(&off, &[1.0; 2], &[1.0; 2], &|_, _| true, &mut ev, &mut iso);
         assert_eq!(x, None);
         let c = JointCheckConfig {
-            half_periods: 0,
+            half_periods: [0; 2],
             bucket_periods: 0,
             lag_periods: 0,
             ..cfg()

@@ -14,7 +14,7 @@ use serde::Deserialize;
 
 use crate::{
     BusSpec, FaultAction, FaultSpec, FeedbackSpec, FunnelSpec, IsolationSpec, JOINTS,
-    JointCheckSpec, MAX_CENTRES, MAX_DRIVES, PdGains, Precision, RbfSpec, Scenario,
+    JointCheckSpec, MAX_CENTRES, MAX_DRIVES, PdGains, PerJoint, Precision, RbfSpec, Scenario,
     config_error_message, limits,
 };
 
@@ -738,7 +738,6 @@ fn check_joint_check(c: &JointCheckSpec, limits_nm: &[Vec<f64>], dt_s: f64) -> R
     within("min_response_rad_s2", c.min_response_rad_s2, 0.0, 1e6)?;
     for (name, ms) in [
         ("baseline_ms", c.baseline_ms),
-        ("half_ms", c.half_ms),
         ("lag_ms", c.lag_ms),
         ("holdoff_ms", c.holdoff_ms),
         ("retest_ms", c.retest_ms),
@@ -746,31 +745,44 @@ fn check_joint_check(c: &JointCheckSpec, limits_nm: &[Vec<f64>], dt_s: f64) -> R
     ] {
         within(name, ms, 0.0, 3.6e6)?;
     }
+    // Per joint: the message names the joint when the joints' values differ.
+    let on = |v: &PerJoint, i: usize| {
+        if v.uniform() {
+            String::new()
+        } else {
+            format!(" on joint {}", i + 1)
+        }
+    };
     let smallest = limits_nm
         .iter()
         .flatten()
         .fold(f64::INFINITY, |m, l| m.min(*l));
-    if !(c.excitation_nm > 0.0 && c.excitation_nm <= smallest) {
-        return Err(format!(
-            "joint_check.excitation_nm = {} must be > 0 and within every drive's torque limit ({smallest} Nm)",
-            c.excitation_nm
-        ));
+    for (i, &d) in c.excitation_nm.0.iter().enumerate() {
+        if !(d > 0.0 && d <= smallest) {
+            return Err(format!(
+                "joint_check.excitation_nm = {}{} must be > 0 and within every drive's torque limit ({smallest} Nm)",
+                c.excitation_nm,
+                on(&c.excitation_nm, i)
+            ));
+        }
     }
     // At most 100: the fit's design is built at start-up (in soft float on the MCU, some 100
     // multiply-adds a sample of the test's 8 halves), and over a longer test the arm's own
     // motion is no longer a quartic.
-    let half = p.half;
-    if !(3..=100).contains(&half) {
-        return Err(format!(
-            "joint_check.half_ms = {} is {half} control periods: must be 3 to 100 (the fit needs 3 or more; longer, the arm's motion is no quartic)",
-            c.half_ms
-        ));
-    }
-    if p.lag >= half {
-        return Err(format!(
-            "joint_check.lag_ms = {} must be below half_ms ({})",
-            c.lag_ms, c.half_ms
-        ));
+    for (i, (&ms, &half)) in c.half_ms.0.iter().zip(&p.half).enumerate() {
+        if !(ms.is_finite() && (3..=100).contains(&half)) {
+            return Err(format!(
+                "joint_check.half_ms = {} is {half} control periods{}: must be 3 to 100 (the fit needs 3 or more; longer, the arm's motion is no quartic)",
+                c.half_ms,
+                on(&c.half_ms, i)
+            ));
+        }
+        if p.lag >= half {
+            return Err(format!(
+                "joint_check.lag_ms = {} must be below half_ms ({})",
+                c.lag_ms, c.half_ms
+            ));
+        }
     }
     if !(1..=u64::from(u16::MAX)).contains(&p.bucket) {
         return Err(format!(

@@ -29,6 +29,11 @@ fn f32l(x: f64) -> String {
     format!("{:?}", x as f32)
 }
 
+fn f32_list(xs: &[f64]) -> String {
+    let items: Vec<String> = xs.iter().map(|&x| f32l(x)).collect();
+    format!("[{}]", items.join(", "))
+}
+
 fn opt(x: Option<f64>) -> String {
     x.map_or("None".into(), |v| format!("Some({})", f(v)))
 }
@@ -210,13 +215,14 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
     let p = jc.periods_of(s.dt_s());
     let _ = writeln!(
         w,
-        "/// Which drive failed when its reports hide it.\npub const JOINT_CHECK: cycle::JointCheckConfig = cycle::JointCheckConfig {{ enabled: {}, period_s: {}, trigger_factor: {}, trigger_floor_rad: {}, bucket_periods: {}, excitation_nm: {}, half_periods: {}, lag_periods: {}, t_crit: {}, min_response_rad_s2: {}, holdoff_periods: {}, retest_periods: {}, clear_tests: {}, self_test_periods: {} }};",
+        "/// Which drive failed when its reports hide it.\npub const JOINT_CHECK: cycle::JointCheckConfig<{}> = cycle::JointCheckConfig {{ enabled: {}, period_s: {}, trigger_factor: {}, trigger_floor_rad: {}, bucket_periods: {}, excitation_nm: {}, half_periods: {:?}, lag_periods: {}, t_crit: {}, min_response_rad_s2: {}, holdoff_periods: {}, retest_periods: {}, clear_tests: {}, self_test_periods: {} }};",
+        crate::JOINTS,
         jc.enabled,
         f32l(s.dt_s()),
         f32l(jc.trigger_factor),
         f32l(jc.trigger_floor_rad),
         p.bucket,
-        f32l(jc.excitation_nm),
+        f32_list(&jc.excitation_nm.0),
         p.half,
         p.lag,
         f32l(jc.t_crit),
@@ -380,6 +386,30 @@ mod tests {
             "Stuck { torque_nm: -5.0 }",
             "start_s: 5.0, end_s: Some(10.0)",
             "pub const RBF_LEVELS: [f64; 2] = [-1.0, 1.0];",
+        ] {
+            assert!(src.contains(want), "missing {want:?} in\n{src}");
+        }
+    }
+
+    /// The joint check's per-joint excitation and halves reach the MCU's constant, one a joint,
+    /// from either form of the file.
+    #[test]
+    fn the_joint_checks_excitation_is_written_per_joint() {
+        let check =
+            "\n[joint_check]\nenabled = true\nexcitation_nm = [12.0, 2.0]\nhalf_ms = 12.0\n";
+        let text = crate::PAPER_TOML.replace("\n[isolation]\n", &format!("{check}\n[isolation]\n"));
+        assert_ne!(
+            text,
+            crate::PAPER_TOML,
+            "the paper scenario has an [isolation] table"
+        );
+        let s = Scenario::from_toml_str(&text, "test").unwrap();
+        assert_eq!(s.joint_check.excitation_nm.0, [12.0, 2.0]);
+        assert_eq!(s.joint_check.half_ms.0, [12.0, 12.0]);
+        let src = rust_config(&s).unwrap();
+        for want in [
+            "cycle::JointCheckConfig<2> = cycle::JointCheckConfig { enabled: true,",
+            "excitation_nm: [12.0, 2.0], half_periods: [12, 12],",
         ] {
             assert!(src.contains(want), "missing {want:?} in\n{src}");
         }

@@ -292,6 +292,75 @@ pub struct IsolationSpec {
     pub idle_hold_ms: Option<u64>,
 }
 
+/// A value of each joint: in a file, one number for every joint (`1.0`) or a list of one per
+/// joint (`[12.0, 2.0]`); a list of another length is an error, not cut or padded.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PerJoint(pub [f64; JOINTS]);
+
+impl PerJoint {
+    /// The same value on every joint.
+    pub fn uniform(&self) -> bool {
+        self.0.iter().all(|v| v.to_bits() == self.0[0].to_bits())
+    }
+}
+
+impl fmt::Display for PerJoint {
+    /// As a file would write it: one number if every joint has it, else the list.
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.uniform() {
+            return write!(f, "{}", self.0[0]);
+        }
+        f.write_str("[")?;
+        for (i, v) in self.0.iter().enumerate() {
+            if i > 0 {
+                f.write_str(", ")?;
+            }
+            write!(f, "{v}")?;
+        }
+        f.write_str("]")
+    }
+}
+
+impl<'de> Deserialize<'de> for PerJoint {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visitor;
+        impl<'de> serde::de::Visitor<'de> for Visitor {
+            type Value = PerJoint;
+            fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                write!(f, "a number, or a list of {JOINTS} numbers (one per joint)")
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<PerJoint, E> {
+                Ok(PerJoint([v; JOINTS]))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<PerJoint, E> {
+                Ok(PerJoint([v as f64; JOINTS]))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<PerJoint, E> {
+                Ok(PerJoint([v as f64; JOINTS]))
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(
+                self,
+                mut seq: A,
+            ) -> Result<PerJoint, A::Error> {
+                let mut out = [0.0; JOINTS];
+                let mut n = 0;
+                while let Some(v) = seq.next_element::<f64>()? {
+                    if n < JOINTS {
+                        out[n] = v;
+                    }
+                    n += 1;
+                }
+                if n == JOINTS {
+                    Ok(PerJoint(out))
+                } else {
+                    Err(serde::de::Error::invalid_length(n, &self))
+                }
+            }
+        }
+        d.deserialize_any(Visitor)
+    }
+}
+
 /// The joint check, the `[joint_check]` table (the cycle's `JointCheckConfig`, its times in ms of
 /// the control period's clock): a joint whose tracking error jumps gets a zero-sum excitation
 /// across its drives, which names a drive that does not deliver what it reports. Every key
@@ -309,10 +378,12 @@ pub struct JointCheckSpec {
     pub trigger_floor_rad: f64,
     /// The span of the trigger's baseline, ms (at least sixteen periods).
     pub baseline_ms: f64,
-    /// d: what each drive of the tested pair gets, + and -, on top of its command, Nm.
-    pub excitation_nm: f64,
-    /// One of the test's eight halves, ms (at least three periods).
-    pub half_ms: f64,
+    /// d: what each drive of the tested pair gets, + and -, on top of its command, Nm; one
+    /// value for every joint or one per joint.
+    pub excitation_nm: PerJoint,
+    /// One of the test's eight halves, ms (at least three periods); one value for every joint
+    /// or one per joint.
+    pub half_ms: PerJoint,
     /// From a command to its effect in the velocity feedback, ms (below a half).
     pub lag_ms: f64,
     /// The response names a drive beyond this many standard errors ...
@@ -337,8 +408,8 @@ impl Default for JointCheckSpec {
             trigger_factor: 1.5,
             trigger_floor_rad: 0.002,
             baseline_ms: 1000.0,
-            excitation_nm: 1.0,
-            half_ms: 6.0,
+            excitation_nm: PerJoint([1.0; JOINTS]),
+            half_ms: PerJoint([6.0; JOINTS]),
             lag_ms: 1.0,
             t_crit: 10.0,
             min_response_rad_s2: 0.1,
@@ -355,8 +426,8 @@ impl Default for JointCheckSpec {
 pub struct JointCheckPeriods {
     /// One bucket of the baseline (`baseline_ms` over the cycle's 16 buckets).
     pub bucket: u64,
-    /// One half of the excitation.
-    pub half: u64,
+    /// One half of each joint's excitation.
+    pub half: [u64; JOINTS],
     /// From a command to its effect in the velocity feedback.
     pub lag: u64,
     /// Between tests of a joint.
@@ -382,7 +453,7 @@ impl JointCheckSpec {
         let p = |ms: f64| Self::periods(ms, dt_s);
         JointCheckPeriods {
             bucket: p(self.baseline_ms) / Self::BUCKETS,
-            half: p(self.half_ms),
+            half: self.half_ms.0.map(p),
             lag: p(self.lag_ms),
             holdoff: p(self.holdoff_ms),
             retest: p(self.retest_ms),
