@@ -344,7 +344,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
                 cycle::CheckEvent::Finished { t, .. } => {
                     checks_max_abs_t = checks_max_abs_t.max(f64::from(t.abs()));
                 }
-                cycle::CheckEvent::Aborted => {}
+                cycle::CheckEvent::Aborted { .. } => {}
             }
         }
         for (i, j, ev) in crate::sim::events_of(&report.isolation) {

@@ -433,7 +433,7 @@ pub fn listed_checks(events: &[(f64, usize, cycle::CheckEvent)]) -> Vec<String> 
                 continue;
             }
             CheckEvent::Finished { named, .. } => named.is_some(),
-            CheckEvent::Aborted => true,
+            CheckEvent::Aborted { .. } => true,
         };
         let opening = started[joint].take();
         if notable && more + 2 <= NOTABLE_CHECK_LINES {
@@ -484,7 +484,10 @@ mod tests {
             ev.push((t, k as usize % 2, start));
             let end = match k {
                 70 => named,
-                80 => CheckEvent::Aborted,
+                80 => CheckEvent::Aborted {
+                    drive: 1,
+                    why: cycle::AbortReason::NoRoom,
+                },
                 _ => quiet,
             };
             ev.push((t + 0.05, k as usize % 2, end));

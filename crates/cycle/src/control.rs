@@ -31,7 +31,7 @@ use seam::{Bus, Duration, Instant};
 use crate::allocation::{Role, share};
 use crate::drives::{DriveHealth, DriveState, FeedbackLimits};
 use crate::isolation::{FailureKind, IsolationConfig, IsolationEvent, TorqueMonitor};
-use crate::joint_check::{CheckEvent, JointCheckConfig, JointChecks};
+use crate::joint_check::{AbortReason, CheckEvent, JointCheckConfig, JointChecks};
 use crate::law::{ControlLaw, LawOutput};
 
 /// Faults of the cycle. Codes travel in logs and telemetry; they are explicit and never reused
@@ -820,10 +820,16 @@ impl<P: DriveProtocol, const J: usize, const M: usize> Cycle<P, J, M> {
             let limits = &self.cfg.torque_limit_nm;
             let (drives, monitors, health) = (&self.drives, &self.monitors, &report.health);
             let usable = |i: usize, j: usize| {
-                drives[i][j].admitted
-                    && health[i][j] == DriveHealth::Ok
-                    && monitors[i][j].0.flagged().is_none()
-                    && cmd[i][j].abs() + jc.excitation_nm[i] <= limits[i][j]
+                if !(drives[i][j].admitted && health[i][j] == DriveHealth::Ok) {
+                    Err(AbortReason::LeftControl)
+                } else if monitors[i][j].0.flagged().is_some() {
+                    Err(AbortReason::Flagged)
+                } else if cmd[i][j].abs() + jc.excitation_nm[i] <= limits[i][j] {
+                    Ok(())
+                } else {
+                    // A NaN command too.
+                    Err(AbortReason::NoRoom)
+                }
             };
             let exc = self.checks.period(
                 jc,

@@ -168,8 +168,35 @@ pub enum CheckEvent {
         /// The drive it names (0-based), if any.
         named: Option<usize>,
     },
-    /// A test ended early: one of its drives left control or was flagged by its monitor.
-    Aborted,
+    /// A test ended early: one of its drives could not carry it on.
+    Aborted {
+        /// That drive (0-based).
+        drive: usize,
+        /// Why.
+        why: AbortReason,
+    },
+}
+
+/// Why a drive cannot take part in a test (or carry one on).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AbortReason {
+    /// It is out of control: an error, a lost heartbeat, a stop, not yet re-admitted.
+    LeftControl,
+    /// Its torque monitor (or the check) flagged it.
+    Flagged,
+    /// Its command leaves no room for the excitation under its torque limit (a clamped part
+    /// would not cancel).
+    NoRoom,
+}
+
+impl core::fmt::Display for AbortReason {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            Self::LeftControl => "left control",
+            Self::Flagged => "was flagged",
+            Self::NoRoom => "has no room for the excitation under its torque limit",
+        })
+    }
 }
 
 impl core::fmt::Display for CheckEvent {
@@ -205,9 +232,7 @@ impl core::fmt::Display for CheckEvent {
                     None => f.write_str("names no drive"),
                 }
             }
-            Self::Aborted => {
-                f.write_str("aborted: a drive of the pair left control or was flagged")
-            }
+            Self::Aborted { drive, why } => write!(f, "aborted: drive {} {why}", drive + 1),
         }
     }
 }
@@ -498,7 +523,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
     }
 
     /// One period of a running cycle: the law's errors `error_rad` and the velocities it got
-    /// `qd_rad_s`; `usable(i, j)`: drive j of joint i is in control, its monitor has not flagged
+    /// `qd_rad_s`; `usable(i, j)`: `Ok` if drive j of joint i is in control, its monitor has not flagged
     /// it, and its command leaves room for the excitation (asked only when a test needs it).
     /// Returns what the tested pair gets on top of its commands this period; writes the tests'
     /// events to `checks` and the drives' isolation to `isolation`.
@@ -507,7 +532,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         cfg: &JointCheckConfig<J>,
         error_rad: &[f32; J],
         qd_rad_s: &[f32; J],
-        usable: &impl Fn(usize, usize) -> bool,
+        usable: &impl Fn(usize, usize) -> Result<(), AbortReason>,
         checks: &mut [Option<CheckEvent>; J],
         isolation: &mut [[Option<IsolationEvent>; M]; J],
     ) -> Option<Excitation> {
@@ -529,14 +554,20 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         };
         // Its drives must stay in control and unflagged by their monitors throughout (a drive
         // under its test again is the check's own isolated one).
-        if !(usable(t.joint, t.plus)
-            && usable(t.joint, t.minus)
-            && self.isolated[t.joint][t.minus].is_none())
-        {
+        let stop = if let Err(why) = usable(t.joint, t.plus) {
+            Some((t.plus, why))
+        } else if let Err(why) = usable(t.joint, t.minus) {
+            Some((t.minus, why))
+        } else if self.isolated[t.joint][t.minus].is_some() {
+            Some((t.minus, AbortReason::Flagged))
+        } else {
+            None
+        };
+        if let Some((drive, why)) = stop {
             let joint = t.joint;
             self.test = None;
             self.holdoff_until[joint] = self.now.saturating_add(cfg.holdoff_periods.into());
-            checks[joint] = Some(CheckEvent::Aborted);
+            checks[joint] = Some(CheckEvent::Aborted { drive, why });
             return None;
         }
         let design = &self.designs[t.joint];
@@ -642,10 +673,10 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         &mut self,
         cfg: &JointCheckConfig<J>,
         error_rad: &[f32; J],
-        usable: &impl Fn(usize, usize) -> bool,
+        usable: &impl Fn(usize, usize) -> Result<(), AbortReason>,
         checks: &mut [Option<CheckEvent>; J],
     ) {
-        let healthy = |i: usize, j: usize| self.isolated[i][j].is_none() && usable(i, j);
+        let healthy = |i: usize, j: usize| self.isolated[i][j].is_none() && usable(i, j).is_ok();
         let mut next = None;
         // Round robin from the joint after the last one tested: with a test longer than the
         // self-test interval, the first joint would be due again at every start and the others
@@ -669,7 +700,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             'due: for i in 0..J {
                 for j in 0..M {
                     if self.isolated[i][j].is_some_and(|h| self.now >= h.retest_at)
-                        && usable(i, j)
+                        && usable(i, j).is_ok()
                         && let Some(b) = (0..M).find(|&b| healthy(i, b))
                     {
                         next = Some((i, j, b, true));
@@ -869,7 +900,7 @@ mod tests {
                 c,
                 &[error(t)],
                 &[v + noise(k)],
-                &|_, _| true,
+                &|_, _| Ok(()),
                 &mut ev,
                 &mut iso,
             ));
@@ -1009,7 +1040,8 @@ mod tests {
             let t = k as f32 * DT;
             let gain = if t < 2.0 { [0.0, 1.0] } else { [1.0, 1.0] };
             let (mut ev, mut iso) = ([None], [[None; 2]]);
-            let exc = parts::<1>(ch.period(&c, &[bump(t)], &[v], &|_, _| true, &mut ev, &mut iso));
+            let exc =
+                parts::<1>(ch.period(&c, &[bump(t)], &[v], &|_, _| Ok(()), &mut ev, &mut iso));
             pending.rotate_left(1);
             pending[3] = gain[0] * exc[0][0] + gain[1] * exc[0][1];
             v += 0.7 * pending[2] * DT;
@@ -1045,7 +1077,14 @@ mod tests {
         let mut started = [0u32; 2];
         for _ in 0..5000 {
             let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
-            ch.period(&c, &[0.001; 2], &[0.0; 2], &|_, _| true, &mut ev, &mut iso);
+            ch.period(
+                &c,
+                &[0.001; 2],
+                &[0.0; 2],
+                &|_, _| Ok(()),
+                &mut ev,
+                &mut iso,
+            );
             for (i, e) in ev.iter().enumerate() {
                 started[i] += u32::from(matches!(e, Some(CheckEvent::Started { .. })));
             }
@@ -1070,7 +1109,7 @@ mod tests {
         let mut started = None;
         for k in 0..2000u32 {
             let (mut ev, mut iso) = ([None], [[None; 2]]);
-            let x = ch.period(&c, &[0.001], &[0.0], &|_, _| true, &mut ev, &mut iso);
+            let x = ch.period(&c, &[0.001], &[0.0], &|_, _| Ok(()), &mut ev, &mut iso);
             if matches!(ev[0], Some(CheckEvent::Started { .. })) && started.is_none() {
                 started = Some(k);
             }
@@ -1105,7 +1144,14 @@ mod tests {
         let mut since = [None::<u32>; 2];
         for k in 0..4000u32 {
             let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
-            let x = ch.period(&c, &[0.001; 2], &[0.0; 2], &|_, _| true, &mut ev, &mut iso);
+            let x = ch.period(
+                &c,
+                &[0.001; 2],
+                &[0.0; 2],
+                &|_, _| Ok(()),
+                &mut ev,
+                &mut iso,
+            );
             if let Some(x) = x {
                 peak[x.joint] = peak[x.joint].max(x.nm.abs());
             }
@@ -1133,7 +1179,13 @@ mod tests {
         let mut got = Vec::new();
         for k in 0..2000u32 {
             let t = k as f32 * DT;
-            let usable = |_: usize, j: usize| j == 0 || k < 1520;
+            let usable = |_: usize, j: usize| {
+                if j == 0 || k < 1520 {
+                    Ok(())
+                } else {
+                    Err(AbortReason::LeftControl)
+                }
+            };
             let (mut ev, mut iso) = ([None], [[None; 2]]);
             let exc = parts::<1>(ch.period(&c, &[bump(t)], &[0.0], &usable, &mut ev, &mut iso));
             if k > 1520 {
@@ -1143,9 +1195,33 @@ mod tests {
             got.extend(ev[0]);
         }
         assert!(
-            matches!(got[..], [CheckEvent::Started { .. }, CheckEvent::Aborted]),
+            matches!(
+                got[..],
+                [
+                    CheckEvent::Started { .. },
+                    CheckEvent::Aborted {
+                        drive: 1,
+                        why: AbortReason::LeftControl
+                    }
+                ]
+            ),
             "{got:?}"
         );
+    }
+
+    /// The log says which drive stopped a test, and why.
+    #[test]
+    fn an_aborted_test_names_its_drive_and_the_reason() {
+        let ev = |drive, why| format!("{}", CheckEvent::Aborted { drive, why });
+        assert_eq!(
+            ev(1, AbortReason::NoRoom),
+            "aborted: drive 2 has no room for the excitation under its torque limit"
+        );
+        assert_eq!(
+            ev(0, AbortReason::LeftControl),
+            "aborted: drive 1 left control"
+        );
+        assert_eq!(ev(0, AbortReason::Flagged), "aborted: drive 1 was flagged");
     }
 
     #[test]
@@ -1153,7 +1229,14 @@ mod tests {
         let mut ch = JointChecks::<2, 2>::new(&JointCheckConfig::DEFAULT);
         let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
         let off = JointCheckConfig::<2>::DEFAULT;
-        let x = ch.period(&off, &[1.0; 2], &[1.0; 2], &|_, _| true, &mut ev, &mut iso);
+        let x = ch.period(
+            &off,
+            &[1.0; 2],
+            &[1.0; 2],
+            &|_, _| Ok(()),
+            &mut ev,
+            &mut iso,
+        );
         assert_eq!(x, None);
         let c = JointCheckConfig {
             half_periods: [0; 2],
@@ -1167,7 +1250,13 @@ mod tests {
                 &c,
                 &[bad, 1.0],
                 &[bad; 2],
-                &|_, _| k % 7 != 0,
+                &|_, _| {
+                    if k % 7 != 0 {
+                        Ok(())
+                    } else {
+                        Err(AbortReason::NoRoom)
+                    }
+                },
                 &mut ev,
                 &mut iso,
             );
