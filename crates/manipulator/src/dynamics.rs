@@ -101,7 +101,8 @@ pub fn rk4_step_with<T: Real, const J: usize>(
     rk4_step_stages(q, v, h, accel)
 }
 
-/// [`rk4_step_with`] for any [`StageAccel`].
+/// [`rk4_step_with`] for any [`StageAccel`], its multiply-adds fused where the target has FMA
+/// ([`Real::mul_plus`]: the stages are a chain of them, each on the one before).
 #[inline(always)]
 pub fn rk4_step_stages<T: Real, const J: usize>(
     q: &[T; J],
@@ -112,8 +113,9 @@ pub fn rk4_step_stages<T: Real, const J: usize>(
     let half = h * T::lit(0.5);
     let sixth = h / T::lit(6.0);
     let two = T::lit(2.0);
-    let add =
-        |x: &[T; J], k: &[T; J], s: T| -> [T; J] { core::array::from_fn(|i| x[i] + s * k[i]) };
+    let add = |x: &[T; J], k: &[T; J], s: T| -> [T; J] {
+        core::array::from_fn(|i| k[i].mul_plus(s, x[i]))
+    };
     let a1 = accel.at(q, v);
     let (q2, v2) = (add(q, v, half), add(v, &a1, half));
     let a2 = accel.at(&q2, &v2);
@@ -122,7 +124,7 @@ pub fn rk4_step_stages<T: Real, const J: usize>(
     let (q4, v4) = (add(q, &v3, h), add(v, &a3, h));
     let a4 = accel.at(&q4, &v4);
     (
-        core::array::from_fn(|i| q[i] + sixth * (v[i] + two * v2[i] + two * v3[i] + v4[i])),
-        core::array::from_fn(|i| v[i] + sixth * (a1[i] + two * a2[i] + two * a3[i] + a4[i])),
+        core::array::from_fn(|i| sixth.mul_plus(two.mul_plus(v2[i] + v3[i], v[i] + v4[i]), q[i])),
+        core::array::from_fn(|i| sixth.mul_plus(two.mul_plus(a2[i] + a3[i], a1[i] + a4[i]), v[i])),
     )
 }

@@ -163,21 +163,21 @@ impl<T: Real> TwoLinkTerms<T> {
         q_dot: &[T; 2],
         tau: &[T; 2],
     ) -> [T; 2] {
-        let d11 = self.a1 + self.d11_b * c2;
-        let d12 = self.a2 + self.b * c2;
+        let d11 = self.d11_b.mul_plus(c2, self.a1);
+        let d12 = self.b.mul_plus(c2, self.a2);
         let d22 = self.a2;
-        let c12 = c1 * c2 - s1 * s2;
+        let c12 = c1.mul_plus(c2, -(s1 * s2));
         let bs = self.b * s2;
         let g2 = self.g2 * c12;
-        let g1 = self.g1 * c1 + g2;
+        let g1 = self.g1.mul_plus(c1, g2);
         let cq1 = -bs * q_dot[1] * q_dot[0] - bs * (q_dot[0] + q_dot[1]) * q_dot[1];
         let cq2 = bs * q_dot[0] * q_dot[0];
         let r1 = tau[0] - cq1 - g1;
         let r2 = tau[1] - cq2 - g2;
-        let inv_det = T::one() / (d11 * d22 - d12 * d12);
+        let inv_det = T::one() / d11.mul_plus(d22, -(d12 * d12));
         [
-            (d22 * r1 - d12 * r2) * inv_det,
-            (d11 * r2 - d12 * r1) * inv_det,
+            d22.mul_plus(r1, -(d12 * r2)) * inv_det,
+            d11.mul_plus(r2, -(d12 * r1)) * inv_det,
         ]
     }
 }
@@ -290,15 +290,16 @@ fn rotate<T: Real>((s, c): (T, T), d: T) -> (T, T) {
         let d4 = d2 * d2;
         let one = T::one();
         let sd = d
-            * ((one - d2 * T::lit(1.0 / 6.0))
-                + d4 * (T::lit(1.0 / 120.0) - d2 * T::lit(1.0 / 5040.0)));
-        let cd = (one - d2 * T::lit(0.5))
-            + d4 * ((T::lit(1.0 / 24.0) - d2 * T::lit(1.0 / 720.0)) + d4 * T::lit(1.0 / 40_320.0));
+            * (d2.mul_plus(T::lit(-1.0 / 6.0), one)
+                + d4 * d2.mul_plus(T::lit(-1.0 / 5040.0), T::lit(1.0 / 120.0)));
+        let cd = d2.mul_plus(T::lit(-0.5), one)
+            + d4 * (d2.mul_plus(T::lit(-1.0 / 720.0), T::lit(1.0 / 24.0))
+                + d4 * T::lit(1.0 / 40_320.0));
         (sd, cd)
     } else {
         d.sin_cos()
     };
-    (s * cd + c * sd, c * cd - s * sd)
+    (s.mul_plus(cd, c * sd), c.mul_plus(cd, -(s * sd)))
 }
 
 #[cfg(test)]

@@ -49,6 +49,22 @@ pub trait Real: nalgebra::RealField + Copy {
         self.max_cmp(lo).min_cmp(hi)
     }
 
+    /// `self * a + b`, fused into one rounding where the CPU has the instruction (x86-64 with
+    /// FMA, the host's build: the plant's RK4 chain of dependent multiply-adds then takes one
+    /// instruction's latency each instead of two), else computed as written (the Cortex-M4F
+    /// build: `core` has no fused multiply-add, and `libm`'s is integer code).
+    #[inline(always)]
+    fn mul_plus(self, a: Self, b: Self) -> Self {
+        #[cfg(target_feature = "fma")]
+        {
+            nalgebra::ComplexField::mul_add(self, a, b)
+        }
+        #[cfg(not(target_feature = "fma"))]
+        {
+            self * a + b
+        }
+    }
+
     /// This value as `f64`, for diagnostics and error messages.
     #[inline(always)]
     fn to_f64(self) -> f64 {
