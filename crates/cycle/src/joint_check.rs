@@ -1063,6 +1063,17 @@ mod tests {
         assert_eq!(log.len(), 2);
     }
 
+    /// One period of joints at rest with 1 mrad of error and every drive usable: the
+    /// excitation and the events.
+    fn quiet<const J: usize>(
+        ch: &mut JointChecks<J, 2>,
+        c: &JointCheckConfig<J>,
+    ) -> (Option<Excitation>, [Option<CheckEvent>; J]) {
+        let (mut ev, mut iso) = ([None; J], [[None; 2]; J]);
+        let x = ch.period(c, &[0.001; J], &[0.0; J], &|_, _| Ok(()), &mut ev, &mut iso);
+        (x, ev)
+    }
+
     /// Self-tests take the joints in turn, also when a test outlasts the self-test interval
     /// (the first joint was then due again at every start, and the second never tested).
     #[test]
@@ -1076,15 +1087,7 @@ mod tests {
         let mut ch = JointChecks::<2, 2>::new(&c);
         let mut started = [0u32; 2];
         for _ in 0..5000 {
-            let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
-            ch.period(
-                &c,
-                &[0.001; 2],
-                &[0.0; 2],
-                &|_, _| Ok(()),
-                &mut ev,
-                &mut iso,
-            );
+            let (_, ev) = quiet(&mut ch, &c);
             for (i, e) in ev.iter().enumerate() {
                 started[i] += u32::from(matches!(e, Some(CheckEvent::Started { .. })));
             }
@@ -1108,8 +1111,7 @@ mod tests {
         let mut parts = Vec::new();
         let mut started = None;
         for k in 0..2000u32 {
-            let (mut ev, mut iso) = ([None], [[None; 2]]);
-            let x = ch.period(&c, &[0.001], &[0.0], &|_, _| Ok(()), &mut ev, &mut iso);
+            let (x, ev) = quiet(&mut ch, &c);
             if matches!(ev[0], Some(CheckEvent::Started { .. })) && started.is_none() {
                 started = Some(k);
             }
@@ -1143,15 +1145,7 @@ mod tests {
         let (mut len, mut peak) = ([Vec::new(), Vec::new()], [0.0f32; 2]);
         let mut since = [None::<u32>; 2];
         for k in 0..4000u32 {
-            let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
-            let x = ch.period(
-                &c,
-                &[0.001; 2],
-                &[0.0; 2],
-                &|_, _| Ok(()),
-                &mut ev,
-                &mut iso,
-            );
+            let (x, ev) = quiet(&mut ch, &c);
             if let Some(x) = x {
                 peak[x.joint] = peak[x.joint].max(x.nm.abs());
             }
