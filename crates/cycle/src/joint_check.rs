@@ -70,7 +70,7 @@ const PASS_T: f32 = 3.0;
 /// Buckets of the trigger's baseline.
 const BUCKETS: usize = 16;
 
-/// The check's thresholds, in the cycle's periods; the excitation and its halves per joint (of J).
+/// The check's thresholds, in the cycle's periods; the excitation and its halves for each of the J joints.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct JointCheckConfig<const J: usize> {
     /// Trigger and test; false: neither (the drives' estimates alone).
@@ -113,7 +113,7 @@ impl<const J: usize> JointCheckConfig<J> {
     /// the shorter the test, the less of the arm's own motion the fit leaves), the response
     /// read from 1 ms behind (the paper's sensing has no latency); a drive named beyond 10
     /// standard errors (the largest of 287,936 tests of healthy pairs under the 8-hour soaks'
-    /// noise was 8.1, with 12 and 5 Nm on a bus losing 2 % of its frames, 7.6 with 1 Nm; a
+    /// noise was 8.2, with 12 and 5 Nm on a bus losing 2 % of its frames, 7.6 with 1 Nm; a
     /// fault's response in the noiseless campaign is 40 to 80) and 0.1
     /// rad/s^2; half a second between tests of a joint, a second between tests of
     /// an isolated drive, two passes to re-admit it; no self-test.
