@@ -70,7 +70,8 @@ const PASS_T: f32 = 3.0;
 /// Buckets of the trigger's baseline.
 const BUCKETS: usize = 16;
 
-/// The check's thresholds, in the cycle's periods; the excitation and its halves for each of the J joints.
+/// The check's thresholds, in the cycle's periods; the excitation and its halves for each of the
+/// J joints.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct JointCheckConfig<const J: usize> {
     /// Trigger and test; false: neither (the drives' estimates alone).
