@@ -251,8 +251,8 @@ fn under_sensing_noise_the_check_names_no_healthy_drive_and_a_larger_excitation_
     assert_eq!(named("2", "5", "12"), 28);
     assert!(named("1", "5", "24") >= 20, "{}", named("1", "5", "24"));
     assert_eq!(named("1", "1", "6"), 0);
-    // Per joint: all 28 on each joint; within 200 ms 17 on joint 1 (at most 13 with both joints
-    // alike) and 23 on joint 2.
+    // Per joint: all 28 on each joint; within 200 ms 17 on joint 1 (at most 13 in any other
+    // setting, 1 with both joints alike in both) and 23 on joint 2.
     let (pj_nm, pj_ms) = ("[12.0, 5.0]", "[16.0, 8.0]");
     assert_eq!(
         (named("1", pj_nm, pj_ms), named("2", pj_nm, pj_ms)),
