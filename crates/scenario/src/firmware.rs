@@ -29,11 +29,6 @@ fn f32l(x: f64) -> String {
     format!("{:?}", x as f32)
 }
 
-fn f32_list(xs: &[f64]) -> String {
-    let items: Vec<String> = xs.iter().map(|&x| f32l(x)).collect();
-    format!("[{}]", items.join(", "))
-}
-
 fn opt(x: Option<f64>) -> String {
     x.map_or("None".into(), |v| format!("Some({})", f(v)))
 }
@@ -222,7 +217,7 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
         f32l(jc.trigger_factor),
         f32l(jc.trigger_floor_rad),
         p.bucket,
-        f32_list(&jc.excitation_nm.0),
+        array(&jc.excitation_nm.0, |x| f32l(*x)),
         p.half,
         p.lag,
         f32l(jc.t_crit),
