@@ -145,6 +145,12 @@ impl<const J: usize> JointCheckConfig<J> {
     fn half(&self, i: usize) -> u32 {
         u32::from(self.half_periods.get(i).copied().unwrap_or(0).max(3))
     }
+
+    /// Joint i's test geometry, what its fit's design depends on: the half's and the lag's
+    /// periods.
+    fn geometry(&self, i: usize) -> (u32, u32) {
+        (self.half(i), u32::from(self.lag_periods))
+    }
 }
 
 /// What a period changed in a joint's check.
@@ -307,7 +313,7 @@ struct Design {
 impl Design {
     /// The design for halves of `half` periods and a lag of `lag` (none if the normal matrix is
     /// singular, which no geometry the check accepts makes).
-    fn new(half: u32, lag: u32) -> Self {
+    fn new((half, lag): (u32, u32)) -> Self {
         let n = half * HALVES as u32 + lag;
         let x_scale = 2.0 / (n.max(2) - 1) as f32;
         let mut d = Self {
@@ -502,7 +508,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             last_joint: J.saturating_sub(1),
             test: None,
             isolated: [[None; M]; J],
-            designs: core::array::from_fn(|i| Design::new(cfg.half(i), u32::from(cfg.lag_periods))),
+            designs: core::array::from_fn(|i| Design::new(cfg.geometry(i))),
             last_v_rad_s: [0.0; J],
         }
     }
@@ -715,10 +721,10 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         };
         // A configuration other than the one the check was built with (never on the MCU, whose
         // configuration is fixed): its design, once.
-        let (half, lag) = (cfg.half(joint), u32::from(cfg.lag_periods));
+        let geometry = cfg.geometry(joint);
         let design = &mut self.designs[joint];
-        if design.half != half || design.lag != lag {
-            *design = Design::new(half, lag);
+        if (design.half, design.lag) != geometry {
+            *design = Design::new(geometry);
         }
         self.self_test_at[joint] = self.now.saturating_add(u64::from(cfg.self_test_periods));
         self.last_joint = joint;
