@@ -221,6 +221,7 @@ pub fn joint_check_config(s: &Scenario) -> cycle::JointCheckConfig<{ scenario::J
         half_periods: p.half.map(u16_of),
         lag_periods: u16_of(p.lag),
         t_crit: c.t_crit as f32,
+        confirm_below_t: c.confirm_below_t as f32,
         min_response_rad_s2: c.min_response_rad_s2 as f32,
         holdoff_periods: u32_of(p.holdoff),
         retest_periods: u32_of(p.retest),

@@ -132,6 +132,11 @@ pub struct SoakResult {
     /// The largest |t| (standard errors) of their responses: how close a test came to naming a
     /// drive (`[joint_check] t_crit`).
     pub checks_max_abs_t: f64,
+    /// Tests that asked for a repeat at once: close calls (`cycle::Again::Close`) ...
+    pub checks_close: u64,
+    /// ... and namings below `[joint_check] confirm_below_t` left to a second test
+    /// (`cycle::Again::Confirm`); a confirmed one is a flag above.
+    pub checks_to_confirm: u64,
 }
 
 impl SoakResult {
@@ -234,8 +239,9 @@ impl SoakResult {
         }
         if self.checks_run > 0 {
             s += &format!(
-                "joint checks: {} tests run, the largest response {:.2} standard errors\n",
-                self.checks_run, self.checks_max_abs_t
+                "joint checks: {} tests run, the largest response {:.2} standard errors; \
+                 repeated at once: {} close calls, {} namings to be confirmed\n",
+                self.checks_run, self.checks_max_abs_t, self.checks_close, self.checks_to_confirm
             );
         }
         s
@@ -332,6 +338,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
     let (mut flags, mut false_flags, mut false_flag_lines) = (0u64, 0u64, Vec::new());
     let mut checks_run = 0u64;
     let mut checks_max_abs_t = 0.0f64;
+    let (mut checks_close, mut checks_to_confirm) = (0u64, 0u64);
     writeln!(csv, "{}", csv_header()).map_err(io)?;
     let stepped = step_periods(s, &mut cl, steps, None, false, None, |cl, p, t_s, _| {
         let Some(row) = &p.row else {
@@ -341,8 +348,13 @@ fn run_m<S: ctrl::Real, const M: usize>(
         for c in report.checks.iter().flatten() {
             match *c {
                 cycle::CheckEvent::Started { .. } => checks_run += 1,
-                cycle::CheckEvent::Finished { t, .. } => {
+                cycle::CheckEvent::Finished { t, again, .. } => {
                     checks_max_abs_t = checks_max_abs_t.max(f64::from(t.abs()));
+                    match again {
+                        cycle::Again::No => {}
+                        cycle::Again::Close => checks_close += 1,
+                        cycle::Again::Confirm(_) => checks_to_confirm += 1,
+                    }
                 }
                 cycle::CheckEvent::Aborted { .. } => {}
             }
@@ -421,5 +433,7 @@ fn run_m<S: ctrl::Real, const M: usize>(
         false_flag_lines,
         checks_run,
         checks_max_abs_t,
+        checks_close,
+        checks_to_confirm,
     })
 }

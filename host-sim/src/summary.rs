@@ -408,12 +408,13 @@ impl Summary {
 /// Joint-check events the summary lists whatever they say (a long run's are counted).
 pub const CHECK_LINES: usize = 40;
 
-/// Lines of later tests that named a drive or were aborted the summary lists on top (a run
+/// Lines of later tests that named a drive, came close or were aborted the summary lists on top (a run
 /// whose check names a drive at every retest for hours is counted beyond them).
 pub const NOTABLE_CHECK_LINES: usize = 400;
 
 /// The joint-check lines of the run's table and `summary.json`: the first [`CHECK_LINES`]
-/// events, then, of the tests after them, those that named a drive or were aborted, each with
+/// events, then, of the tests after them, those that named a drive, came close (and were
+/// repeated) or were aborted, each with
 /// the line that started it (a maintenance engineer reads why a drive was isolated at 17 s, not
 /// only that the first second's tests named nobody), at most [`NOTABLE_CHECK_LINES`] more.
 pub fn listed_checks(events: &[(f64, usize, cycle::CheckEvent)]) -> Vec<String> {
@@ -432,7 +433,9 @@ pub fn listed_checks(events: &[(f64, usize, cycle::CheckEvent)]) -> Vec<String> 
                 started[joint] = Some(e);
                 continue;
             }
-            CheckEvent::Finished { named, .. } => named.is_some(),
+            CheckEvent::Finished { named, again, .. } => {
+                named.is_some() || again != cycle::Again::No
+            }
             CheckEvent::Aborted { .. } => true,
         };
         let opening = started[joint].take();
@@ -459,10 +462,10 @@ mod tests {
     use super::*;
     use cycle::CheckEvent;
 
-    /// Past the first lines, only the tests that named a drive or were aborted are listed, each
-    /// with its start; the others are left to the count.
+    /// Past the first lines, only the tests that named a drive, came close or were aborted are
+    /// listed, each with its start; the others are left to the count.
     #[test]
-    fn later_check_lines_are_the_tests_that_named_a_drive_or_were_aborted() {
+    fn later_check_lines_are_the_tests_that_named_a_drive_came_close_or_were_aborted() {
         let start = CheckEvent::Started {
             plus: 0,
             minus: 1,
@@ -472,11 +475,19 @@ mod tests {
             response_rad_s2: 0.0,
             t: 0.5,
             named: None,
+            again: cycle::Again::No,
+        };
+        let close = CheckEvent::Finished {
+            response_rad_s2: 0.9,
+            t: 6.0,
+            named: None,
+            again: cycle::Again::Close,
         };
         let named = CheckEvent::Finished {
             response_rad_s2: -1.2,
             t: -40.0,
             named: Some(0),
+            again: cycle::Again::No,
         };
         let mut ev = Vec::new();
         for k in 0..100 {
@@ -484,6 +495,7 @@ mod tests {
             ev.push((t, k as usize % 2, start));
             let end = match k {
                 70 => named,
+                75 => close,
                 80 => CheckEvent::Aborted {
                     drive: 1,
                     why: cycle::AbortReason::NoRoom,
@@ -493,9 +505,16 @@ mod tests {
             ev.push((t + 0.05, k as usize % 2, end));
         }
         let listed = listed_checks(&ev);
-        assert_eq!(listed.len(), CHECK_LINES + 4, "{listed:#?}");
+        assert_eq!(listed.len(), CHECK_LINES + 6, "{listed:#?}");
         assert!(listed[CHECK_LINES].starts_with("70.000 s: joint 1: excites"));
         assert!(listed[CHECK_LINES + 1].contains("drive 1 misses its part"));
-        assert!(listed[CHECK_LINES + 3].starts_with("80.050 s: joint 1: aborted"));
+        assert!(listed[CHECK_LINES + 2].starts_with("75.000 s: joint 2: excites"));
+        assert!(
+            listed[CHECK_LINES + 3]
+                .ends_with("6.0 standard errors: names no drive, close: tested again"),
+            "{}",
+            listed[CHECK_LINES + 3]
+        );
+        assert!(listed[CHECK_LINES + 5].starts_with("80.050 s: joint 1: aborted"));
     }
 }

@@ -299,6 +299,14 @@ fn invalid_values_are_rejected_with_the_field_named() {
             ),
             "invalid length 3, expected a number, or a list of 2 numbers (one per joint)",
         ),
+        (
+            "check-confirm",
+            PAPER.replace(
+                "transfer_ms = 50",
+                "transfer_ms = 50\n\n[joint_check]\nenabled = true\nconfirm_below_t = -1.0",
+            ),
+            "joint_check.confirm_below_t = -1 must be 0 to 1000",
+        ),
     ];
     for (name, toml, msg) in cases {
         assert_rejected(&toml, name, &[msg]);

@@ -251,8 +251,9 @@ fn under_sensing_noise_the_check_names_no_healthy_drive_and_a_larger_excitation_
     assert_eq!(named("2", "5", "12"), 28);
     assert!(named("1", "5", "24") >= 20, "{}", named("1", "5", "24"));
     assert_eq!(named("1", "1", "6"), 0);
-    // Per joint: all 28 on each joint; within 200 ms 17 on joint 1 (at most 13 in any other
-    // setting, 1 with both joints alike in both) and 23 on joint 2.
+    // Per joint: all 28 on each joint; within 200 ms 17 on joint 1 (at most 1 with both joints
+    // alike) and 23 on joint 2; joint 1's median, 117 ms, the lowest of any setting (167 ms with
+    // 12 ms halves on both joints, which names 19 within 200 ms).
     let (pj_nm, pj_ms) = ("[12.0, 5.0]", "[16.0, 8.0]");
     assert_eq!(
         (named("1", pj_nm, pj_ms), named("2", pj_nm, pj_ms)),
@@ -263,9 +264,28 @@ fn under_sensing_noise_the_check_names_no_healthy_drive_and_a_larger_excitation_
         within("2", pj_nm, pj_ms, 200.0),
     );
     assert!(fast.0 >= 16 && fast.1 >= 22, "{fast:?}");
+    // The median of joint 1's 28 (a fault not named counts as never).
+    let median_1 = |nm: &str, ms: &str| {
+        let mut t: Vec<f64> = r
+            .results
+            .iter()
+            .filter(|case| {
+                case.values[joint] == "1" && case.values[exc] == nm && case.values[half] == ms
+            })
+            .map(|case| case.isolation_ms.unwrap_or(f64::INFINITY))
+            .collect();
+        assert_eq!(t.len(), 28);
+        t.sort_by(f64::total_cmp);
+        0.5 * (t[13] + t[14])
+    };
+    let best = median_1(pj_nm, pj_ms);
     for nm in ["1", "2", "5", pj_nm] {
         for ms in ["6", "12", "24", pj_ms] {
-            if (nm, ms) != (pj_nm, pj_ms) {
+            if (nm, ms) == (pj_nm, pj_ms) {
+                continue;
+            }
+            assert!(median_1(nm, ms) > best, "{nm} Nm, {ms} ms");
+            if !nm.starts_with('[') && !ms.starts_with('[') {
                 assert!(within("1", nm, ms, 200.0) < fast.0, "{nm} Nm, {ms} ms");
             }
         }

@@ -41,7 +41,10 @@
 //!    errors for seconds (the fit above puts the same tests at 40 to 80).
 //!
 //! One joint is tested at a time: the arm's coupling (the inverse inertia's off-diagonal) would
-//! show one joint's net excitation in another's acceleration. A named drive is isolated like a
+//! show one joint's net excitation in another's acceleration. A test that names nobody within
+//! a factor 2 of `t_crit` (a close call) is repeated at once, ahead of the other joints' turns;
+//! with `confirm_below_t`, so is one that names a drive below it, which the repeat must confirm
+//! ([`Again`]). A repeat is not repeated. A named drive is isolated like a
 //! flagged one ([`crate::allocation`], delivering an unknown torque counted as 0) and tested
 //! again every `retest_periods` with itself as a: `clear_tests` passes in a row (a response below
 //! a quarter of the one that named it, and naming nobody) re-admit it (its own estimate cannot:
@@ -69,6 +72,14 @@ const PACKED: usize = PARAMS * (PARAMS + 1) / 2;
 const PASS_T: f32 = 3.0;
 /// Buckets of the trigger's baseline.
 const BUCKETS: usize = 16;
+/// A test that names nobody but comes this close to `t_crit` (and is beyond
+/// `min_response_rad_s2`) is a close call: its joint is tested again at once, ahead of the other
+/// joints, once. A fault that starts during a test gives it only part of its response, and a
+/// small one under noise can fall short of `t_crit` by chance; waiting for the other joints'
+/// tests would add theirs to its time. Healthy tests come this close too (6 of the 8-hour
+/// soak's 143,976, 166 of 144,083 on its lossy bus): each costs a test, and names nobody. Also
+/// the level from which a repeat confirms a naming below `confirm_below_t`.
+const CLOSE: f32 = 0.5;
 
 /// The check's thresholds, in the cycle's periods; the excitation and its halves for each of the
 /// J joints.
@@ -95,6 +106,12 @@ pub struct JointCheckConfig<const J: usize> {
     pub lag_periods: u16,
     /// The response names a drive beyond this many standard errors ...
     pub t_crit: f32,
+    /// ... at once from this many on; between `t_crit` and this, if a second test, run at
+    /// once, points at the same drive within a factor 2 of `t_crit` (0: always at once). A
+    /// command frame a drive misses, or receives late, where the excitation steps leaves it a
+    /// period or more on the old setpoint: one test on a bus that loses frames can show a
+    /// response, two in a row are unlikely to.
+    pub confirm_below_t: f32,
     /// ... and beyond this, rad/s^2.
     pub min_response_rad_s2: f32,
     /// After a test, periods before its joint can trigger again.
@@ -113,10 +130,10 @@ impl<const J: usize> JointCheckConfig<J> {
     /// of the second before the last 62 ms, and 2 mrad; 1 Nm in halves of 6 ms (a 49 ms test:
     /// the shorter the test, the less of the arm's own motion the fit leaves), the response
     /// read from 1 ms behind (the paper's sensing has no latency); a drive named beyond 10
-    /// standard errors (the largest of 287,936 tests of healthy pairs under the 8-hour soaks'
-    /// noise was 8.2, with 12 and 5 Nm on a bus losing 2 % of its frames, 7.6 with 1 Nm; a
-    /// fault's response in the noiseless campaign is 40 to 80) and 0.1
-    /// rad/s^2; half a second between tests of a joint, a second between tests of
+    /// standard errors at once (the largest of 143,976 tests of healthy pairs under the 8-hour
+    /// soak's noise was 5.5; on a bus losing 2 % of its frames, one of 144,083 reached 11.0,
+    /// which `confirm_below_t` = 15 leaves to a repeat; a fault's response in the noiseless
+    /// campaign is 40 to 80) and 0.1 rad/s^2; half a second between tests of a joint, a second between tests of
     /// an isolated drive, two passes to re-admit it; no self-test.
     pub const DEFAULT: Self = Self {
         enabled: false,
@@ -128,6 +145,7 @@ impl<const J: usize> JointCheckConfig<J> {
         half_periods: [6; J],
         lag_periods: 1,
         t_crit: 10.0,
+        confirm_below_t: 0.0,
         min_response_rad_s2: 0.1,
         holdoff_periods: 500,
         retest_periods: 1000,
@@ -174,6 +192,8 @@ pub enum CheckEvent {
         t: f32,
         /// The drive it names (0-based), if any.
         named: Option<usize>,
+        /// Whether its joint is tested again at once, and why.
+        again: Again,
     },
     /// A test ended early: one of its drives could not carry it on.
     Aborted {
@@ -182,6 +202,19 @@ pub enum CheckEvent {
         /// Why.
         why: AbortReason,
     },
+}
+
+/// Why a test's joint is tested again at once, ahead of the other joints (a repeat is not
+/// repeated).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Again {
+    /// It is not: the joints take their turns.
+    No,
+    /// The test named nobody, within a factor 2 of `t_crit`.
+    Close,
+    /// It points at this drive (0-based) beyond `t_crit` but below `confirm_below_t`: the
+    /// drive is named if the repeat points at it too, within a factor 2 of `t_crit`.
+    Confirm(usize),
 }
 
 /// Why a drive cannot take part in a test (or carry one on).
@@ -228,6 +261,7 @@ impl core::fmt::Display for CheckEvent {
                 response_rad_s2,
                 t,
                 named,
+                again,
             } => {
                 f.write_str("response ")?;
                 write_fixed(f, response_rad_s2, 100)?;
@@ -236,7 +270,15 @@ impl core::fmt::Display for CheckEvent {
                 f.write_str(" standard errors: ")?;
                 match named {
                     Some(j) => write!(f, "drive {} misses its part", j + 1),
-                    None => f.write_str("names no drive"),
+                    None => match again {
+                        Again::No => f.write_str("names no drive"),
+                        Again::Close => f.write_str("names no drive, close: tested again"),
+                        Again::Confirm(j) => write!(
+                            f,
+                            "drive {} misses its part, to be confirmed: tested again",
+                            j + 1
+                        ),
+                    },
                 }
             }
             Self::Aborted { drive, why } => write!(f, "aborted: drive {} {why}", drive + 1),
@@ -272,7 +314,10 @@ struct Test {
     joint: usize,
     plus: usize,
     minus: usize,
+    /// An isolated drive's test.
     retest: bool,
+    /// Why it runs, if it repeats the test before (a repeat is not repeated).
+    again: Again,
     /// Periods since it started.
     k: u32,
     /// The test's first velocity and its change from the period before: the samples are taken
@@ -475,6 +520,8 @@ pub struct JointChecks<const J: usize, const M: usize> {
     pending: [bool; J],
     /// The joint tested last.
     last_joint: usize,
+    /// The joint whose last test asked for a repeat, and why: tested next.
+    again: Option<(usize, Again)>,
     test: Option<Test>,
     isolated: [[Option<Hidden>; M]; J],
     /// The fit's design for each joint's test geometry.
@@ -506,6 +553,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             self_test_at: [cfg.self_test_periods as u64; J],
             pending: [false; J],
             last_joint: J.saturating_sub(1),
+            again: None,
             test: None,
             isolated: [[None; M]; J],
             designs: core::array::from_fn(|i| Design::new(cfg.geometry(i))),
@@ -684,20 +732,27 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         checks: &mut [Option<CheckEvent>; J],
     ) {
         let healthy = |i: usize, j: usize| self.isolated[i][j].is_none() && usable(i, j).is_ok();
-        let mut next = None;
+        let pair = |i: usize| {
+            let mut it = (0..M).filter(|&j| healthy(i, j));
+            it.next().zip(it.next())
+        };
+        // A close call's joint first, whatever else is pending.
+        let mut next = self
+            .again
+            .take()
+            .and_then(|(i, why)| pair(i).map(|(a, b)| (i, a, b, false, why)));
         // Round robin from the joint after the last one tested: with a test longer than the
         // self-test interval, the first joint would be due again at every start and the others
         // never tested (seen with 24 ms halves and a 0.1 s self-test).
         for n in 0..J {
+            if next.is_some() {
+                break;
+            }
             let i = (self.last_joint + 1 + n) % J;
             if !self.pending[i] {
                 continue;
             }
-            let mut it = (0..M).filter(|&j| healthy(i, j));
-            if let (Some(a), Some(b)) = (it.next(), it.next()) {
-                next = Some((i, a, b, false));
-                break;
-            }
+            next = pair(i).map(|(a, b)| (i, a, b, false, Again::No));
         }
         if let Some((i, ..)) = next {
             self.pending[i] = false;
@@ -710,13 +765,13 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
                         && usable(i, j).is_ok()
                         && let Some(b) = (0..M).find(|&b| healthy(i, b))
                     {
-                        next = Some((i, j, b, true));
+                        next = Some((i, j, b, true, Again::No));
                         break 'due;
                     }
                 }
             }
         }
-        let Some((joint, plus, minus, retest)) = next else {
+        let Some((joint, plus, minus, retest, again)) = next else {
             return;
         };
         // A configuration other than the one the check was built with (never on the MCU, whose
@@ -733,6 +788,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             plus,
             minus,
             retest,
+            again,
             k: 0,
             v0: 0.0,
             slope0: 0.0,
@@ -795,12 +851,35 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         };
         // The velocity SHAPE periods into a unit step, as their mean acceleration.
         let response_rad_s2 = mean / (SHAPE as f32 * cfg.period_s);
-        let named = (response_rad_s2.abs() >= cfg.min_response_rad_s2 && tstat.abs() >= cfg.t_crit)
-            .then_some(if mean < 0.0 { t.plus } else { t.minus });
+        let points = if mean < 0.0 { t.plus } else { t.minus };
+        let (big, level) = (
+            response_rad_s2.abs() >= cfg.min_response_rad_s2,
+            tstat.abs(),
+        );
+        let repeat = t.again != Again::No;
+        // A repeat, or an isolated drive's test, judges alone beyond t_crit; a first test only
+        // from `confirm_below_t` on. A repeat that points at the drive its first test pointed
+        // at confirms it from half of t_crit on.
+        let confirms = t.again == Again::Confirm(points) && level >= CLOSE * cfg.t_crit;
+        let alone = level >= cfg.t_crit && (repeat || t.retest || level >= cfg.confirm_below_t);
+        let named = (big && (alone || confirms)).then_some(points);
+        let again = if named.is_some() || repeat || t.retest || !big {
+            Again::No
+        } else if level >= cfg.t_crit {
+            Again::Confirm(points)
+        } else if level >= CLOSE * cfg.t_crit {
+            Again::Close
+        } else {
+            Again::No
+        };
+        if again != Again::No {
+            self.again = Some((t.joint, again));
+        }
         checks[t.joint] = Some(CheckEvent::Finished {
             response_rad_s2,
             t: tstat,
             named,
+            again,
         });
         self.holdoff_until[t.joint] = self.now.saturating_add(cfg.holdoff_periods.into());
         let retest_at = self.now.saturating_add(cfg.retest_periods.into());
@@ -1135,6 +1214,127 @@ mod tests {
             2.0, 2.0, 2.0, 2.0,  0.0, -2.0, -2.0, -2.0,  0.0,
         ];
         assert_eq!(parts, want);
+    }
+
+    /// Self-tests of two joints, joint 1's drive 2 delivering `weak(k)` of its part in period k
+    /// under velocity noise: each test's joint and verdict, in order, and the period it ended.
+    #[allow(clippy::type_complexity)]
+    fn turns(
+        c: &JointCheckConfig<2>,
+        weak: impl Fn(u32) -> f32,
+    ) -> Vec<(usize, f32, Option<usize>, Again, u32)> {
+        let mut ch = JointChecks::<2, 2>::new(c);
+        let mut x = 0x9e37_79b9u32;
+        let mut noise = || {
+            x ^= x << 13;
+            x ^= x >> 17;
+            x ^= x << 5;
+            0.0005 * (x as f32 / u32::MAX as f32 - 0.5)
+        };
+        let (mut v, mut pending) = (0.0f32, [0.0f32; 2]);
+        let mut out = Vec::new();
+        for k in 0..4000 {
+            let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
+            let qd = [v + noise(), noise()];
+            let exc = parts::<2>(ch.period(c, &[0.001; 2], &qd, &|_, _| Ok(()), &mut ev, &mut iso));
+            pending.rotate_left(1);
+            pending[1] = exc[0][0] + weak(k) * exc[0][1];
+            v += 0.7 * pending[0] * DT;
+            for (i, e) in ev.iter().enumerate() {
+                if let Some(CheckEvent::Finished {
+                    t, named, again, ..
+                }) = *e
+                {
+                    out.push((i, t, named, again, k));
+                }
+            }
+        }
+        out
+    }
+
+    /// A test that names nobody but comes within a factor 2 of `t_crit` is repeated at once,
+    /// ahead of the other joint's turn, and only once; one further from it is not.
+    #[test]
+    fn a_close_call_is_tested_again_at_once_and_only_once() {
+        let base = JointCheckConfig {
+            self_test_periods: 100,
+            t_crit: f32::INFINITY,
+            ..cfg()
+        };
+        // Drive 2 delivers half its part: a response some standard errors out, every test.
+        let t = turns(&base, |_| 0.5)[0].1.abs();
+        assert!(t.is_finite() && t > 3.0, "{t}");
+        let close = JointCheckConfig {
+            t_crit: 1.5 * t,
+            ..base
+        };
+        let seq = turns(&close, |_| 0.5);
+        assert!(seq.len() >= 6, "{seq:?}");
+        assert_eq!(
+            (seq[0].0, seq[0].2, seq[0].3),
+            (0, None, Again::Close),
+            "{seq:?}"
+        );
+        // The repeat is joint 1's again, and is not repeated whatever it says.
+        assert_eq!((seq[1].0, seq[1].3), (0, Again::No), "{seq:?}");
+        assert_eq!(seq[2].0, 1, "{seq:?}");
+        let far = JointCheckConfig {
+            t_crit: 3.0 * t,
+            ..base
+        };
+        let seq = turns(&far, |_| 0.5);
+        assert_eq!((seq[0].0, seq[0].3), (0, Again::No), "{seq:?}");
+        assert_eq!(seq[1].0, 1, "{seq:?}");
+    }
+
+    /// Below `confirm_below_t`, a naming waits for a second test at once: a drive that keeps
+    /// missing its part is named by it, one that missed it in the first test only (a command
+    /// frame lost where the excitation steps) is not.
+    #[test]
+    fn a_naming_below_confirm_below_t_waits_for_a_second_test() {
+        let base = JointCheckConfig {
+            // Beyond min_response_rad_s2 with 15 % of the part missing.
+            excitation_nm: [4.0; 2],
+            self_test_periods: 100,
+            t_crit: f32::INFINITY,
+            ..cfg()
+        };
+        let first = turns(&base, |_| 0.5)[0];
+        let t = first.1.abs();
+        let c = JointCheckConfig {
+            t_crit: 0.7 * t,
+            confirm_below_t: 1.5 * t,
+            ..base
+        };
+        let seq = turns(&c, |_| 0.5);
+        assert_eq!(
+            (seq[0].0, seq[0].2, seq[0].3),
+            (0, None, Again::Confirm(1)),
+            "{seq:?}"
+        );
+        assert_eq!((seq[1].0, seq[1].2), (0, Some(1)), "{seq:?}");
+        // Less weak in the second: below t_crit alone, but within a factor 2 of it.
+        let seq = turns(&c, |k| if k <= first.4 { 0.5 } else { 0.85 });
+        assert!(
+            (0.5 * c.t_crit..c.t_crit).contains(&seq[1].1.abs()),
+            "{seq:?}"
+        );
+        assert_eq!((seq[1].0, seq[1].2), (0, Some(1)), "{seq:?}");
+        // Weak in the first test only.
+        let seq = turns(&c, |k| if k <= first.4 { 0.5 } else { 1.0 });
+        assert_eq!(seq[0].3, Again::Confirm(1), "{seq:?}");
+        assert_eq!(
+            (seq[1].0, seq[1].2, seq[1].3),
+            (0, None, Again::No),
+            "{seq:?}"
+        );
+        assert!(seq.iter().all(|x| x.2.is_none()), "{seq:?}");
+        // Off (0), the first test names it.
+        let now = JointCheckConfig {
+            confirm_below_t: 0.0,
+            ..c
+        };
+        assert_eq!(turns(&now, |_| 0.5)[0].2, Some(1));
     }
 
     /// Each joint's test has its own excitation and halves: the tested pair gets that joint's

@@ -41,6 +41,6 @@ pub use control::{
 };
 pub use drives::{DriveHealth, DriveState, FeedbackLimits};
 pub use isolation::{FailureKind, IsolationConfig, IsolationEvent, TorqueMonitor};
-pub use joint_check::{AbortReason, CheckEvent, JointCheckConfig, JointChecks};
+pub use joint_check::{AbortReason, Again, CheckEvent, JointCheckConfig, JointChecks};
 pub use law::{ControlLaw, Funnel, GravityModel, LawOutput, PaperLaw, PdLaw};
 pub use seam::{Bus, Duration, Instant};

@@ -735,6 +735,7 @@ fn check_joint_check(c: &JointCheckSpec, limits_nm: &[Vec<f64>], dt_s: f64) -> R
     within("trigger_factor", c.trigger_factor, 1.0, 100.0)?;
     within("trigger_floor_rad", c.trigger_floor_rad, 0.0, 1.0)?;
     within("t_crit", c.t_crit, 1.0, 1000.0)?;
+    within("confirm_below_t", c.confirm_below_t, 0.0, 1000.0)?;
     within("min_response_rad_s2", c.min_response_rad_s2, 0.0, 1e6)?;
     for (name, ms) in [
         ("baseline_ms", c.baseline_ms),

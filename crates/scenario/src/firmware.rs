@@ -210,7 +210,7 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
     let p = jc.periods_of(s.dt_s());
     let _ = writeln!(
         w,
-        "/// Which drive failed when its reports hide it.\npub const JOINT_CHECK: cycle::JointCheckConfig<{}> = cycle::JointCheckConfig {{ enabled: {}, period_s: {}, trigger_factor: {}, trigger_floor_rad: {}, bucket_periods: {}, excitation_nm: {}, half_periods: {:?}, lag_periods: {}, t_crit: {}, min_response_rad_s2: {}, holdoff_periods: {}, retest_periods: {}, clear_tests: {}, self_test_periods: {} }};",
+        "/// Which drive failed when its reports hide it.\npub const JOINT_CHECK: cycle::JointCheckConfig<{}> = cycle::JointCheckConfig {{ enabled: {}, period_s: {}, trigger_factor: {}, trigger_floor_rad: {}, bucket_periods: {}, excitation_nm: {}, half_periods: {:?}, lag_periods: {}, t_crit: {}, confirm_below_t: {}, min_response_rad_s2: {}, holdoff_periods: {}, retest_periods: {}, clear_tests: {}, self_test_periods: {} }};",
         crate::JOINTS,
         jc.enabled,
         f32l(s.dt_s()),
@@ -221,6 +221,7 @@ pub fn rust_config(s: &Scenario) -> Result<String, String> {
         p.half,
         p.lag,
         f32l(jc.t_crit),
+        f32l(jc.confirm_below_t),
         f32l(jc.min_response_rad_s2),
         p.holdoff,
         p.retest,

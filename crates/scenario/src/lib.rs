@@ -388,6 +388,9 @@ pub struct JointCheckSpec {
     pub lag_ms: f64,
     /// The response names a drive beyond this many standard errors ...
     pub t_crit: f64,
+    /// ... at once from this many on; below, if a second test run at once points at the same
+    /// drive (0: always at once; for a bus that loses or delays command frames).
+    pub confirm_below_t: f64,
     /// ... and beyond this, rad/s^2.
     pub min_response_rad_s2: f64,
     /// After a test, how long before its joint can trigger again, ms.
@@ -412,6 +415,7 @@ impl Default for JointCheckSpec {
             half_ms: PerJoint([6.0; JOINTS]),
             lag_ms: 1.0,
             t_crit: 10.0,
+            confirm_below_t: 0.0,
             min_response_rad_s2: 0.1,
             holdoff_ms: 500.0,
             retest_ms: 1000.0,
