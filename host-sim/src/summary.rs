@@ -408,8 +408,8 @@ impl Summary {
 /// Joint-check events the summary lists whatever they say (a long run's are counted).
 pub const CHECK_LINES: usize = 40;
 
-/// Lines of later tests that named a drive, came close or were aborted the summary lists on top (a run
-/// whose check names a drive at every retest for hours is counted beyond them).
+/// Lines of later tests that named a drive, came close or were aborted the summary lists on top
+/// (a run whose check names a drive at every retest for hours is counted beyond them).
 pub const NOTABLE_CHECK_LINES: usize = 400;
 
 /// The joint-check lines of the run's table and `summary.json`: the first [`CHECK_LINES`]

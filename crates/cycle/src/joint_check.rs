@@ -133,8 +133,8 @@ impl<const J: usize> JointCheckConfig<J> {
     /// standard errors at once (the largest of 143,976 tests of healthy pairs under the 8-hour
     /// soak's noise was 5.5; on a bus losing 2 % of its frames, one of 144,083 reached 11.0,
     /// which `confirm_below_t` = 15 leaves to a repeat; a fault's response in the noiseless
-    /// campaign is 40 to 80) and 0.1 rad/s^2; half a second between tests of a joint, a second between tests of
-    /// an isolated drive, two passes to re-admit it; no self-test.
+    /// campaign is 40 to 80) and 0.1 rad/s^2; half a second between tests of a joint, a second
+    /// between tests of an isolated drive, two passes to re-admit it; no self-test.
     pub const DEFAULT: Self = Self {
         enabled: false,
         period_s: 0.001,
