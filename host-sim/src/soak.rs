@@ -240,7 +240,7 @@ impl SoakResult {
         if self.checks_run > 0 {
             s += &format!(
                 "joint checks: {} tests run, the largest response {:.2} standard errors; \
-                 repeated at once: {} close calls, {} namings to be confirmed\n",
+                 repeated at once: close calls {}, namings to be confirmed {}\n",
                 self.checks_run, self.checks_max_abs_t, self.checks_close, self.checks_to_confirm
             );
         }

@@ -146,8 +146,9 @@ fn the_shipped_hidden_scenario_is_the_one_tested() {
 /// `scenarios/campaign-hidden.toml`: 7 hidden faults on each drive at 4 start times, with and
 /// without re-allocation, the trigger alone or with a self-test every 0.1 s (448 cases). Every
 /// case holds its bounds and no drive but the faulted one is ever named; what the trigger names
-/// it names within 200 ms; with the self-test every fault is named, 220 of the 224 within 200 ms
-/// and all within 250 ms.
+/// it names within 200 ms; with the self-test every fault is named, all 224 within 200 ms (the
+/// slowest a 20 Nm stuck drive whose partner saturates: its test aborted, and the next waited for
+/// room rather than for the other joint's turn, 240 ms before).
 #[test]
 fn the_hidden_campaign_names_only_faulted_drives_and_the_trigger_within_200_ms() {
     let (c, r) = closed_loop_tests::campaign("campaign-hidden.toml");
@@ -157,7 +158,7 @@ fn the_hidden_campaign_names_only_faulted_drives_and_the_trigger_within_200_ms()
         .iter()
         .position(|a| a.key == "joint_check.self_test_ms")
         .expect("axis");
-    let (mut named_self_tested, mut within_200) = (0, 0);
+    let mut named_self_tested = 0;
     for case in &r.results {
         let what = format!("{:?}", case.values);
         assert_eq!(case.verdict.as_str(), "held", "{what}");
@@ -165,17 +166,10 @@ fn the_hidden_campaign_names_only_faulted_drives_and_the_trigger_within_200_ms()
         let Some(ms) = case.isolation_ms else {
             continue;
         };
-        if case.values[self_test] == "0" {
-            assert!(ms <= 200.0, "{ms} ms: {what}");
-        } else {
-            // The slowest: a 20 Nm stuck drive whose partner saturates, which aborts a test.
-            assert!(ms <= 250.0, "{ms} ms: {what}");
-            named_self_tested += 1;
-            within_200 += usize::from(ms <= 200.0);
-        }
+        assert!(ms <= 200.0, "{ms} ms: {what}");
+        named_self_tested += usize::from(case.values[self_test] != "0");
     }
     assert_eq!(named_self_tested, 224);
-    assert!(within_200 >= 220, "{within_200} of 224 within 200 ms");
 }
 
 /// Re-allocating with `idle_hold_ms`, a drive the check names is sent IDLE as one its monitor

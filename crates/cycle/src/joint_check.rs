@@ -44,11 +44,13 @@
 //! show one joint's net excitation in another's acceleration. A test that names nobody within
 //! a factor 2 of `t_crit` (a close call) is repeated at once, ahead of the other joints' turns;
 //! with `confirm_below_t`, so is one that names a drive below it, which the repeat must confirm
-//! ([`Again`]). A repeat is not repeated. A named drive is isolated like a
-//! flagged one ([`crate::allocation`], delivering an unknown torque counted as 0) and tested
-//! again every `retest_periods` with itself as a: `clear_tests` passes in a row (a response below
-//! a quarter of the one that named it, and naming nobody) re-admit it (its own estimate cannot:
-//! it says it follows).
+//! ([`Again`]). A repeat is not repeated. A test aborted because its joint's commands came
+//! within d of a drive's limit waits for room, ahead of the other joints, for at most a test's
+//! length and once in a row. A named drive is isolated like a flagged one
+//! ([`crate::allocation`], delivering an unknown torque counted as 0) and tested again every
+//! `retest_periods` with itself as a: `clear_tests` passes in a row (a response below a quarter
+//! of the one that named it, and naming nobody) re-admit it (its own estimate cannot: it says
+//! it follows).
 
 use ctrl::Real;
 
@@ -318,6 +320,9 @@ struct Test {
     retest: bool,
     /// Why it runs, if it repeats the test before (a repeat is not repeated).
     again: Again,
+    /// It started when its joint had room again, after a test that lost it (one wait in a
+    /// row).
+    waited: bool,
     /// Periods since it started.
     k: u32,
     /// The test's first velocity and its change from the period before: the samples are taken
@@ -520,8 +525,11 @@ pub struct JointChecks<const J: usize, const M: usize> {
     pending: [bool; J],
     /// The joint tested last.
     last_joint: usize,
-    /// The joint whose last test asked for a repeat, and why: tested next.
-    again: Option<(usize, Again)>,
+    /// The joint tested next, ahead of the others, why (a repeat, or `Again::No`: its test
+    /// lost its room under the torque limit), and the period up to which it waits for a usable
+    /// pair (its joint's commands near a drive's limit: a fault close to what the partner can
+    /// carry).
+    first: Option<(usize, Again, u64)>,
     test: Option<Test>,
     isolated: [[Option<Hidden>; M]; J],
     /// The fit's design for each joint's test geometry.
@@ -553,7 +561,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             self_test_at: [cfg.self_test_periods as u64; J],
             pending: [false; J],
             last_joint: J.saturating_sub(1),
-            again: None,
+            first: None,
             test: None,
             isolated: [[None; M]; J],
             designs: core::array::from_fn(|i| Design::new(cfg.geometry(i))),
@@ -619,9 +627,18 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             None
         };
         if let Some((drive, why)) = stop {
-            let joint = t.joint;
+            // A first test only: a repeat is not repeated, nor is a wait.
+            let first = !t.retest && !t.waited && t.again == Again::No;
+            let (joint, wait) = (t.joint, why == AbortReason::NoRoom && first);
             self.test = None;
             self.holdoff_until[joint] = self.now.saturating_add(cfg.holdoff_periods.into());
+            // Its joint's commands came within d of a drive's limit: it waits for room, at most
+            // a test's length, rather than for the other joints' tests and its next turn (in
+            // the noiseless campaign a 20 Nm stuck drive of joint 1 was named 240 ms after its
+            // start instead of 181).
+            if wait {
+                self.first = Some((joint, Again::No, self.wait_until(joint)));
+            }
             checks[joint] = Some(CheckEvent::Aborted { drive, why });
             return None;
         }
@@ -713,6 +730,12 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         }
     }
 
+    /// The last period joint i waits for room to be tested ahead of the others: a test's length
+    /// from now.
+    fn wait_until(&self, i: usize) -> u64 {
+        self.now.saturating_add(self.designs[i].n.into())
+    }
+
     /// Folds the k-th of the fourteen complete buckets that stay in the next baseline into it.
     fn fold_next(&mut self, k: usize) {
         let n = (self.at + 2 + k) % BUCKETS;
@@ -736,11 +759,17 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             let mut it = (0..M).filter(|&j| healthy(i, j));
             it.next().zip(it.next())
         };
-        // A close call's joint first, whatever else is pending.
-        let mut next = self
-            .again
-            .take()
-            .and_then(|(i, why)| pair(i).map(|(a, b)| (i, a, b, false, why)));
+        // A repeat's joint, or one waiting for room, first, whatever else is pending; it waits
+        // for a usable pair (room) a test's length at most.
+        let mut next = None;
+        let mut waited = false;
+        if let Some((i, why, until)) = self.first {
+            next = pair(i).map(|(a, b)| (i, a, b, false, why));
+            if next.is_none() && self.now < until {
+                return;
+            }
+            (self.first, waited) = (None, next.is_some() && why == Again::No);
+        }
         // Round robin from the joint after the last one tested: with a test longer than the
         // self-test interval, the first joint would be due again at every start and the others
         // never tested (seen with 24 ms halves and a 0.1 s self-test).
@@ -781,7 +810,12 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         if (design.half, design.lag) != geometry {
             *design = Design::new(geometry);
         }
-        self.self_test_at[joint] = self.now.saturating_add(u64::from(cfg.self_test_periods));
+        // A test that waited for room keeps the self-test schedule of the one that lost it: where
+        // the room comes and goes (a large d under noise), it is often lost again at once, and
+        // the joint's next turn must not move with it.
+        if !waited {
+            self.self_test_at[joint] = self.now.saturating_add(u64::from(cfg.self_test_periods));
+        }
         self.last_joint = joint;
         self.test = Some(Test {
             joint,
@@ -789,6 +823,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             minus,
             retest,
             again,
+            waited,
             k: 0,
             v0: 0.0,
             slope0: 0.0,
@@ -852,10 +887,8 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         // The velocity SHAPE periods into a unit step, as their mean acceleration.
         let response_rad_s2 = mean / (SHAPE as f32 * cfg.period_s);
         let points = if mean < 0.0 { t.plus } else { t.minus };
-        let (big, level) = (
-            response_rad_s2.abs() >= cfg.min_response_rad_s2,
-            tstat.abs(),
-        );
+        let (size, level) = (response_rad_s2.abs(), tstat.abs());
+        let big = size >= cfg.min_response_rad_s2;
         let repeat = t.again != Again::No;
         // A repeat, or an isolated drive's test, judges alone beyond t_crit; a first test only
         // from `confirm_below_t` on. A repeat that points at the drive its first test pointed
@@ -873,7 +906,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
             Again::No
         };
         if again != Again::No {
-            self.again = Some((t.joint, again));
+            self.first = Some((t.joint, again, self.wait_until(t.joint)));
         }
         checks[t.joint] = Some(CheckEvent::Finished {
             response_rad_s2,
@@ -913,9 +946,7 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         // missed t_crit, or one the loop's gain has shrunk but not its sign, is no pass; a
         // noiseless fit's tiny residuals make a healthy drive's tiny response many standard
         // errors, and that is a pass).
-        let small = response_rad_s2.abs();
-        let pass = small < 0.25 * h.response_rad_s2.abs()
-            && (tstat.abs() < PASS_T || small < cfg.min_response_rad_s2);
+        let pass = size < 0.25 * h.response_rad_s2.abs() && (level < PASS_T || !big);
         if !pass {
             h.passes = 0;
             if named == Some(t.plus) {
@@ -945,6 +976,14 @@ mod tests {
             a[x.joint][x.minus] -= x.nm;
         }
         a
+    }
+
+    /// A step of xorshift32 on `x`: uniform on [-0.5, 0.5].
+    fn xorshift(x: &mut u32) -> f32 {
+        *x ^= *x << 13;
+        *x ^= *x >> 17;
+        *x ^= *x << 5;
+        *x as f32 / u32::MAX as f32 - 0.5
     }
 
     fn cfg<const J: usize>() -> JointCheckConfig<J> {
@@ -1095,14 +1134,11 @@ mod tests {
         // consecutive values are anything but independent).
         let noise = |k: u32| {
             let mut x = k.wrapping_mul(2_654_435_761) | 1;
-            for _ in 0..4 {
-                x ^= x << 13;
-                x ^= x >> 17;
-                x ^= x << 5;
+            for _ in 0..3 {
+                xorshift(&mut x);
             }
-            0.04 * (x as f32 / u32::MAX as f32 - 0.5) * 1.7
+            0.04 * xorshift(&mut x) * 1.7
         };
-        // A bump every half second: many tests.
         // A bump every 1.1 s (the baseline spans 1 s): many tests.
         let e = |t: f32| 0.001 + 0.01 * ((t / 1.1).fract() > 0.95) as u8 as f32;
         let (checks, isos, _) = run(&c, 0.7, [1.0, 1.0], arm, e, noise, 60_000);
@@ -1223,20 +1259,32 @@ mod tests {
         c: &JointCheckConfig<2>,
         weak: impl Fn(u32) -> f32,
     ) -> Vec<(usize, f32, Option<usize>, Again, u32)> {
+        turns_with_room(c, weak, |_| true)
+    }
+
+    /// [`turns`] where joint 1 has room for the excitation in the periods `room(k)` says.
+    #[allow(clippy::type_complexity)]
+    fn turns_with_room(
+        c: &JointCheckConfig<2>,
+        weak: impl Fn(u32) -> f32,
+        room: impl Fn(u32) -> bool,
+    ) -> Vec<(usize, f32, Option<usize>, Again, u32)> {
         let mut ch = JointChecks::<2, 2>::new(c);
         let mut x = 0x9e37_79b9u32;
-        let mut noise = || {
-            x ^= x << 13;
-            x ^= x >> 17;
-            x ^= x << 5;
-            0.0005 * (x as f32 / u32::MAX as f32 - 0.5)
-        };
+        let mut noise = || 0.0005 * xorshift(&mut x);
         let (mut v, mut pending) = (0.0f32, [0.0f32; 2]);
         let mut out = Vec::new();
         for k in 0..4000 {
             let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
             let qd = [v + noise(), noise()];
-            let exc = parts::<2>(ch.period(c, &[0.001; 2], &qd, &|_, _| Ok(()), &mut ev, &mut iso));
+            let usable = |i: usize, _: usize| {
+                if i == 0 && !room(k) {
+                    Err(AbortReason::NoRoom)
+                } else {
+                    Ok(())
+                }
+            };
+            let exc = parts::<2>(ch.period(c, &[0.001; 2], &qd, &usable, &mut ev, &mut iso));
             pending.rotate_left(1);
             pending[1] = exc[0][0] + weak(k) * exc[0][1];
             v += 0.7 * pending[0] * DT;
@@ -1278,6 +1326,12 @@ mod tests {
         // The repeat is joint 1's again, and is not repeated whatever it says.
         assert_eq!((seq[1].0, seq[1].3), (0, Again::No), "{seq:?}");
         assert_eq!(seq[2].0, 1, "{seq:?}");
+        // With no room for 10 periods after the close call, the repeat waits for it, ahead of
+        // joint 2's turn.
+        let (k0, n) = (seq[0].4, close.test_periods(0));
+        let waits = turns_with_room(&close, |_| 0.5, |k| !(k0 < k && k <= k0 + 10));
+        assert_eq!((waits[0].0, waits[0].4), (0, k0), "{waits:?}");
+        assert_eq!((waits[1].0, waits[1].4), (0, k0 + 10 + n), "{waits:?}");
         let far = JointCheckConfig {
             t_crit: 3.0 * t,
             ..base
@@ -1285,6 +1339,72 @@ mod tests {
         let seq = turns(&far, |_| 0.5);
         assert_eq!((seq[0].0, seq[0].3), (0, Again::No), "{seq:?}");
         assert_eq!(seq[1].0, 1, "{seq:?}");
+    }
+
+    /// A test that loses its room under a drive's torque limit (its joint's commands within d
+    /// of it) waits for room again ahead of the other joint's turn, at most a test's length,
+    /// and once in a row.
+    #[test]
+    fn a_test_without_room_waits_for_it_ahead_of_the_other_joint() {
+        let c = JointCheckConfig {
+            self_test_periods: 100,
+            ..cfg()
+        };
+        let n = c.test_periods(0);
+        // Each start and abort, with its period and joint, where joint 1 has no room over the
+        // periods `gaps`.
+        let events = |gaps: &[(u32, u32)]| {
+            let mut ch = JointChecks::<2, 2>::new(&c);
+            let mut out = Vec::new();
+            for k in 0..3000u32 {
+                let usable = |i: usize, _: usize| {
+                    if i == 0 && gaps.iter().any(|&(a, b)| (a..b).contains(&k)) {
+                        Err(AbortReason::NoRoom)
+                    } else {
+                        Ok(())
+                    }
+                };
+                let (mut ev, mut iso) = ([None; 2], [[None; 2]; 2]);
+                ch.period(&c, &[0.001; 2], &[0.0; 2], &usable, &mut ev, &mut iso);
+                for (i, e) in ev.iter().enumerate() {
+                    match e {
+                        Some(CheckEvent::Started { .. }) => out.push((k, i, true)),
+                        Some(CheckEvent::Aborted { .. }) => out.push((k, i, false)),
+                        _ => {}
+                    }
+                }
+            }
+            out
+        };
+        let s0 = events(&[])[0].0;
+        assert_eq!(events(&[])[..2], [(s0, 0, true), (s0 + n, 1, true)]);
+        // Room lost 10 periods into joint 1's test, back 20 periods later: joint 1 again, at
+        // once, and joint 2 after it.
+        let seq = events(&[(s0 + 10, s0 + 30)]);
+        assert_eq!(
+            seq[..4],
+            [
+                (s0, 0, true),
+                (s0 + 10, 0, false),
+                (s0 + 30, 0, true),
+                (s0 + 30 + n, 1, true)
+            ],
+            "{seq:?}"
+        );
+        // Lost again in the test that waited: joint 2's turn comes next.
+        let seq = events(&[(s0 + 10, s0 + 30), (s0 + 35, s0 + 40)]);
+        assert_eq!(
+            seq[3..5],
+            [(s0 + 35, 0, false), (s0 + 36, 1, true)],
+            "{seq:?}"
+        );
+        // No room for longer than a test: joint 2's turn once it is over.
+        let seq = events(&[(s0 + 10, s0 + 10 + 2 * n)]);
+        assert_eq!(
+            seq[1..3],
+            [(s0 + 10, 0, false), (s0 + 10 + n, 1, true)],
+            "{seq:?}"
+        );
     }
 
     /// Below `confirm_below_t`, a naming waits for a second test at once: a drive that keeps
