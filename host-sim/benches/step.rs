@@ -99,8 +99,8 @@ fn bench_scenario(c: &mut Criterion) {
         fn wants_frames(&self) -> bool {
             true
         }
-        fn frame(&mut self, _now: seam::Instant, _from_drives: bool, f: &seam::RawFrame) {
-            let _ = self.0.frame(f);
+        fn frames(&mut self, _now: seam::Instant, _from_drives: bool, f: &[seam::RawFrame]) {
+            let _ = self.0.frames(f);
         }
     }
     let names = host_sim::trace::Trace::new(2, 2, 0).names().to_vec();
@@ -144,6 +144,44 @@ fn bench_scenario(c: &mut Criterion) {
         }
     }
     g.bench_function("f64_noop_sink", |b| b.iter(|| streamed(&mut Noop)));
+    // With every frame handed over too, to a sink that keeps nothing: what the bus tap costs.
+    struct NoopFrames;
+    impl host_sim::sim::RunSink for NoopFrames {
+        fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
+            std::hint::black_box(cells);
+            Ok(())
+        }
+        fn wants_frames(&self) -> bool {
+            true
+        }
+        fn frames(&mut self, _now: seam::Instant, _from_drives: bool, f: &[seam::RawFrame]) {
+            std::hint::black_box(f);
+        }
+    }
+    g.bench_function("f64_noop_sink_frames", |b| {
+        b.iter(|| streamed(&mut NoopFrames))
+    });
+    // The rows alone to the writer's thread, no frames: what handing them to the other core
+    // costs the run.
+    struct RowsOnly(host_sim::trace::CsvStream);
+    impl host_sim::sim::RunSink for RowsOnly {
+        fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
+            self.0
+                .row(cells)
+                .map_err(|e| host_sim::Error::io("sink", e))
+        }
+    }
+    g.bench_function("f64_streamed_rows_only", |b| {
+        b.iter(|| {
+            let mut csv = RowsOnly(
+                host_sim::trace::CsvStream::spawn(std::io::sink(), &names)
+                    .map_err(|e| host_sim::Error::io("sink", e))?,
+            );
+            let rows = streamed(&mut csv);
+            black_box(csv.0.finish().map_err(|e| host_sim::Error::io("sink", e))?);
+            rows
+        })
+    });
     // The writer's side alone: the paper run's 20,000 rows formatted (the thread that
     // `f64_streamed` feeds must keep up with the run).
     let trace = host_sim::simulate(&s, ControllerKind::Paper, Precision::F64, &mut |_| {})

@@ -29,16 +29,25 @@ pub trait Batch: Send + 'static {
 pub struct Lane<T> {
     items: Vec<T>,
     cap: usize,
+    slack: usize,
 }
 
 impl<T> Lane<T> {
     /// An empty lane full at `cap` items (at least one).
     #[must_use]
     pub fn new(cap: usize) -> Self {
+        Self::with_slack(cap, 0)
+    }
+
+    /// An empty lane full at `cap` items, with room for `slack` more: a last
+    /// [`Lane::extend`] of up to `slack + 1` items that passes `cap` does not reallocate.
+    #[must_use]
+    pub fn with_slack(cap: usize, slack: usize) -> Self {
         let cap = cap.max(1);
         Self {
-            items: Vec::with_capacity(cap),
+            items: Vec::with_capacity(cap + slack),
             cap,
+            slack,
         }
     }
 
@@ -76,7 +85,7 @@ impl<T: Send + 'static> Batch for Lane<T> {
         self.items.clear();
     }
     fn fresh(&self) -> Self {
-        Self::new(self.cap)
+        Self::with_slack(self.cap, self.slack)
     }
 }
 

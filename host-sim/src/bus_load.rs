@@ -1,6 +1,6 @@
 //! The bus load with exact bit stuffing: each frame's CRC-15 and stuff bits
 //! ([`canproto::exact_bits`], about 330 instructions a frame in callgrind), summed. `host-sim
-//! run` counts on the trace writer's thread ([`crate::trace::CsvStream::frame`]), so the control
+//! run` counts on the trace writer's thread ([`crate::trace::CsvStream::frames`]), so the control
 //! loop does not pay for it and two cores carry two busy threads, not three.
 
 use seam::RawFrame;

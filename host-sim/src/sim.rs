@@ -62,7 +62,7 @@ pub struct BusStats {
     /// Bus time the figures cover, s.
     pub elapsed_s: f64,
     /// The frames that crossed the bus with their exact stuffing, where counted
-    /// ([`crate::trace::CsvStream::frame`]: `host-sim run` does).
+    /// ([`crate::trace::CsvStream::frames`]: `host-sim run` does).
     pub exact: Option<crate::bus_load::ExactBits>,
 }
 
@@ -75,15 +75,15 @@ pub trait RunSink {
     /// The output failed; the run stops with this error.
     fn row(&mut self, now: Instant, cells: &[f64]) -> Result<(), crate::Error>;
 
-    /// Whether [`RunSink::frame`] is wanted (recording frames costs a little per period).
+    /// Whether [`RunSink::frames`] is wanted (recording frames costs a little per period).
     fn wants_frames(&self) -> bool {
         false
     }
 
-    /// Takes one frame that crossed the bus at virtual time `now` (`from_drives`: towards the
-    /// cycle). A failure is kept by the sink and reported by its owner.
-    fn frame(&mut self, now: Instant, from_drives: bool, frame: &seam::RawFrame) {
-        let _ = (now, from_drives, frame);
+    /// Takes frames that crossed the bus at virtual time `now`, oldest first (`from_drives`:
+    /// towards the cycle). A failure is kept by the sink and reported by its owner.
+    fn frames(&mut self, now: Instant, from_drives: bool, frames: &[seam::RawFrame]) {
+        let _ = (now, from_drives, frames);
     }
 
     /// Drive `drive` of joint `joint` (0-based) changed health at virtual time `now`.
@@ -519,8 +519,9 @@ pub fn note_health<'e, const M: usize>(
     events.get(before..).unwrap_or(&[])
 }
 
-/// Sees every frame that crosses the bus: virtual time, `true` from the drives, the frame.
-pub type FrameTap<'a> = dyn FnMut(Instant, bool, &seam::RawFrame) + 'a;
+/// Sees every frame that crosses the bus: virtual time, `true` from the drives, the frames (a
+/// run of them, oldest first).
+pub type FrameTap<'a> = dyn FnMut(Instant, bool, &[seam::RawFrame]) + 'a;
 
 /// How a stepped run ended: the first fault the cycle latched (physics time s) and the virtual
 /// time after the last period.
@@ -627,9 +628,9 @@ fn run_m<S: ctrl::Real, const M: usize>(
     let wants_frames = opts.sink.as_ref().is_some_and(|k| k.wants_frames());
     let sink = std::cell::RefCell::new(opts.sink);
     let mut sink_error = None;
-    let mut record = |now: Instant, from_drives: bool, f: &seam::RawFrame| {
+    let mut record = |now: Instant, from_drives: bool, f: &[seam::RawFrame]| {
         if let Some(k) = sink.borrow_mut().as_mut() {
-            k.frame(now, from_drives, f);
+            k.frames(now, from_drives, f);
         }
     };
     let mut cells = Trace::new(JOINTS, M, 0);

@@ -219,7 +219,7 @@ impl Trace {
 /// The CSV written on a thread of its own ([`crate::batched::Batched`]): the run hands over
 /// rows in batches of 1,000 (a copy), the thread formats and writes them, so formatting (about
 /// 0.6 us a row) runs on the other core instead of in the simulation loop. The same thread counts
-/// the exact bits of the CAN frames handed to it ([`CsvStream::frame`]): one helper thread busy
+/// the exact bits of the CAN frames handed to it ([`CsvStream::frames`]): one helper thread busy
 /// beside the loop on two cores rather than two (with a third busy thread the streamed paper
 /// run took 38 % longer than the run in memory, and varied most; now 8 %).
 #[derive(Debug)]
@@ -268,7 +268,8 @@ impl CsvStream {
         let csv = CsvWriter::new(w, names)?;
         let batch = StreamBatch {
             cells: Lane::new(BATCH_ROWS * width),
-            frames: Lane::new(BATCH_FRAMES),
+            // The wire's frames come in runs of up to its length.
+            frames: Lane::with_slack(BATCH_FRAMES, crate::sim::WIRE_FRAMES),
         };
         crate::batched::Batched::spawn(
             "the trace writer",
@@ -296,13 +297,13 @@ impl CsvStream {
         self.0.fill(|b| b.cells.extend(cells))
     }
 
-    /// Queues one CAN frame for the exact bus-load count.
+    /// Queues CAN frames for the exact bus-load count.
     ///
     /// # Errors
     /// The writing thread stopped (its error comes from [`CsvStream::finish`]).
     #[inline]
-    pub fn frame(&mut self, f: &RawFrame) -> io::Result<()> {
-        self.0.fill(|b| b.frames.extend(core::slice::from_ref(f)))
+    pub fn frames(&mut self, frames: &[RawFrame]) -> io::Result<()> {
+        self.0.fill(|b| b.frames.extend(frames))
     }
 
     /// Writes what is queued, flushes, and returns the frames' exact count or the thread's
@@ -451,10 +452,10 @@ mod tests {
         let mut frames = 0u64;
         for r in t.iter_rows() {
             s.row(r).unwrap();
-            for _ in 0..7 {
-                s.frame(&zero).unwrap();
-                frames += 1;
-            }
+            // A period's frames come in runs (one, or the ring's two).
+            s.frames(&[zero; 4]).unwrap();
+            s.frames(&[zero; 3]).unwrap();
+            frames += 7;
         }
         assert!(frames > 2 * BATCH_FRAMES as u64);
         assert_eq!(

@@ -232,12 +232,14 @@ fn start_up_arms_nothing_while_a_drive_is_missing() {
     let s = paper_with_faults(&[(1, 1, bus(CanFault::Gone), 0.0, None)]);
     let mut cl = host_sim::sim::closed_loop::<_, 2>(&s, host_sim::sim::cycle_config(&s), Unused);
     let mut armed = 0;
-    let mut tap = |_, from_drives: bool, f: &seam::RawFrame| {
-        if !from_drives
-            && let Ok((_, Message::SetAxisState { state })) = Message::parse(f)
-            && state == AxisState::ClosedLoopControl
-        {
-            armed += 1;
+    let mut tap = |_, from_drives: bool, frames: &[seam::RawFrame]| {
+        for f in frames {
+            if !from_drives
+                && let Ok((_, Message::SetAxisState { state })) = Message::parse(f)
+                && state == AxisState::ClosedLoopControl
+            {
+                armed += 1;
+            }
         }
     };
     let q0 = s.q0_rad;

@@ -368,27 +368,35 @@ where
     }
 
     /// [`ClosedLoop::step`], showing `tap` every frame that crosses the wire this period (`true`:
-    /// from the drives to the cycle), as a bus capture would see them. Kept apart from `step`
-    /// (the firmware's): routing `step` through this with a no-op tap cost the MCU's cycle 20
-    /// instructions at its maximum, in code generation alone.
+    /// from the drives to the cycle), oldest first, as a bus capture would see them: in runs of
+    /// consecutive frames (at most two a direction), so that a recorder copies them at once
+    /// rather than one call a frame. Kept apart from `step` (the firmware's): routing `step`
+    /// through this with a no-op tap cost the MCU's cycle 20 instructions at its maximum, in code
+    /// generation alone.
     pub fn step_tapped(
         &mut self,
         now: Instant,
         lateness: Duration,
         timer: &mut impl CycleTimer,
-        mut tap: impl FnMut(bool, &RawFrame),
+        mut tap: impl FnMut(bool, &[RawFrame]),
     ) -> Period<L::Scalar, T, J, M> {
         self.drives.emit(now, &mut self.wire.a());
-        for f in self.wire.queued_for_b() {
-            tap(true, f);
+        let (older, newer) = self.wire.queued_for_b();
+        for run in [older, newer] {
+            if !run.is_empty() {
+                tap(true, run);
+            }
         }
         if self.severed {
             while self.wire.b().try_recv().is_some() {}
         }
         let report = self.timed_poll(now, lateness, timer);
         if !self.severed {
-            for f in self.wire.queued_for_a() {
-                tap(false, f);
+            let (older, newer) = self.wire.queued_for_a();
+            for run in [older, newer] {
+                if !run.is_empty() {
+                    tap(false, run);
+                }
             }
         }
         // Off the bus, the cycle's frames wait in its queue (a full queue refuses more, which the

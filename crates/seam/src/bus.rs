@@ -173,16 +173,17 @@ impl<const N: usize> Wire<N> {
         self.a_to_b.len()
     }
 
-    /// The frames waiting for end B, oldest first (to record them; they stay queued).
+    /// The frames waiting for end B, oldest first, as the ring's two runs (to record them; they
+    /// stay queued).
     #[inline]
-    pub fn queued_for_b(&self) -> impl Iterator<Item = &RawFrame> {
-        self.a_to_b.iter()
+    pub fn queued_for_b(&self) -> (&[RawFrame], &[RawFrame]) {
+        self.a_to_b.as_slices()
     }
 
-    /// The frames waiting for end A, oldest first.
+    /// The frames waiting for end A, oldest first, as the ring's two runs.
     #[inline]
-    pub fn queued_for_a(&self) -> impl Iterator<Item = &RawFrame> {
-        self.b_to_a.iter()
+    pub fn queued_for_a(&self) -> (&[RawFrame], &[RawFrame]) {
+        self.b_to_a.as_slices()
     }
 }
 
