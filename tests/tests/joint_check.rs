@@ -127,6 +127,34 @@ fn a_run_without_faults_tested_every_400_ms_names_nobody_and_tracks_as_without()
     }
 }
 
+/// Under the soaks' sensing noise, with their excitation sized to it (12 Nm on joint 1, 5 Nm on
+/// joint 2: `scenarios/soak.toml`, cut to 20 s and without its faults), a healthy pair still
+/// cancels at its joint: the tracking is the untested run's, and no test names a drive.
+#[test]
+fn the_soaks_larger_excitation_leaves_the_tracking_as_it_was() {
+    let mut s = Scenario::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../scenarios/soak.toml"
+    )))
+    .expect("scenarios/soak.toml loads");
+    s.duration_s = 20.0;
+    s.faults.clear();
+    assert!(s.joint_check.enabled && s.joint_check.excitation_nm.0[0] >= 10.0);
+    let tested = go(&s);
+    s.joint_check.enabled = false;
+    let plain = go(&s);
+    let finished = tested
+        .run
+        .check_events
+        .iter()
+        .filter(|e| matches!(e.2, CheckEvent::Finished { .. }))
+        .count();
+    assert!(finished >= 80, "{finished} tests");
+    assert_eq!(flags(&tested), vec![]);
+    // Measured: 2e-8 of it apart (a pair's torques at the joint are rounded sums).
+    tracks_as(&plain, &tested, (1.5, 20.0), 0.001, "tested");
+}
+
 /// `scenarios/hidden.toml` is the scenario these tests build: the paper's, its faults hidden,
 /// the check on with its defaults.
 #[test]
