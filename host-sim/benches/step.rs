@@ -88,8 +88,8 @@ fn bench_scenario(c: &mut Criterion) {
     }
     // As `host-sim run` does it: every row handed to the CSV writer's thread as it is made (into
     // a sink, so the disk does not enter the figure) and fed to the running summary, every frame
-    // to the same thread for the exact-stuffing count; timed until the thread is done.
-    struct Csv(host_sim::trace::CsvStream);
+    // (if `.1`) to the same thread for the exact-stuffing count; timed until the thread is done.
+    struct Csv(host_sim::trace::CsvStream, bool);
     impl host_sim::sim::RunSink for Csv {
         fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
             self.0
@@ -97,10 +97,25 @@ fn bench_scenario(c: &mut Criterion) {
                 .map_err(|e| host_sim::Error::io("sink", e))
         }
         fn wants_frames(&self) -> bool {
-            true
+            self.1
         }
         fn frames(&mut self, _now: seam::Instant, _from_drives: bool, f: &[seam::RawFrame]) {
             let _ = self.0.frames(f);
+        }
+    }
+    // A sink that keeps nothing, taking the frames too if `.0`: what handing rows (and frames)
+    // over costs without the writer.
+    struct Noop(bool);
+    impl host_sim::sim::RunSink for Noop {
+        fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
+            std::hint::black_box(cells);
+            Ok(())
+        }
+        fn wants_frames(&self) -> bool {
+            self.0
+        }
+        fn frames(&mut self, _now: seam::Instant, _from_drives: bool, f: &[seam::RawFrame]) {
+            std::hint::black_box(f);
         }
     }
     let names = host_sim::trace::Trace::new(2, 2, 0).names().to_vec();
@@ -124,63 +139,27 @@ fn bench_scenario(c: &mut Criterion) {
         )
         .map(|r| r.figures.rows())
     };
-    g.bench_function("f64_streamed", |b| {
-        b.iter(|| {
-            let mut csv = Csv(host_sim::trace::CsvStream::spawn(std::io::sink(), &names)
-                .map_err(|e| host_sim::Error::io("sink", e))?);
-            let rows = streamed(&mut csv);
-            // Until the last row is formatted and the last frame counted: the thread's time
-            // counts.
-            black_box(csv.0.finish().map_err(|e| host_sim::Error::io("sink", e))?);
-            rows
-        })
-    });
-    // The same with a sink that keeps nothing: what handing rows to the writer costs.
-    struct Noop;
-    impl host_sim::sim::RunSink for Noop {
-        fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
-            std::hint::black_box(cells);
-            Ok(())
-        }
-    }
-    g.bench_function("f64_noop_sink", |b| b.iter(|| streamed(&mut Noop)));
-    // With every frame handed over too, to a sink that keeps nothing: what the bus tap costs.
-    struct NoopFrames;
-    impl host_sim::sim::RunSink for NoopFrames {
-        fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
-            std::hint::black_box(cells);
-            Ok(())
-        }
-        fn wants_frames(&self) -> bool {
-            true
-        }
-        fn frames(&mut self, _now: seam::Instant, _from_drives: bool, f: &[seam::RawFrame]) {
-            std::hint::black_box(f);
-        }
-    }
+    // The streamed run through the writer's thread, with the frames or without.
+    let through_writer = |frames: bool| {
+        let mut csv = Csv(
+            host_sim::trace::CsvStream::spawn(std::io::sink(), &names)
+                .map_err(|e| host_sim::Error::io("sink", e))?,
+            frames,
+        );
+        let rows = streamed(&mut csv);
+        // Until the last row is formatted and the last frame counted: the thread's time counts.
+        black_box(csv.0.finish().map_err(|e| host_sim::Error::io("sink", e))?);
+        rows
+    };
+    g.bench_function("f64_streamed", |b| b.iter(|| through_writer(true)));
+    g.bench_function("f64_noop_sink", |b| b.iter(|| streamed(&mut Noop(false))));
+    // The bus tap's cost: every frame handed to the sink too.
     g.bench_function("f64_noop_sink_frames", |b| {
-        b.iter(|| streamed(&mut NoopFrames))
+        b.iter(|| streamed(&mut Noop(true)))
     });
-    // The rows alone to the writer's thread, no frames: what handing them to the other core
-    // costs the run.
-    struct RowsOnly(host_sim::trace::CsvStream);
-    impl host_sim::sim::RunSink for RowsOnly {
-        fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
-            self.0
-                .row(cells)
-                .map_err(|e| host_sim::Error::io("sink", e))
-        }
-    }
+    // The rows alone to the writer's thread: what handing them to the other core costs.
     g.bench_function("f64_streamed_rows_only", |b| {
-        b.iter(|| {
-            let mut csv = RowsOnly(
-                host_sim::trace::CsvStream::spawn(std::io::sink(), &names)
-                    .map_err(|e| host_sim::Error::io("sink", e))?,
-            );
-            let rows = streamed(&mut csv);
-            black_box(csv.0.finish().map_err(|e| host_sim::Error::io("sink", e))?);
-            rows
-        })
+        b.iter(|| through_writer(false))
     });
     // The writer's side alone: the paper run's 20,000 rows formatted (the thread that
     // `f64_streamed` feeds must keep up with the run).

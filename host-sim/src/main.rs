@@ -821,13 +821,11 @@ impl host_sim::sim::RunSink for Outputs {
     fn frames(&mut self, now: seam::Instant, from_drives: bool, frames: &[seam::RawFrame]) {
         // Counted on the CSV writer's thread; should it have stopped, the next row says why.
         let _ = self.csv.csv.frames(frames);
-        for f in frames {
-            if let Some(m) = self.mcap.as_mut() {
-                m.frame(now, from_drives, f);
-            }
-            if let Some(l) = self.live.as_mut() {
-                l.frame(now, from_drives, f);
-            }
+        if let Some(m) = self.mcap.as_mut() {
+            frames.iter().for_each(|f| m.frame(now, from_drives, f));
+        }
+        if let Some(l) = self.live.as_mut() {
+            frames.iter().for_each(|f| l.frame(now, from_drives, f));
         }
     }
 

@@ -132,12 +132,7 @@ fn a_run_without_faults_tested_every_400_ms_names_nobody_and_tracks_as_without()
 /// cancels at its joint: the tracking is the untested run's, and no test names a drive.
 #[test]
 fn the_soaks_larger_excitation_leaves_the_tracking_as_it_was() {
-    let mut s = Scenario::load(std::path::Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../scenarios/soak.toml"
-    )))
-    .expect("scenarios/soak.toml loads");
-    s.duration_s = 20.0;
+    let mut s = closed_loop_tests::soak_scenario(20.0);
     s.faults.clear();
     assert!(s.joint_check.enabled && s.joint_check.excitation_nm.0[0] >= 10.0);
     let tested = go(&s);

@@ -248,6 +248,19 @@ where
     }
 }
 
+/// Shows `tap` a direction's queued frames, the ring's two runs, each that holds any.
+fn show_runs(
+    tap: &mut impl FnMut(bool, &[RawFrame]),
+    from_drives: bool,
+    (older, newer): (&[RawFrame], &[RawFrame]),
+) {
+    for run in [older, newer] {
+        if !run.is_empty() {
+            tap(from_drives, run);
+        }
+    }
+}
+
 /// Hooks around the measured part of a period (frames in, controller step, frames out): the
 /// QEMU firmware counts its instructions there. `()` measures nothing.
 pub trait CycleTimer {
@@ -381,23 +394,13 @@ where
         mut tap: impl FnMut(bool, &[RawFrame]),
     ) -> Period<L::Scalar, T, J, M> {
         self.drives.emit(now, &mut self.wire.a());
-        let (older, newer) = self.wire.queued_for_b();
-        for run in [older, newer] {
-            if !run.is_empty() {
-                tap(true, run);
-            }
-        }
+        show_runs(&mut tap, true, self.wire.queued_for_b());
         if self.severed {
             while self.wire.b().try_recv().is_some() {}
         }
         let report = self.timed_poll(now, lateness, timer);
         if !self.severed {
-            let (older, newer) = self.wire.queued_for_a();
-            for run in [older, newer] {
-                if !run.is_empty() {
-                    tap(false, run);
-                }
-            }
+            show_runs(&mut tap, false, self.wire.queued_for_a());
         }
         // Off the bus, the cycle's frames wait in its queue (a full queue refuses more, which the
         // cycle counts) and go out once it is back.

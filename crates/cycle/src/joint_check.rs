@@ -628,8 +628,8 @@ impl<const J: usize, const M: usize> JointChecks<J, M> {
         };
         if let Some((drive, why)) = stop {
             // A first test only: a repeat is not repeated, nor is a wait.
-            let first = !t.retest && !t.waited && t.again == Again::No;
-            let (joint, wait) = (t.joint, why == AbortReason::NoRoom && first);
+            let first_test = !t.retest && !t.waited && t.again == Again::No;
+            let (joint, wait) = (t.joint, why == AbortReason::NoRoom && first_test);
             self.test = None;
             self.holdoff_until[joint] = self.now.saturating_add(cfg.holdoff_periods.into());
             // Its joint's commands came within d of a drive's limit: it waits for room, at most
