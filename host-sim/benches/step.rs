@@ -118,14 +118,15 @@ fn bench_scenario(c: &mut Criterion) {
             std::hint::black_box(f);
         }
     }
-    let names = host_sim::trace::Trace::new(2, 2, 0).names().to_vec();
+    let layout = host_sim::trace::Trace::new(2, 2, 0);
     // The run as `host-sim run` streams it, every row to `sink`.
     let streamed = |sink: &mut dyn host_sim::sim::RunSink| {
         let law = host_sim::build_law(&s, ControllerKind::Paper, Precision::F64)?;
         let opts = host_sim::sim::RunOptions {
             sink: Some(sink),
             sink_every: 1,
-            keep_rows: Some(host_sim::trace::PLOT_ROWS),
+            // The figures' rows are the writer's to keep (`trace::figure_rows`).
+            keep_rows: Some(1),
             stop: None,
             end_on_fault: false,
         };
@@ -142,7 +143,7 @@ fn bench_scenario(c: &mut Criterion) {
     // The streamed run through the writer's thread, with the frames or without.
     let through_writer = |frames: bool| {
         let mut csv = Csv(
-            host_sim::trace::CsvStream::spawn(std::io::sink(), &names)
+            host_sim::trace::CsvStream::spawn(std::io::sink(), &layout, Some(1), 20_000)
                 .map_err(|e| host_sim::Error::io("sink", e))?,
             frames,
         );

@@ -860,10 +860,14 @@ fn run(
     let tmp = host_sim::partial(&csv_path);
     let file = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
     let layout = host_sim::trace::Trace::new(host_sim::scenario::JOINTS, s.drives_per_joint(), 0);
+    let sink_every = usize::try_from(trace_every).unwrap_or(usize::MAX);
+    let (keep_rows, writer_keeps) = host_sim::trace::figure_rows(s.steps(), sink_every, plots);
     let csv = CsvSink {
         csv: host_sim::trace::CsvStream::spawn(
             std::io::BufWriter::with_capacity(1 << 20, file),
-            layout.names(),
+            &layout,
+            writer_keeps,
+            host_sim::trace::PLOT_ROWS,
         )
         .map_err(|e| Error::io(&tmp, e))?,
         path: tmp.clone(),
@@ -923,8 +927,8 @@ fn run(
     };
     let opts = host_sim::sim::RunOptions {
         sink: Some(&mut sink),
-        sink_every: usize::try_from(trace_every).unwrap_or(usize::MAX),
-        keep_rows: Some(host_sim::trace::PLOT_ROWS),
+        sink_every,
+        keep_rows: Some(keep_rows),
         stop: Some(&stop),
         end_on_fault: false,
     };
@@ -932,7 +936,11 @@ fn run(
     if shown {
         eprintln!();
     }
-    run.bus.exact = Some(sink.csv.csv.finish().map_err(|e| Error::io(&tmp, e))?);
+    let streamed = sink.csv.csv.finish().map_err(|e| Error::io(&tmp, e))?;
+    run.bus.exact = Some(streamed.bits);
+    if writer_keeps.is_some() {
+        run.trace = streamed.kept;
+    }
     std::fs::rename(&tmp, &csv_path).map_err(|e| Error::io(&csv_path, e))?;
     if let Some(l) = sink.live.take() {
         l.close();

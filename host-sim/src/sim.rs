@@ -618,11 +618,11 @@ fn run_m<S: ctrl::Real, const M: usize>(
 ) -> Result<RunResult, crate::Error> {
     let steps = s.steps();
     let mut cl = closed_loop(s, cycle_config::<M>(s), law);
-    let mut trace = Trace::new(JOINTS, M, steps);
-    let mut figures = Figures::new(s, &trace);
     let keep_every = opts
         .keep_rows
-        .map_or(1, |n| steps.div_ceil(n.max(1)).max(1));
+        .map_or(1, |n| crate::trace::keep_every(steps, n));
+    let mut trace = Trace::new(JOINTS, M, steps.div_ceil(keep_every));
+    let mut figures = Figures::new(s, &trace);
     let sink_every = opts.sink_every.max(1);
     // Rows and frames go to the one sink: shared by the period's closure and the frame tap.
     let wants_frames = opts.sink.as_ref().is_some_and(|k| k.wants_frames());

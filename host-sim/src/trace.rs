@@ -223,7 +223,41 @@ impl Trace {
 /// beside the loop on two cores rather than two (with a third busy thread the streamed paper
 /// run took 38 % longer than the run in memory, and varied most; now 8 %).
 #[derive(Debug)]
-pub struct CsvStream(crate::batched::Batched<StreamBatch, ExactBits>);
+pub struct CsvStream(crate::batched::Batched<StreamBatch, Streamed>);
+
+/// What the writing thread returns when the run is done.
+#[derive(Debug)]
+pub struct Streamed {
+    /// The exact-stuffing count of the frames it was handed.
+    pub bits: ExactBits,
+    /// The rows it kept (every `keep_every`-th it was handed, from the first; none if it was
+    /// asked to keep none).
+    pub kept: Trace,
+}
+
+/// Who keeps the figures' rows of a streamed run of `steps` periods whose sink is handed every
+/// `trace_every`-th row: `(keep_rows, writer_keeps)`, the simulation's
+/// [`crate::sim::RunOptions::keep_rows`] and the writing thread's `keep` of
+/// [`CsvStream::spawn`]. The writer keeps them (every `k`-th of the rows it is handed, the same
+/// rows the loop would keep) where it is handed them all; else the loop does; without figures
+/// nobody does.
+#[must_use]
+pub fn figure_rows(steps: usize, trace_every: usize, plots: bool) -> (usize, Option<usize>) {
+    let every = keep_every(steps, PLOT_ROWS);
+    let te = trace_every.max(1);
+    match (plots, every.is_multiple_of(te)) {
+        (false, _) => (1, None),
+        (true, true) => (1, Some(every / te)),
+        (true, false) => (PLOT_ROWS, None),
+    }
+}
+
+/// The rows of a run of `steps` periods kept in memory for the figures: every
+/// `keep_every(steps)`-th from the first, at most [`PLOT_ROWS`].
+#[must_use]
+pub fn keep_every(steps: usize, rows: usize) -> usize {
+    steps.div_ceil(rows.max(1)).max(1)
+}
 
 /// Rows per batch handed to the writing thread.
 const BATCH_ROWS: usize = 1000;
@@ -259,13 +293,28 @@ impl Batch for StreamBatch {
 }
 
 impl CsvStream {
-    /// Writes the header to `w` and starts the thread writing the rows.
+    /// Writes the header of `layout`'s columns to `w` and starts the thread writing the rows;
+    /// it also keeps every `keep`-th row in memory (from the first; none if `None`), room made
+    /// for `rows` of them: the figures' rows, kept on the writer's core, whose first touch of
+    /// fresh pages then costs the simulation nothing.
     ///
     /// # Errors
     /// The header cannot be written or the thread cannot be started.
-    pub fn spawn<W: Write + Send + 'static>(w: W, names: &[String]) -> io::Result<Self> {
+    pub fn spawn<W: Write + Send + 'static>(
+        w: W,
+        layout: &Trace,
+        keep: Option<usize>,
+        rows: usize,
+    ) -> io::Result<Self> {
+        let names = layout.names();
         let width = names.len().max(1);
         let csv = CsvWriter::new(w, names)?;
+        let kept = Trace::new(
+            layout.joints(),
+            layout.drives(),
+            if keep.is_some() { rows } else { 0 },
+        );
+        let mut seen = 0usize;
         let batch = StreamBatch {
             cells: Lane::new(BATCH_ROWS * width),
             // The wire's frames come in runs of up to its length.
@@ -275,15 +324,18 @@ impl CsvStream {
             "the trace writer",
             "trace-csv",
             batch,
-            (csv, ExactBits::default()),
-            move |(csv, bits), b: &StreamBatch| {
+            (csv, ExactBits::default(), kept),
+            move |(csv, bits, kept), b: &StreamBatch| {
                 bits.count(b.frames.items());
-                b.cells
-                    .items()
-                    .chunks_exact(width)
-                    .try_for_each(|row| csv.row(row))
+                b.cells.items().chunks_exact(width).try_for_each(|row| {
+                    if keep.is_some_and(|k| seen.is_multiple_of(k)) {
+                        kept.push(row);
+                    }
+                    seen += 1;
+                    csv.row(row)
+                })
             },
-            |(csv, bits)| csv.finish().map(|_| bits),
+            |(csv, bits, kept)| csv.finish().map(|_| Streamed { bits, kept }),
         )
         .map(Self)
     }
@@ -306,12 +358,12 @@ impl CsvStream {
         self.0.fill(|b| b.frames.extend(frames))
     }
 
-    /// Writes what is queued, flushes, and returns the frames' exact count or the thread's
-    /// first error.
+    /// Writes what is queued, flushes, and returns the frames' exact count and the rows kept,
+    /// or the thread's first error.
     ///
     /// # Errors
     /// The writer's I/O error.
-    pub fn finish(self) -> io::Result<ExactBits> {
+    pub fn finish(self) -> io::Result<Streamed> {
         self.0.finish()
     }
 }
@@ -447,7 +499,7 @@ mod tests {
                 Ok(())
             }
         }
-        let mut s = CsvStream::spawn(Shared(out.clone()), t.names()).unwrap();
+        let mut s = CsvStream::spawn(Shared(out.clone()), &t, Some(3), 1_000).unwrap();
         let zero = RawFrame::new(0, &[]).unwrap();
         let mut frames = 0u64;
         for r in t.iter_rows() {
@@ -458,14 +510,62 @@ mod tests {
             frames += 7;
         }
         assert!(frames > 2 * BATCH_FRAMES as u64);
+        let done = s.finish().unwrap();
         assert_eq!(
-            s.finish().unwrap(),
+            done.bits,
             ExactBits {
                 frames,
                 bits: 53 * frames
             }
         );
         assert_eq!(*out.lock().unwrap(), direct);
+        // Every third row kept, from the first.
+        assert_eq!(done.kept.rows(), 2_345usize.div_ceil(3));
+        assert!(done.kept.iter_rows().eq(t.iter_rows().step_by(3)));
+    }
+
+    /// The writer keeps the figures' rows where it is handed them all, and they are the rows
+    /// the simulation would have kept: a 1 s paper run, every second row to the writer, ten
+    /// rows in one kept.
+    #[test]
+    fn the_writer_keeps_the_rows_the_loop_would() {
+        assert_eq!(figure_rows(20_000, 1, true), (1, Some(1)));
+        assert_eq!(figure_rows(80_000, 2, true), (1, Some(2)));
+        assert_eq!(figure_rows(80_000, 3, true), (PLOT_ROWS, None));
+        assert_eq!(figure_rows(80_000, 1, false), (1, None));
+
+        struct Sink(CsvStream);
+        impl crate::sim::RunSink for Sink {
+            fn row(&mut self, _: seam::Instant, cells: &[f64]) -> Result<(), crate::Error> {
+                self.0.row(cells).map_err(|e| crate::Error::io("test", e))
+            }
+        }
+        let mut s = crate::Scenario::paper();
+        s.duration_s = 1.0;
+        let layout = Trace::new(2, 2, 0);
+        let every = keep_every(s.steps(), 100);
+        assert_eq!(every, 10);
+        let mut sink = Sink(CsvStream::spawn(io::sink(), &layout, Some(every / 2), 100).unwrap());
+        let (kind, p) = (crate::ControllerKind::Paper, crate::Precision::F64);
+        let opts = crate::sim::RunOptions {
+            sink: Some(&mut sink),
+            sink_every: 2,
+            keep_rows: Some(100),
+            stop: None,
+            end_on_fault: false,
+        };
+        let run = crate::sim::run(
+            &s,
+            crate::build_law(&s, kind, p).unwrap(),
+            kind,
+            p,
+            &mut |_| {},
+            opts,
+        )
+        .unwrap();
+        let kept = sink.0.finish().unwrap().kept;
+        assert_eq!(run.trace.rows(), 100);
+        assert!(kept.iter_rows().eq(run.trace.iter_rows()));
     }
 
     #[test]

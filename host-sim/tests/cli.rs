@@ -105,6 +105,19 @@ fn paper_run_writes_trace_summary_and_figures() {
             bytes.len()
         );
     }
+    // Without figures the run keeps no rows in memory; the file and the summary are the same.
+    let bare = dir.join("bare");
+    let o = bin()
+        .args(["run", "--no-plots", "--out"])
+        .arg(&bare)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(std::fs::read(bare.join("trace.csv")).unwrap() == csv.as_bytes());
+    let mut bare_summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(bare.join("summary.json")).unwrap()).unwrap();
+    bare_summary["wall_s"] = summary["wall_s"].clone();
+    assert_eq!(bare_summary, summary);
 }
 
 /// The baselines run; `frozen` leaves the funnel on the paper's fault, so its run exits 1 (and
