@@ -867,7 +867,6 @@ fn run(
             std::io::BufWriter::with_capacity(1 << 20, file),
             &layout,
             writer_keeps,
-            host_sim::trace::PLOT_ROWS,
         )
         .map_err(|e| Error::io(&tmp, e))?,
         path: tmp.clone(),

@@ -252,8 +252,8 @@ pub fn figure_rows(steps: usize, trace_every: usize, plots: bool) -> (usize, Opt
     }
 }
 
-/// The rows of a run of `steps` periods kept in memory for the figures: every
-/// `keep_every(steps)`-th from the first, at most [`PLOT_ROWS`].
+/// Every how many periods of a run of `steps` a row is kept (from the first) so that at most
+/// `rows` are: for the figures, `rows` is [`PLOT_ROWS`].
 #[must_use]
 pub fn keep_every(steps: usize, rows: usize) -> usize {
     steps.div_ceil(rows.max(1)).max(1)
@@ -294,9 +294,9 @@ impl Batch for StreamBatch {
 
 impl CsvStream {
     /// Writes the header of `layout`'s columns to `w` and starts the thread writing the rows;
-    /// it also keeps every `keep`-th row in memory (from the first; none if `None`), room made
-    /// for `rows` of them: the figures' rows, kept on the writer's core, whose first touch of
-    /// fresh pages then costs the simulation nothing.
+    /// it also keeps every `keep`-th row in memory (from the first; none if `None`): the
+    /// figures' rows ([`figure_rows`]: at most [`PLOT_ROWS`]), kept on the writer's core, whose
+    /// first touch of fresh pages then costs the simulation nothing.
     ///
     /// # Errors
     /// The header cannot be written or the thread cannot be started.
@@ -304,7 +304,6 @@ impl CsvStream {
         w: W,
         layout: &Trace,
         keep: Option<usize>,
-        rows: usize,
     ) -> io::Result<Self> {
         let names = layout.names();
         let width = names.len().max(1);
@@ -312,7 +311,7 @@ impl CsvStream {
         let kept = Trace::new(
             layout.joints(),
             layout.drives(),
-            if keep.is_some() { rows } else { 0 },
+            if keep.is_some() { PLOT_ROWS } else { 0 },
         );
         let mut seen = 0usize;
         let batch = StreamBatch {
@@ -499,7 +498,7 @@ mod tests {
                 Ok(())
             }
         }
-        let mut s = CsvStream::spawn(Shared(out.clone()), &t, Some(3), 1_000).unwrap();
+        let mut s = CsvStream::spawn(Shared(out.clone()), &t, Some(3)).unwrap();
         let zero = RawFrame::new(0, &[]).unwrap();
         let mut frames = 0u64;
         for r in t.iter_rows() {
@@ -545,7 +544,7 @@ mod tests {
         let layout = Trace::new(2, 2, 0);
         let every = keep_every(s.steps(), 100);
         assert_eq!(every, 10);
-        let mut sink = Sink(CsvStream::spawn(io::sink(), &layout, Some(every / 2), 100).unwrap());
+        let mut sink = Sink(CsvStream::spawn(io::sink(), &layout, Some(every / 2)).unwrap());
         let (kind, p) = (crate::ControllerKind::Paper, crate::Precision::F64);
         let opts = crate::sim::RunOptions {
             sink: Some(&mut sink),
