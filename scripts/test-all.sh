@@ -208,8 +208,9 @@ bash scripts/hil-vcan.sh
 stage "ODrive peer: host-sim controller in real time at 50 Hz over vcan0 against scripts/odrive_peer.py (python-can, ODrive's DBC and enums; start-up, a reported error, a silent drive back, the stop)"
 bash scripts/peer-vcan.sh
 
-stage "benchmarks compile and run once (criterion --test)"
+stage "benchmarks compile and run once (criterion --test; the paired benchmark one round)"
 cargo bench -p host-sim --bench step -- --test
+cargo bench -p host-sim --bench paired -- --test
 
 stage "fuzzing: the codec, the cycle, the scenario parser and the controller, 45 s each from fuzz/corpus (scripts/fuzz.sh; nightly and cargo-fuzz installed if missing)"
 FUZZ_SECONDS=45 bash scripts/fuzz.sh

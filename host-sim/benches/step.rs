@@ -143,7 +143,7 @@ fn bench_scenario(c: &mut Criterion) {
     // The streamed run through the writer's thread, with the frames or without.
     let through_writer = |frames: bool| {
         let mut csv = Csv(
-            host_sim::trace::CsvStream::spawn(std::io::sink(), &layout, Some(1))
+            host_sim::trace::CsvStream::spawn(std::io::sink(), &layout, Some(1), Some(s.steps()))
                 .map_err(|e| host_sim::Error::io("sink", e))?,
             frames,
         );

@@ -2,13 +2,18 @@
 //! CAN frames) is formatted or counted on the other core. The loop copies items into a batch;
 //! a full batch goes over a bounded channel (at most four wait: a slow worker then slows the
 //! run, never grows its memory); the worker hands emptied batches back for reuse, since a fresh
-//! batch is fresh pages, faulted in one by one (that had cost 6 % of the paper run).
+//! batch is fresh pages, faulted in one by one (that had cost 6 % of the paper run). At the end
+//! the loop waits for the worker awake and takes its result before its thread has ended: on
+//! this shared 2-CPU VM a sleeping thread took about 0.2 ms to run again once woken.
 
 use std::io;
 use std::sync::mpsc;
 
 /// Batches that may wait for the worker.
 const QUEUED: usize = 4;
+
+/// How long [`Batched::finish`] waits awake for the worker's result before it sleeps.
+pub const AWAKE: std::time::Duration = std::time::Duration::from_millis(2);
 
 /// What goes to the worker at a time: a vector of items ([`Lane`]) or a struct of several, so
 /// that one worker takes several kinds of item (the trace's rows and the bus's frames: two busy
@@ -97,7 +102,9 @@ pub struct Batched<B, R> {
     batch: B,
     /// What the worker is, for errors ("the trace writer").
     what: &'static str,
-    worker: Option<std::thread::JoinHandle<io::Result<R>>>,
+    /// What the worker returned: sent before its thread ends (see [`Batched::finish`]); the
+    /// thread itself is not joined.
+    done: mpsc::Receiver<io::Result<R>>,
 }
 
 impl<B: Batch, R: Send + 'static> Batched<B, R> {
@@ -117,22 +124,28 @@ impl<B: Batch, R: Send + 'static> Batched<B, R> {
     ) -> io::Result<Self> {
         let (tx, rx) = mpsc::sync_channel::<B>(QUEUED);
         let (back, spare) = mpsc::sync_channel::<B>(QUEUED);
-        let worker = std::thread::Builder::new()
+        let (result, done) = mpsc::sync_channel::<io::Result<R>>(1);
+        // Detached: what it returns comes over `done`.
+        std::thread::Builder::new()
             .name(name.into())
             .spawn(move || {
-                for mut batch in rx {
-                    each(&mut state, &batch)?;
-                    batch.clear();
-                    let _ = back.try_send(batch);
-                }
-                end(state)
+                let work = || {
+                    for mut batch in rx {
+                        each(&mut state, &batch)?;
+                        batch.clear();
+                        let _ = back.try_send(batch);
+                    }
+                    end(state)
+                };
+                // A panic drops `result` unsent, which `finish` reports.
+                let _ = result.send(work());
             })?;
         Ok(Self {
             tx: Some(tx),
             spare,
             batch,
             what,
-            worker: Some(worker),
+            done,
         })
     }
 
@@ -162,6 +175,12 @@ impl<B: Batch, R: Send + 'static> Batched<B, R> {
     /// Hands over what is queued, waits for the worker and returns what it returned, or its
     /// first error.
     ///
+    /// It waits awake for the first [`AWAKE`], then asleep: at the end of a stream that told
+    /// its length the worker has only a few rows left, and a thread woken from sleep on this
+    /// machine's shared 2-CPU VM took about 0.2 ms to run again. It takes the worker's result
+    /// from a channel rather than from `join`, which would wait for the thread's exit as well,
+    /// and leaves the thread to end on its own.
+    ///
     /// # Errors
     /// The worker's error, or that it panicked.
     pub fn finish(mut self) -> io::Result<R> {
@@ -171,12 +190,19 @@ impl<B: Batch, R: Send + 'static> Batched<B, R> {
             self.send()
         };
         self.tx = None;
-        let joined = match self.worker.take().map(std::thread::JoinHandle::join) {
-            Some(Ok(r)) => r,
-            Some(Err(_)) => Err(io::Error::other(format!("{} panicked", self.what))),
-            None => Err(io::Error::other(format!("{} was not running", self.what))),
+        let start = std::time::Instant::now();
+        let result = loop {
+            match self.done.try_recv() {
+                Ok(r) => break Some(r),
+                Err(mpsc::TryRecvError::Disconnected) => break None,
+                Err(mpsc::TryRecvError::Empty) if start.elapsed() < AWAKE => {
+                    std::hint::spin_loop();
+                }
+                Err(mpsc::TryRecvError::Empty) => break self.done.recv().ok(),
+            }
         };
-        joined.and_then(|r| sent.map(|()| r))
+        let r = result.unwrap_or_else(|| Err(io::Error::other(format!("{} panicked", self.what))));
+        r.and_then(|r| sent.map(|()| r))
     }
 }
 
@@ -223,5 +249,40 @@ mod tests {
         }
         assert!(refused, "the hand-over fails once the worker stopped");
         assert_eq!(b.finish().unwrap_err().to_string(), "disk full");
+    }
+
+    /// A worker that panics is reported by `finish`, whether it panics on a batch or at the end.
+    #[test]
+    fn a_worker_panic_is_an_error_of_finish() {
+        let mut b = Batched::spawn(
+            "the test worker",
+            "test",
+            Lane::new(1),
+            (),
+            |(), l: &Lane<u8>| {
+                assert!(l.items() != [7], "seven");
+                Ok(())
+            },
+            |()| Ok(()),
+        )
+        .unwrap();
+        let _ = b.fill(|l| l.extend(&[7]));
+        assert_eq!(
+            b.finish().unwrap_err().to_string(),
+            "the test worker panicked"
+        );
+        let b = Batched::spawn(
+            "the test worker",
+            "test",
+            Lane::<u8>::new(1),
+            (),
+            |(), _| Ok(()),
+            |()| -> io::Result<()> { panic!("at the end") },
+        )
+        .unwrap();
+        assert_eq!(
+            b.finish().unwrap_err().to_string(),
+            "the test worker panicked"
+        );
     }
 }

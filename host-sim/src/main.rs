@@ -867,6 +867,7 @@ fn run(
             std::io::BufWriter::with_capacity(1 << 20, file),
             &layout,
             writer_keeps,
+            Some(s.steps().div_ceil(sink_every)),
         )
         .map_err(|e| Error::io(&tmp, e))?,
         path: tmp.clone(),

@@ -217,13 +217,20 @@ impl Trace {
 }
 
 /// The CSV written on a thread of its own ([`crate::batched::Batched`]): the run hands over
-/// rows in batches of 1,000 (a copy), the thread formats and writes them, so formatting (about
-/// 0.6 us a row) runs on the other core instead of in the simulation loop. The same thread counts
-/// the exact bits of the CAN frames handed to it ([`CsvStream::frames`]): one helper thread busy
-/// beside the loop on two cores rather than two (with a third busy thread the streamed paper
-/// run took 38 % longer than the run in memory, and varied most; now 8 %).
+/// rows in batches of 1,000 (a copy; smaller ones at the end of a stream told its length, see
+/// [`TAIL_ROWS`]), the thread formats and writes them, so formatting (0.6-1.2 us a row) runs on
+/// the other core instead of in the simulation loop. The same thread counts the exact bits of
+/// the CAN frames handed to it ([`CsvStream::frames`]): one helper thread busy beside the loop
+/// on two cores rather than two (with a third busy thread the streamed paper run took 38 %
+/// longer than the run in memory, and varied most; now 2-4 %, `cargo bench --bench paired`).
 #[derive(Debug)]
-pub struct CsvStream(crate::batched::Batched<StreamBatch, Streamed>);
+pub struct CsvStream {
+    out: crate::batched::Batched<StreamBatch, Streamed>,
+    /// Rows still to come (`usize::MAX` if the caller did not say).
+    left: usize,
+    /// Cells in a row.
+    width: usize,
+}
 
 /// What the writing thread returns when the run is done.
 #[derive(Debug)]
@@ -262,6 +269,20 @@ pub fn keep_every(steps: usize, rows: usize) -> usize {
 /// Rows per batch handed to the writing thread.
 const BATCH_ROWS: usize = 1000;
 
+/// The fewest rows a batch holds before it goes, but for the last. Where the stream knows how
+/// many rows are to come, a batch near the end goes once it holds half as many as are still to
+/// come after it: the batches shrink by a third each, down to this, so that at the run's end the
+/// writer has only these few rows left to format rather than a whole batch (0.5-1.2 ms on the
+/// paper run). A third, not a half: the writer takes about half the loop's time per row
+/// (1.1 us against 2.2 us in one measured run), and halving batches left it always one behind.
+pub const TAIL_ROWS: usize = 16;
+
+/// How many rows the batch being filled holds before it goes, with `left` rows to come after
+/// the one just added.
+fn batch_rows(left: usize) -> usize {
+    (left / 2).clamp(TAIL_ROWS, BATCH_ROWS)
+}
+
 /// Frames per batch handed to the writing thread (the paper run's 1,000 periods carry about
 /// 6,000; a batch goes when either lane is full).
 const BATCH_FRAMES: usize = 8192;
@@ -271,11 +292,13 @@ const BATCH_FRAMES: usize = 8192;
 pub struct StreamBatch {
     cells: Lane<f64>,
     frames: Lane<RawFrame>,
+    /// Cells at which it goes ([`batch_rows`]; at most the cells lane's capacity).
+    full_at: usize,
 }
 
 impl Batch for StreamBatch {
     fn full(&self) -> bool {
-        self.cells.full() || self.frames.full()
+        self.cells.items().len() >= self.full_at || self.frames.full()
     }
     fn is_empty(&self) -> bool {
         self.cells.items().is_empty() && self.frames.items().is_empty()
@@ -288,6 +311,7 @@ impl Batch for StreamBatch {
         Self {
             cells: self.cells.fresh(),
             frames: self.frames.fresh(),
+            full_at: self.full_at,
         }
     }
 }
@@ -296,7 +320,9 @@ impl CsvStream {
     /// Writes the header of `layout`'s columns to `w` and starts the thread writing the rows;
     /// it also keeps every `keep`-th row in memory (from the first; none if `None`): the
     /// figures' rows ([`figure_rows`]: at most [`PLOT_ROWS`]), kept on the writer's core, whose
-    /// first touch of fresh pages then costs the simulation nothing.
+    /// first touch of fresh pages then costs the simulation nothing. `rows`, if known, is how
+    /// many rows it will be handed: the last batches then shrink ([`TAIL_ROWS`]), so that
+    /// [`CsvStream::finish`] waits for little more than the last few rows' formatting.
     ///
     /// # Errors
     /// The header cannot be written or the thread cannot be started.
@@ -304,6 +330,7 @@ impl CsvStream {
         w: W,
         layout: &Trace,
         keep: Option<usize>,
+        rows: Option<usize>,
     ) -> io::Result<Self> {
         let names = layout.names();
         let width = names.len().max(1);
@@ -314,10 +341,12 @@ impl CsvStream {
             if keep.is_some() { PLOT_ROWS } else { 0 },
         );
         let mut seen = 0usize;
+        let left = rows.unwrap_or(usize::MAX);
         let batch = StreamBatch {
             cells: Lane::new(BATCH_ROWS * width),
             // The wire's frames come in runs of up to its length.
             frames: Lane::with_slack(BATCH_FRAMES, crate::sim::WIRE_FRAMES),
+            full_at: batch_rows(left) * width,
         };
         crate::batched::Batched::spawn(
             "the trace writer",
@@ -336,7 +365,7 @@ impl CsvStream {
             },
             |(csv, bits, kept)| csv.finish().map(|_| Streamed { bits, kept }),
         )
-        .map(Self)
+        .map(|out| Self { out, left, width })
     }
 
     /// Queues one row.
@@ -345,7 +374,12 @@ impl CsvStream {
     /// The writing thread stopped (its error comes from [`CsvStream::finish`]).
     #[inline]
     pub fn row(&mut self, cells: &[f64]) -> io::Result<()> {
-        self.0.fill(|b| b.cells.extend(cells))
+        self.left = self.left.saturating_sub(1);
+        let full_at = batch_rows(self.left) * self.width;
+        self.out.fill(|b| {
+            b.cells.extend(cells);
+            b.full_at = full_at;
+        })
     }
 
     /// Queues CAN frames for the exact bus-load count.
@@ -354,7 +388,7 @@ impl CsvStream {
     /// The writing thread stopped (its error comes from [`CsvStream::finish`]).
     #[inline]
     pub fn frames(&mut self, frames: &[RawFrame]) -> io::Result<()> {
-        self.0.fill(|b| b.frames.extend(frames))
+        self.out.fill(|b| b.frames.extend(frames))
     }
 
     /// Writes what is queued, flushes, and returns the frames' exact count and the rows kept,
@@ -363,7 +397,7 @@ impl CsvStream {
     /// # Errors
     /// The writer's I/O error.
     pub fn finish(self) -> io::Result<Streamed> {
-        self.0.finish()
+        self.out.finish()
     }
 }
 
@@ -498,29 +532,73 @@ mod tests {
                 Ok(())
             }
         }
-        let mut s = CsvStream::spawn(Shared(out.clone()), &t, Some(3)).unwrap();
-        let zero = RawFrame::new(0, &[]).unwrap();
-        let mut frames = 0u64;
-        for r in t.iter_rows() {
-            s.row(r).unwrap();
-            // A period's frames come in runs (one, or the ring's two).
-            s.frames(&[zero; 4]).unwrap();
-            s.frames(&[zero; 3]).unwrap();
-            frames += 7;
-        }
-        assert!(frames > 2 * BATCH_FRAMES as u64);
-        let done = s.finish().unwrap();
-        assert_eq!(
-            done.bits,
-            ExactBits {
-                frames,
-                bits: 53 * frames
+        // Not told how many rows come, told exactly, told too few (an interrupted run hands
+        // fewer than told, so this is the other way round: every batch past the count is a
+        // tail batch) and too many.
+        for told in [None, Some(2_345), Some(100), Some(10_000)] {
+            out.lock().unwrap().clear();
+            let mut s = CsvStream::spawn(Shared(out.clone()), &t, Some(3), told).unwrap();
+            let zero = RawFrame::new(0, &[]).unwrap();
+            let mut frames = 0u64;
+            for r in t.iter_rows() {
+                s.row(r).unwrap();
+                // A period's frames come in runs (one, or the ring's two).
+                s.frames(&[zero; 4]).unwrap();
+                s.frames(&[zero; 3]).unwrap();
+                frames += 7;
             }
-        );
-        assert_eq!(*out.lock().unwrap(), direct);
-        // Every third row kept, from the first.
-        assert_eq!(done.kept.rows(), 2_345usize.div_ceil(3));
-        assert!(done.kept.iter_rows().eq(t.iter_rows().step_by(3)));
+            assert!(frames > 2 * BATCH_FRAMES as u64);
+            let done = s.finish().unwrap();
+            assert_eq!(
+                done.bits,
+                ExactBits {
+                    frames,
+                    bits: 53 * frames
+                },
+                "told {told:?}"
+            );
+            assert!(*out.lock().unwrap() == direct, "told {told:?}");
+            // Every third row kept, from the first.
+            assert_eq!(done.kept.rows(), 2_345usize.div_ceil(3));
+            assert!(done.kept.iter_rows().eq(t.iter_rows().step_by(3)));
+        }
+    }
+
+    /// The rows of each batch [`CsvStream::row`] hands over, for `rows` rows told `told`.
+    fn batches(rows: usize, told: usize) -> Vec<usize> {
+        let (mut left, mut open, mut sizes) = (told, 0, Vec::new());
+        for _ in 0..rows {
+            left = left.saturating_sub(1);
+            open += 1;
+            if open >= batch_rows(left) {
+                sizes.push(open);
+                open = 0;
+            }
+        }
+        sizes.extend((open > 0).then_some(open));
+        sizes
+    }
+
+    /// Told its length, the stream hands over whole batches until the end nears, then batches
+    /// that shrink by about a third each down to `TAIL_ROWS`: the paper run's last batch has 3
+    /// rows, not 1,000, and the run pays for 11 more hand-overs. Untold, it is whole batches.
+    #[test]
+    fn the_last_batches_shrink_when_the_stream_knows_its_length() {
+        let told = batches(20_000, 20_000);
+        assert_eq!(told.iter().sum::<usize>(), 20_000);
+        assert!(told.last().is_some_and(|&n| n <= TAIL_ROWS), "{told:?}");
+        let whole = told.iter().take_while(|&&n| n == BATCH_ROWS).count();
+        assert_eq!(whole, 18, "{told:?}");
+        for w in told[whole..].windows(2).filter(|w| w[1] > TAIL_ROWS) {
+            // A third smaller or more, but never to less than half: a writer at half the
+            // loop's time per row keeps up.
+            assert!(w[1] * 3 <= w[0] * 2 + 2 && w[1] * 2 >= w[0] - 1, "{told:?}");
+        }
+        assert_eq!(told.len(), 31, "{told:?}");
+        let untold = batches(20_000, usize::MAX);
+        assert_eq!(untold, vec![BATCH_ROWS; 20]);
+        // A short run is all tail.
+        assert!(batches(40, 40).iter().all(|&n| n <= TAIL_ROWS));
     }
 
     /// The writer keeps the figures' rows where it is handed them all, and they are the rows
@@ -544,7 +622,7 @@ mod tests {
         let layout = Trace::new(2, 2, 0);
         let every = keep_every(s.steps(), 100);
         assert_eq!(every, 10);
-        let mut sink = Sink(CsvStream::spawn(io::sink(), &layout, Some(every / 2)).unwrap());
+        let mut sink = Sink(CsvStream::spawn(io::sink(), &layout, Some(every / 2), None).unwrap());
         let (kind, p) = (crate::ControllerKind::Paper, crate::Precision::F64);
         let opts = crate::sim::RunOptions {
             sink: Some(&mut sink),

@@ -1,0 +1,194 @@
+//! The paper run's variants timed in turn, many times in one process: on a shared machine whose
+//! speed drifts within seconds (this one's ran the same build at 26 ms and at 45 ms within an
+//! hour), the ratio of two runs made milliseconds apart is steadier than either time, and than
+//! criterion's, which times one variant for seconds before the next. Prints each variant's
+//! median wall time and the median over rounds of its ratio to the run in memory (`f64`, the
+//! same run as criterion's `paper_scenario_20s/f64`).
+//!
+//! `cargo bench -p host-sim --bench paired [-- NAME,NAME...]`: `PAIRED_ROUNDS` rounds (default
+//! 60, about 15 s), the variants named (all if none; `f64` always); `-- --test` runs one round.
+
+use std::hint::black_box;
+use std::time::Instant as Wall;
+
+use host_sim::sim::RunSink;
+use host_sim::{ControllerKind, Precision};
+use scenario::Scenario;
+
+struct Csv(host_sim::trace::CsvStream, bool);
+impl RunSink for Csv {
+    fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
+        self.0
+            .row(cells)
+            .map_err(|e| host_sim::Error::io("sink", e))
+    }
+    fn wants_frames(&self) -> bool {
+        self.1
+    }
+    fn frames(&mut self, _now: seam::Instant, _from_drives: bool, f: &[seam::RawFrame]) {
+        let _ = self.0.frames(f);
+    }
+}
+
+struct Noop(bool);
+impl RunSink for Noop {
+    fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
+        black_box(cells);
+        Ok(())
+    }
+    fn wants_frames(&self) -> bool {
+        self.0
+    }
+    fn frames(&mut self, _now: seam::Instant, _from_drives: bool, f: &[seam::RawFrame]) {
+        black_box(f);
+    }
+}
+
+type Rows = Result<usize, host_sim::Error>;
+
+fn streamed(s: &Scenario, sink: &mut dyn RunSink) -> Rows {
+    let law = host_sim::build_law(s, ControllerKind::Paper, Precision::F64)?;
+    let opts = host_sim::sim::RunOptions {
+        sink: Some(sink),
+        sink_every: 1,
+        keep_rows: Some(1),
+        stop: None,
+        end_on_fault: false,
+    };
+    host_sim::sim::run(
+        s,
+        law,
+        ControllerKind::Paper,
+        Precision::F64,
+        &mut |_| {},
+        opts,
+    )
+    .map(|r| r.figures.rows())
+}
+
+fn through_writer(s: &Scenario, frames: bool) -> Rows {
+    through_writer_told(s, frames, Some(s.steps()))
+}
+
+fn through_writer_told(s: &Scenario, frames: bool, rows: Option<usize>) -> Rows {
+    let layout = host_sim::trace::Trace::new(2, 2, 0);
+    let mut csv = Csv(
+        host_sim::trace::CsvStream::spawn(std::io::sink(), &layout, Some(1), rows)
+            .map_err(|e| host_sim::Error::io("sink", e))?,
+        frames,
+    );
+    let rows = streamed(s, &mut csv)?;
+    black_box(csv.0.finish().map_err(|e| host_sim::Error::io("sink", e))?);
+    Ok(rows)
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() -> Result<(), host_sim::Error> {
+    let test = std::env::args().any(|a| a == "--test");
+    let rounds: usize = if test {
+        1
+    } else {
+        std::env::var("PAIRED_ROUNDS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(60)
+    };
+    let s = Scenario::paper();
+    type Variant = (&'static str, Box<dyn Fn(&Scenario) -> Rows>);
+    let variants: Vec<Variant> = vec![
+        // The trace in memory, no sink.
+        (
+            "f64",
+            Box::new(|s| {
+                host_sim::simulate(s, ControllerKind::Paper, Precision::F64, &mut |_| {})
+                    .map(|r| r.trace.rows())
+            }),
+        ),
+        // Rows (and frames) handed to a sink that keeps nothing: the hand-over's cost on the
+        // loop's side alone.
+        ("f64_noop_sink", Box::new(|s| streamed(s, &mut Noop(false)))),
+        (
+            "f64_noop_sink_frames",
+            Box::new(|s| streamed(s, &mut Noop(true))),
+        ),
+        // As `host-sim run` streams it (criterion's `f64_streamed`), without the frames.
+        (
+            "f64_streamed_rows_only",
+            Box::new(|s| through_writer(s, false)),
+        ),
+        ("f64_streamed", Box::new(|s| through_writer(s, true))),
+        // The stream not told how many rows come: whole batches to the end, so the run waits
+        // for the last one's formatting.
+        (
+            "f64_streamed_untold",
+            Box::new(|s| through_writer_told(s, true, None)),
+        ),
+        // The run in memory while a thread spins on the other CPU, touching no memory: what a
+        // busy neighbour costs by itself.
+        (
+            "f64_beside_a_busy_core",
+            Box::new(|s| {
+                let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+                let st = stop.clone();
+                let h = std::thread::spawn(move || {
+                    let mut x = 1u64;
+                    while !st.load(std::sync::atomic::Ordering::Relaxed) {
+                        for _ in 0..1000 {
+                            x = black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                        }
+                    }
+                    x
+                });
+                let r = host_sim::simulate(s, ControllerKind::Paper, Precision::F64, &mut |_| {})
+                    .map(|r| r.trace.rows());
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                black_box(
+                    h.join()
+                        .map_err(|_| host_sim::Error::Run("the busy thread".into()))?,
+                );
+                r
+            }),
+        ),
+    ];
+    let filter = std::env::args().skip(1).find(|a| !a.starts_with('-'));
+    let chosen: Vec<&Variant> = variants
+        .iter()
+        .filter(|(n, _)| {
+            *n == "f64"
+                || filter
+                    .as_deref()
+                    .is_none_or(|f| f.split(',').any(|f| f == *n))
+        })
+        .collect();
+    for (_, f) in &chosen {
+        black_box(f(&s)?);
+    }
+    let mut ms = vec![Vec::new(); chosen.len()];
+    for _ in 0..rounds {
+        for (k, (_, f)) in chosen.iter().enumerate() {
+            let t = Wall::now();
+            black_box(f(&s)?);
+            ms[k].push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let sim_s = s.duration_s;
+    println!("{rounds} rounds, each variant in turn; the paper run, {sim_s} s simulated");
+    println!(
+        "{:<24} {:>10} {:>8} {:>12}",
+        "variant", "median ms", "sim s/s", "ratio to f64"
+    );
+    for (k, (n, _)) in chosen.iter().enumerate() {
+        let mut r: Vec<f64> = ms[k].iter().zip(&ms[0]).map(|(a, b)| a / b).collect();
+        let m = median(&mut ms[k].clone());
+        println!(
+            "{n:<24} {m:>10.3} {:>8.0} {:>12.4}",
+            sim_s / (m / 1e3),
+            median(&mut r)
+        );
+    }
+    Ok(())
+}
