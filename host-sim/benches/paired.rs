@@ -11,76 +11,11 @@
 use std::hint::black_box;
 use std::time::Instant as Wall;
 
-use host_sim::sim::RunSink;
 use host_sim::{ControllerKind, Precision};
 use scenario::Scenario;
 
-struct Csv(host_sim::trace::CsvStream, bool);
-impl RunSink for Csv {
-    fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
-        self.0
-            .row(cells)
-            .map_err(|e| host_sim::Error::io("sink", e))
-    }
-    fn wants_frames(&self) -> bool {
-        self.1
-    }
-    fn frames(&mut self, _now: seam::Instant, _from_drives: bool, f: &[seam::RawFrame]) {
-        let _ = self.0.frames(f);
-    }
-}
-
-struct Noop(bool);
-impl RunSink for Noop {
-    fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
-        black_box(cells);
-        Ok(())
-    }
-    fn wants_frames(&self) -> bool {
-        self.0
-    }
-    fn frames(&mut self, _now: seam::Instant, _from_drives: bool, f: &[seam::RawFrame]) {
-        black_box(f);
-    }
-}
-
-type Rows = Result<usize, host_sim::Error>;
-
-fn streamed(s: &Scenario, sink: &mut dyn RunSink) -> Rows {
-    let law = host_sim::build_law(s, ControllerKind::Paper, Precision::F64)?;
-    let opts = host_sim::sim::RunOptions {
-        sink: Some(sink),
-        sink_every: 1,
-        keep_rows: Some(1),
-        stop: None,
-        end_on_fault: false,
-    };
-    host_sim::sim::run(
-        s,
-        law,
-        ControllerKind::Paper,
-        Precision::F64,
-        &mut |_| {},
-        opts,
-    )
-    .map(|r| r.figures.rows())
-}
-
-fn through_writer(s: &Scenario, frames: bool) -> Rows {
-    through_writer_told(s, frames, Some(s.steps()))
-}
-
-fn through_writer_told(s: &Scenario, frames: bool, rows: Option<usize>) -> Rows {
-    let layout = host_sim::trace::Trace::new(2, 2, 0);
-    let mut csv = Csv(
-        host_sim::trace::CsvStream::spawn(std::io::sink(), &layout, Some(1), rows)
-            .map_err(|e| host_sim::Error::io("sink", e))?,
-        frames,
-    );
-    let rows = streamed(s, &mut csv)?;
-    black_box(csv.0.finish().map_err(|e| host_sim::Error::io("sink", e))?);
-    Ok(rows)
-}
+mod common;
+use common::{Noop, Rows, streamed, through_writer};
 
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -118,14 +53,17 @@ fn main() -> Result<(), host_sim::Error> {
         // As `host-sim run` streams it (criterion's `f64_streamed`), without the frames.
         (
             "f64_streamed_rows_only",
-            Box::new(|s| through_writer(s, false)),
+            Box::new(|s| through_writer(s, false, Some(s.steps()))),
         ),
-        ("f64_streamed", Box::new(|s| through_writer(s, true))),
+        (
+            "f64_streamed",
+            Box::new(|s| through_writer(s, true, Some(s.steps()))),
+        ),
         // The stream not told how many rows come: whole batches to the end, so the run waits
         // for the last one's formatting.
         (
             "f64_streamed_untold",
-            Box::new(|s| through_writer_told(s, true, None)),
+            Box::new(|s| through_writer(s, true, None)),
         ),
         // The run in memory while a thread spins on the other CPU, touching no memory: what a
         // busy neighbour costs by itself.

@@ -9,6 +9,9 @@ use ctrl::{AnyBasis, CentresBasis, Config, Controller, GridBasis, Real, Referenc
 use host_sim::{ControllerKind, Precision, Scenario};
 use manipulator::{Drive, Plant, PlantState, TwoLinkArm};
 
+mod common;
+use common::Noop;
+
 fn grid_controller<T: Real>() -> Controller<T, 2, 256> {
     let e0 = [T::lit(0.2), T::lit(-0.2)];
     Controller::new(Config::paper(1e-3), GridBasis::paper(), e0).expect("valid paper configuration")
@@ -86,72 +89,10 @@ fn bench_scenario(c: &mut Criterion) {
             })
         });
     }
-    // As `host-sim run` does it: every row handed to the CSV writer's thread as it is made (into
-    // a sink, so the disk does not enter the figure) and fed to the running summary, every frame
-    // (if `.1`) to the same thread for the exact-stuffing count; timed until the thread is done.
-    struct Csv(host_sim::trace::CsvStream, bool);
-    impl host_sim::sim::RunSink for Csv {
-        fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
-            self.0
-                .row(cells)
-                .map_err(|e| host_sim::Error::io("sink", e))
-        }
-        fn wants_frames(&self) -> bool {
-            self.1
-        }
-        fn frames(&mut self, _now: seam::Instant, _from_drives: bool, f: &[seam::RawFrame]) {
-            let _ = self.0.frames(f);
-        }
-    }
-    // A sink that keeps nothing, taking the frames too if `.0`: what handing rows (and frames)
-    // over costs without the writer.
-    struct Noop(bool);
-    impl host_sim::sim::RunSink for Noop {
-        fn row(&mut self, _now: seam::Instant, cells: &[f64]) -> Result<(), host_sim::Error> {
-            std::hint::black_box(cells);
-            Ok(())
-        }
-        fn wants_frames(&self) -> bool {
-            self.0
-        }
-        fn frames(&mut self, _now: seam::Instant, _from_drives: bool, f: &[seam::RawFrame]) {
-            std::hint::black_box(f);
-        }
-    }
-    let layout = host_sim::trace::Trace::new(2, 2, 0);
-    // The run as `host-sim run` streams it, every row to `sink`.
-    let streamed = |sink: &mut dyn host_sim::sim::RunSink| {
-        let law = host_sim::build_law(&s, ControllerKind::Paper, Precision::F64)?;
-        let opts = host_sim::sim::RunOptions {
-            sink: Some(sink),
-            sink_every: 1,
-            // The figures' rows are the writer's to keep (`trace::figure_rows`).
-            keep_rows: Some(1),
-            stop: None,
-            end_on_fault: false,
-        };
-        host_sim::sim::run(
-            &s,
-            law,
-            ControllerKind::Paper,
-            Precision::F64,
-            &mut |_| {},
-            opts,
-        )
-        .map(|r| r.figures.rows())
-    };
-    // The streamed run through the writer's thread, with the frames or without.
-    let through_writer = |frames: bool| {
-        let mut csv = Csv(
-            host_sim::trace::CsvStream::spawn(std::io::sink(), &layout, Some(1), Some(s.steps()))
-                .map_err(|e| host_sim::Error::io("sink", e))?,
-            frames,
-        );
-        let rows = streamed(&mut csv);
-        // Until the last row is formatted and the last frame counted: the thread's time counts.
-        black_box(csv.0.finish().map_err(|e| host_sim::Error::io("sink", e))?);
-        rows
-    };
+    // As `host-sim run` streams it (`common`), with the frames or without.
+    let told = Some(s.steps());
+    let through_writer = |frames: bool| common::through_writer(&s, frames, told);
+    let streamed = |sink: &mut dyn host_sim::sim::RunSink| common::streamed(&s, sink);
     g.bench_function("f64_streamed", |b| b.iter(|| through_writer(true)));
     g.bench_function("f64_noop_sink", |b| b.iter(|| streamed(&mut Noop(false))));
     // The bus tap's cost: every frame handed to the sink too.
