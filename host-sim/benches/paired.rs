@@ -11,11 +11,11 @@
 use std::hint::black_box;
 use std::time::Instant as Wall;
 
-use host_sim::{ControllerKind, Precision};
+use host_sim::Precision;
 use scenario::Scenario;
 
 mod common;
-use common::{Noop, Rows, streamed, through_writer};
+use common::{Noop, Rows, in_memory, streamed, through_writer};
 
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -36,13 +36,7 @@ fn main() -> Result<(), host_sim::Error> {
     type Variant = (&'static str, Box<dyn Fn(&Scenario) -> Rows>);
     let variants: Vec<Variant> = vec![
         // The trace in memory, no sink.
-        (
-            "f64",
-            Box::new(|s| {
-                host_sim::simulate(s, ControllerKind::Paper, Precision::F64, &mut |_| {})
-                    .map(|r| r.trace.rows())
-            }),
-        ),
+        ("f64", Box::new(|s| in_memory(s, Precision::F64))),
         // Rows (and frames) handed to a sink that keeps nothing: the hand-over's cost on the
         // loop's side alone.
         ("f64_noop_sink", Box::new(|s| streamed(s, &mut Noop(false)))),
@@ -81,8 +75,7 @@ fn main() -> Result<(), host_sim::Error> {
                     }
                     x
                 });
-                let r = host_sim::simulate(s, ControllerKind::Paper, Precision::F64, &mut |_| {})
-                    .map(|r| r.trace.rows());
+                let r = in_memory(s, Precision::F64);
                 stop.store(true, std::sync::atomic::Ordering::Relaxed);
                 black_box(
                     h.join()

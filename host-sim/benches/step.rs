@@ -82,12 +82,7 @@ fn bench_scenario(c: &mut Criterion) {
     let mut g = c.benchmark_group("paper_scenario_20s");
     g.sample_size(10);
     for (name, p) in [("f64", Precision::F64), ("f32", Precision::F32)] {
-        g.bench_function(name, |b| {
-            b.iter(|| {
-                host_sim::simulate(&s, ControllerKind::Paper, p, &mut |_| {})
-                    .map(|r| r.trace.rows())
-            })
-        });
+        g.bench_function(name, |b| b.iter(|| common::in_memory(&s, p)));
     }
     // As `host-sim run` streams it (`common`), with the frames or without.
     let told = Some(s.steps());

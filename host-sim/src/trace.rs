@@ -218,7 +218,7 @@ impl Trace {
 
 /// The CSV written on a thread of its own ([`crate::batched::Batched`]): the run hands over
 /// rows in batches of 1,000 (a copy; smaller ones at the end of a stream told its length, see
-/// [`TAIL_ROWS`]), the thread formats and writes them, so formatting (0.6-1.2 us a row) runs on
+/// [`TAIL_ROWS`]), the thread formats and writes them, so formatting (0.5-1.5 us a row) runs on
 /// the other core instead of in the simulation loop. The same thread counts the exact bits of
 /// the CAN frames handed to it ([`CsvStream::frames`]): one helper thread busy beside the loop
 /// on two cores rather than two (with a third busy thread the streamed paper run took 38 %
@@ -272,7 +272,7 @@ const BATCH_ROWS: usize = 1000;
 /// The fewest rows a batch holds before it goes, but for the last. Where the stream knows how
 /// many rows are to come, a batch near the end goes once it holds half as many as are still to
 /// come after it: the batches shrink by a third each, down to this, so that at the run's end the
-/// writer has only these few rows left to format rather than a whole batch (0.5-1.2 ms on the
+/// writer has only these few rows left to format rather than a whole batch (0.9-1.5 ms on the
 /// paper run). A third, not a half: the writer takes about half the loop's time per row
 /// (1.1 us against 2.2 us in one measured run), and halving batches left it always one behind.
 pub const TAIL_ROWS: usize = 16;
@@ -281,6 +281,12 @@ pub const TAIL_ROWS: usize = 16;
 /// the one just added.
 fn batch_rows(left: usize) -> usize {
     (left / 2).clamp(TAIL_ROWS, BATCH_ROWS)
+}
+
+/// Counts a row off `left` (the rows still to come) and returns [`batch_rows`] for it.
+fn after_row(left: &mut usize) -> usize {
+    *left = left.saturating_sub(1);
+    batch_rows(*left)
 }
 
 /// Frames per batch handed to the writing thread (the paper run's 1,000 periods carry about
@@ -374,8 +380,7 @@ impl CsvStream {
     /// The writing thread stopped (its error comes from [`CsvStream::finish`]).
     #[inline]
     pub fn row(&mut self, cells: &[f64]) -> io::Result<()> {
-        self.left = self.left.saturating_sub(1);
-        let full_at = batch_rows(self.left) * self.width;
+        let full_at = after_row(&mut self.left) * self.width;
         self.out.fill(|b| {
             b.cells.extend(cells);
             b.full_at = full_at;
@@ -532,9 +537,8 @@ mod tests {
                 Ok(())
             }
         }
-        // Not told how many rows come, told exactly, told too few (an interrupted run hands
-        // fewer than told, so this is the other way round: every batch past the count is a
-        // tail batch) and too many.
+        // Not told how many rows come, told exactly, told too few (every batch past the count
+        // is a tail batch) and too many (as an interrupted run is: it hands fewer than told).
         for told in [None, Some(2_345), Some(100), Some(10_000)] {
             out.lock().unwrap().clear();
             let mut s = CsvStream::spawn(Shared(out.clone()), &t, Some(3), told).unwrap();
@@ -568,9 +572,8 @@ mod tests {
     fn batches(rows: usize, told: usize) -> Vec<usize> {
         let (mut left, mut open, mut sizes) = (told, 0, Vec::new());
         for _ in 0..rows {
-            left = left.saturating_sub(1);
             open += 1;
-            if open >= batch_rows(left) {
+            if open >= after_row(&mut left) {
                 sizes.push(open);
                 open = 0;
             }

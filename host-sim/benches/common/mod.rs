@@ -44,6 +44,11 @@ impl RunSink for Noop {
     }
 }
 
+/// The paper run with the trace in memory, no sink.
+pub fn in_memory(s: &Scenario, p: Precision) -> Rows {
+    host_sim::simulate(s, ControllerKind::Paper, p, &mut |_| {}).map(|r| r.trace.rows())
+}
+
 /// The paper run in f64 with every row to `sink`; the figures' rows are the sink's to keep
 /// (`trace::figure_rows`).
 pub fn streamed(s: &Scenario, sink: &mut dyn RunSink) -> Rows {
