@@ -244,62 +244,152 @@ impl<T: Real> Dynamics<T, 2> for TwoLinkArm<T> {
         let mut base = [q[0].sin_cos(), q[1].sin_cos()];
         let (mut q, mut v) = (*q, *v);
         for _ in 0..n {
-            let q0 = q;
-            let stage = RotatedStage {
-                terms: &terms,
-                base: &base,
-                q0: &q0,
-                tau,
+            (q, v, base) = match series_step(&terms, &base, &q, &v, tau, h) {
+                Some(next) => next,
+                None => general_step(&terms, &base, &q, &v, tau, h),
             };
-            (q, v) = crate::dynamics::rk4_step_stages(&q0, &v, h, stage);
-            base = [rotate(base[0], q[0] - q0[0]), rotate(base[1], q[1] - q0[1])];
         }
         (q, v)
     }
 }
 
-/// The stage evaluation of [`TwoLinkArm::rk4_steps`]: the sines and cosines at a stage point are
-/// those at the step's start rotated by the stage's offset from it.
-struct RotatedStage<'a, T> {
-    terms: &'a TwoLinkTerms<T>,
-    base: &'a [(T, T); 2],
-    q0: &'a [T; 2],
-    tau: &'a [T; 2],
-}
+/// The new (q, q_dot) of one RK4 step and the sines and cosines of the new q.
+type Step<T> = ([T; 2], [T; 2], [(T, T); 2]);
 
-impl<T: Real> crate::dynamics::StageAccel<T, 2> for RotatedStage<'_, T> {
-    #[inline(always)]
-    fn at(&mut self, q: &[T; 2], q_dot: &[T; 2]) -> [T; 2] {
-        let t1 = rotate(self.base[0], q[0] - self.q0[0]);
-        let t2 = rotate(self.base[1], q[1] - self.q0[1]);
-        self.terms.accel(t1, t2, q_dot, self.tau)
-    }
-}
-
-/// (sin(a + d), cos(a + d)) from (sin a, cos a) and a small d.
+/// One RK4 step with every rotation by the short series, or `None` if an angle was too large
+/// for it (then [`general_step`] does the step again). No call to `sin_cos` in this path: a
+/// call, even a rare one, makes the compiler keep the step's values on the stack around it.
 #[inline(always)]
-fn rotate<T: Real>((s, c): (T, T), d: T) -> (T, T) {
+fn series_step<T: Real>(
+    terms: &TwoLinkTerms<T>,
+    base: &[(T, T); 2],
+    q0: &[T; 2],
+    v: &[T; 2],
+    tau: &[T; 2],
+    h: T,
+) -> Option<Step<T>> {
+    let mut small = true;
+    let step = offset_step(terms, base, q0, v, tau, h, |sc, d| {
+        let a = d.abs();
+        small &= a < T::lit(SERIES_LIMIT);
+        turn(
+            sc,
+            if a < T::lit(SHORT_LIMIT) {
+                short_series(d)
+            } else {
+                series(d)
+            },
+        )
+    });
+    small.then_some(step)
+}
+
+/// [`series_step`] for any angles: the long series, or `sin_cos` where that does not hold.
+#[cold]
+#[inline(never)]
+fn general_step<T: Real>(
+    terms: &TwoLinkTerms<T>,
+    base: &[(T, T); 2],
+    q0: &[T; 2],
+    v: &[T; 2],
+    tau: &[T; 2],
+    h: T,
+) -> Step<T> {
+    offset_step(terms, base, q0, v, tau, h, rotate)
+}
+
+/// Classical RK4 (as [`crate::dynamics::rk4_step_stages`]) with the stage points' sines and
+/// cosines those of the step's start rotated by `rot`. The stage points enter only through
+/// their offsets from the start, which are the stage velocities times the stage's fraction of h:
+/// taken as such, rather than as (q + s v) - q, they are exact and two operations shorter on the
+/// chain of dependent operations that sets the step's time.
+#[inline(always)]
+fn offset_step<T: Real>(
+    terms: &TwoLinkTerms<T>,
+    base: &[(T, T); 2],
+    q: &[T; 2],
+    v: &[T; 2],
+    tau: &[T; 2],
+    h: T,
+    mut rot: impl FnMut((T, T), T) -> (T, T),
+) -> Step<T> {
+    let half = h * T::lit(0.5);
+    let sixth = h / T::lit(6.0);
+    let two = T::lit(2.0);
+    let add = |x: &[T; 2], k: &[T; 2], s: T| [k[0].mul_plus(s, x[0]), k[1].mul_plus(s, x[1])];
+    let mut at =
+        |d: [T; 2], v: &[T; 2]| terms.accel(rot(base[0], d[0]), rot(base[1], d[1]), v, tau);
+    let a1 = terms.accel(base[0], base[1], v, tau);
+    let v2 = add(v, &a1, half);
+    let a2 = at([v[0] * half, v[1] * half], &v2);
+    let v3 = add(v, &a2, half);
+    let a3 = at([v2[0] * half, v2[1] * half], &v3);
+    let v4 = add(v, &a3, h);
+    let a4 = at([v3[0] * h, v3[1] * h], &v4);
+    let sq: [T; 2] = core::array::from_fn(|i| two.mul_plus(v2[i] + v3[i], v[i] + v4[i]));
+    let sv: [T; 2] = core::array::from_fn(|i| two.mul_plus(a2[i] + a3[i], a1[i] + a4[i]));
+    let next = [rot(base[0], sixth * sq[0]), rot(base[1], sixth * sq[1])];
+    (
+        [sixth.mul_plus(sq[0], q[0]), sixth.mul_plus(sq[1], q[1])],
+        [sixth.mul_plus(sv[0], v[0]), sixth.mul_plus(sv[1], v[1])],
+        next,
+    )
+}
+
+/// Below this |d| (2^-10) [`short_series`] is exact to rounding: the first terms it drops,
+/// d^6/720 in cos and d^7/5040 in sin, are below 2e-21 relative.
+const SHORT_LIMIT: f64 = 0.000_976_562_5;
+
+/// Below this |d| [`series`] is exact to rounding.
+const SERIES_LIMIT: f64 = 0.02;
+
+/// (sin(a + d), cos(a + d)) from (sin a, cos a) and any d.
+#[inline(always)]
+fn rotate<T: Real>(sc: (T, T), d: T) -> (T, T) {
     if d == T::zero() {
-        return (s, c);
+        return sc;
     }
-    let (sd, cd) = if d.abs() < T::lit(0.02) {
-        // Truncation below 1e-19 relative for |d| < 0.02 (next terms d^9/9!, d^10/10!). In
-        // powers of d^2 and d^4 (Estrin) rather than nested: these rotations sit on the RK4
-        // stages' chain of dependent operations, and half the depth is most of their latency.
-        let d2 = d * d;
-        let d4 = d2 * d2;
-        let one = T::one();
-        let sd = d
-            * (d2.mul_plus(T::lit(-1.0 / 6.0), one)
-                + d4 * d2.mul_plus(T::lit(-1.0 / 5040.0), T::lit(1.0 / 120.0)));
-        let cd = d2.mul_plus(T::lit(-0.5), one)
-            + d4 * (d2.mul_plus(T::lit(-1.0 / 720.0), T::lit(1.0 / 24.0))
-                + d4 * T::lit(1.0 / 40_320.0));
-        (sd, cd)
-    } else {
-        d.sin_cos()
-    };
+    turn(
+        sc,
+        if d.abs() < T::lit(SERIES_LIMIT) {
+            series(d)
+        } else {
+            d.sin_cos()
+        },
+    )
+}
+
+/// (sin(a + d), cos(a + d)) from (sin a, cos a) and (sin d, cos d).
+#[inline(always)]
+fn turn<T: Real>((s, c): (T, T), (sd, cd): (T, T)) -> (T, T) {
     (s.mul_plus(cd, c * sd), c.mul_plus(cd, -(s * sd)))
+}
+
+/// (sin d, cos d) for |d| < [`SHORT_LIMIT`], the stage offsets of ordinary motion (10 rad/s at
+/// h = 1e-4 s): two multiply-adds deep where [`series`] is four, on the chain of dependent
+/// operations that sets the step's time (8 % of `plant_period_10_substeps`).
+#[inline(always)]
+fn short_series<T: Real>(d: T) -> (T, T) {
+    let d2 = d * d;
+    let sd = (d * d2).mul_plus(d2.mul_plus(T::lit(1.0 / 120.0), T::lit(-1.0 / 6.0)), d);
+    let cd = d2.mul_plus(d2.mul_plus(T::lit(1.0 / 24.0), T::lit(-0.5)), T::one());
+    (sd, cd)
+}
+
+/// (sin d, cos d) for |d| < [`SERIES_LIMIT`]: truncation below 1e-19 relative (next terms
+/// d^9/9!, d^10/10!). In powers of d^2 and d^4 (Estrin) rather than nested: half the depth.
+#[inline(always)]
+fn series<T: Real>(d: T) -> (T, T) {
+    let d2 = d * d;
+    let d4 = d2 * d2;
+    let one = T::one();
+    let sd = d
+        * (d2.mul_plus(T::lit(-1.0 / 6.0), one)
+            + d4 * d2.mul_plus(T::lit(-1.0 / 5040.0), T::lit(1.0 / 120.0)));
+    let cd = d2.mul_plus(T::lit(-0.5), one)
+        + d4 * (d2.mul_plus(T::lit(-1.0 / 720.0), T::lit(1.0 / 24.0))
+            + d4 * T::lit(1.0 / 40_320.0));
+    (sd, cd)
 }
 
 #[cfg(test)]
@@ -337,6 +427,26 @@ mod tests {
                 assert!(skew > 1e-3, "{skew}");
             }
         }
+    }
+
+    /// Both series agree with `sin_cos` to rounding over their ranges, and the short one is
+    /// not enough beyond its own (so its limit is where it matters).
+    #[test]
+    fn the_series_are_exact_to_rounding_within_their_limits() {
+        let err = |f: fn(f64) -> (f64, f64), d: f64| {
+            let ((s, c), (sx, cx)) = (f(d), d.sin_cos());
+            ((s - sx) / d).abs().max((c - cx).abs())
+        };
+        for k in 1..=4000 {
+            let x = f64::from(k) / 4000.0;
+            for d in [x * SHORT_LIMIT, -x * SHORT_LIMIT] {
+                assert!(err(short_series, d) <= f64::EPSILON, "short {d}");
+                assert!(err(series, d) <= f64::EPSILON, "long {d}");
+            }
+            let d = x * SERIES_LIMIT;
+            assert!(err(series, d) <= f64::EPSILON, "long {d}");
+        }
+        assert!(err(short_series, SERIES_LIMIT) > 1e-14);
     }
 
     #[test]
