@@ -256,9 +256,12 @@ impl<T: Real> Dynamics<T, 2> for TwoLinkArm<T> {
 /// The new (q, q_dot) of one RK4 step and the sines and cosines of the new q.
 type Step<T> = ([T; 2], [T; 2], [(T, T); 2]);
 
-/// One RK4 step with every rotation by the short series, or `None` if an angle was too large
-/// for it (then [`general_step`] does the step again). No call to `sin_cos` in this path: a
-/// call, even a rare one, makes the compiler keep the step's values on the stack around it.
+/// One RK4 step with every rotation by a series, or `None` if an angle was too large for them
+/// (beyond 200 rad/s at h = 1e-4 s; then [`general_step`] does the step again). With `sin_cos`
+/// kept out of this path the step has 52 moves to and from the stack instead of 268; that
+/// measured no faster on the host (0.644 against 0.655 us a period, within the noise), but the
+/// M4F's worst control cycle came out 20 instructions lower (9,975 against 9,995 in the variant
+/// scenario, fat LTO's inlining elsewhere), and that budget is the tighter one.
 #[inline(always)]
 fn series_step<T: Real>(
     terms: &TwoLinkTerms<T>,
