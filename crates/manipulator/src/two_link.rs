@@ -304,8 +304,11 @@ fn general_step<T: Real>(
 /// Classical RK4 (as [`crate::dynamics::rk4_step_stages`]) with the stage points' sines and
 /// cosines those of the step's start rotated by `rot`. The stage points enter only through
 /// their offsets from the start, which are the stage velocities times the stage's fraction of h:
-/// taken as such, rather than as (q + s v) - q, they are exact and two operations shorter on the
-/// chain of dependent operations that sets the step's time.
+/// taken as such, rather than as (q + s v) - q, they do not carry the rounding of q and are two
+/// operations shorter on the chain of dependent operations that sets the step's time. (The RK4
+/// combination is written here again rather than through `rk4_step_stages` with offsets passed
+/// to its stages: that form gave byte-identical outputs but moved the M4F's worst control cycle
+/// in the variant scenario to 10,005 instructions, over the 10,000 budget, through fat LTO.)
 #[inline(always)]
 fn offset_step<T: Real>(
     terms: &TwoLinkTerms<T>,
