@@ -1,5 +1,5 @@
-//! Benchmarks: one control step (f32, f64; grid and explicit centres), one plant period, and the
-//! whole paper scenario. Run with `cargo bench -p host-sim`.
+//! Benchmarks: one control step (f32, f64; grid and explicit centres), one plant period (fast
+//! motion, and the paper's), and the whole paper scenario. Run with `cargo bench -p host-sim`.
 #![allow(clippy::expect_used)] // a benchmark set-up that fails should stop loudly
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -7,7 +7,7 @@ use std::hint::black_box;
 
 use ctrl::{AnyBasis, CentresBasis, Config, Controller, GridBasis, Real, Reference};
 use host_sim::{ControllerKind, Precision, Scenario};
-use manipulator::{Drive, Plant, PlantState, TwoLinkArm};
+use manipulator::{Drive, Dynamics, Plant, PlantState, TwoLinkArm};
 
 mod common;
 use common::Noop;
@@ -73,6 +73,30 @@ fn bench_plant(c: &mut Criterion) {
             k += 1;
             let u = if k % 2000 < 1000 { 1.0 } else { -1.0 };
             black_box(p.step(0.0, &[[4.0 * u, 4.0 * u], [u, u]], 1e-3))
+        })
+    });
+    // The torques above spin the frictionless arm up: 80 % of its periods run faster than
+    // 10 rad/s, where the host's plant takes its fallback. The paper's motion is this one:
+    // q_d = [sin 0.3 t, 2 cos 0.3 t] (under 1 rad/s) tracked by PD with gravity compensation.
+    let arm = TwoLinkArm::<f64>::paper();
+    let start = PlantState {
+        q_rad: [0.0, 2.0],
+        q_dot_rad_s: [0.0, 0.0],
+    };
+    let mut p = Plant::new(arm, start, [[d(), d()], [d(), d()]], 10);
+    let mut t_s = 0.0f64;
+    c.bench_function("plant_period_tracking", |b| {
+        b.iter(|| {
+            t_s += 1e-3;
+            let (s, c) = (0.3 * t_s).sin_cos();
+            let (qd, vd) = ([s, 2.0 * c], [0.3 * c, -0.6 * s]);
+            let x = p.state();
+            let g = arm.gravity(&x.q_rad);
+            let tau: [f64; 2] = core::array::from_fn(|i| {
+                g[i] + 100.0 * (qd[i] - x.q_rad[i]) + 20.0 * (vd[i] - x.q_dot_rad_s[i])
+            });
+            let split = tau.map(|t| [0.5 * t, 0.5 * t]);
+            black_box(p.step(0.0, &split, 1e-3))
         })
     });
 }

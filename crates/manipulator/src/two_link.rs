@@ -239,18 +239,58 @@ impl<T: Real> Dynamics<T, 2> for TwoLinkArm<T> {
     /// The period's substeps with one `sin_cos` per joint per period: the sines and cosines of
     /// each new state are those of the previous one rotated by the step's small increment, and
     /// they are recomputed exactly at the start of every period, so rounding cannot accumulate.
+    ///
+    /// On the host, below about 10 rad/s, the substeps are arranged for an out-of-order CPU
+    /// (`two_link/near.rs`: a shorter chain of dependent operations for more of them); the
+    /// Cortex-M4F, whose FPU is in order and whose time is the instruction count, runs the
+    /// series form.
     fn rk4_steps(&self, q: &[T; 2], v: &[T; 2], tau: &[T; 2], h: T, n: u32) -> ([T; 2], [T; 2]) {
-        let terms = self.terms();
-        let mut base = [q[0].sin_cos(), q[1].sin_cos()];
-        let (mut q, mut v) = (*q, *v);
-        for _ in 0..n {
-            (q, v, base) = match series_step(&terms, &base, &q, &v, tau, h) {
-                Some(next) => next,
-                None => general_step(&terms, &base, &q, &v, tau, h),
-            };
+        #[cfg(not(target_arch = "arm"))]
+        {
+            near::rk4_steps(&self.terms(), q, v, tau, h, n)
         }
-        (q, v)
+        #[cfg(target_arch = "arm")]
+        {
+            series_steps(&self.terms(), q, v, tau, h, n)
+        }
     }
+}
+
+#[cfg(not(target_arch = "arm"))]
+mod near;
+
+/// `n` RK4 substeps with the sines and cosines rotated by series ([`series_step`]).
+#[cfg(any(target_arch = "arm", test))]
+fn series_steps<T: Real>(
+    terms: &TwoLinkTerms<T>,
+    q: &[T; 2],
+    v: &[T; 2],
+    tau: &[T; 2],
+    h: T,
+    n: u32,
+) -> ([T; 2], [T; 2]) {
+    series_steps_from(terms, [q[0].sin_cos(), q[1].sin_cos()], q, v, tau, h, n)
+}
+
+/// [`series_steps`] from a state whose sines and cosines are known (`base`).
+#[inline(always)]
+fn series_steps_from<T: Real>(
+    terms: &TwoLinkTerms<T>,
+    mut base: [(T, T); 2],
+    q: &[T; 2],
+    v: &[T; 2],
+    tau: &[T; 2],
+    h: T,
+    n: u32,
+) -> ([T; 2], [T; 2]) {
+    let (mut q, mut v) = (*q, *v);
+    for _ in 0..n {
+        (q, v, base) = match series_step(terms, &base, &q, &v, tau, h) {
+            Some(next) => next,
+            None => general_step(terms, &base, &q, &v, tau, h),
+        };
+    }
+    (q, v)
 }
 
 /// The new (q, q_dot) of one RK4 step and the sines and cosines of the new q.
@@ -476,22 +516,36 @@ mod tests {
         }
     }
 
-    /// A whole period of substeps with the rotated trigonometry equals plain RK4 steps.
+    /// A whole period of substeps with the rotated trigonometry equals plain RK4 steps: in
+    /// ordinary motion, through 10 rad/s within the period (the host's form hands over to the
+    /// series form there), and at 300 rad/s (beyond the series).
     #[test]
     fn rotated_substeps_equal_plain_rk4_over_a_period() {
         let a = TwoLinkArm::<f64>::paper();
-        let (q, v, tau) = ([0.3, -1.2], [2.5, -4.0], [3.0, -1.0]);
-        let (fq, fv) = a.rk4_steps(&q, &v, &tau, 1e-4, 10);
-        let (mut pq, mut pv) = (q, v);
-        for _ in 0..10 {
-            (pq, pv) =
-                crate::dynamics::rk4_step_with(&pq, &pv, 1e-4, |qs, vs| a.accel(qs, vs, &tau));
-        }
-        for i in 0..2 {
-            assert!(
-                (fq[i] - pq[i]).abs() < 1e-14 && (fv[i] - pv[i]).abs() < 1e-12,
-                "{fq:?} {pq:?}"
-            );
+        for (q, v, tau) in [
+            ([0.3, -1.2], [2.5, -4.0], [3.0, -1.0]),
+            ([0.3, -1.2], [0.0, 9.6], [-60.0, 60.0]),
+            ([1.0, 0.5], [300.0, -250.0], [3.0, -1.0]),
+        ] {
+            let (fq, fv) = a.rk4_steps(&q, &v, &tau, 1e-4, 10);
+            let (mut pq, mut pv) = (q, v);
+            for _ in 0..10 {
+                (pq, pv) =
+                    crate::dynamics::rk4_step_with(&pq, &pv, 1e-4, |qs, vs| a.accel(qs, vs, &tau));
+            }
+            for i in 0..2 {
+                assert!(
+                    (fq[i] - pq[i]).abs() < 1e-14 * (1.0 + pq[i].abs())
+                        && (fv[i] - pv[i]).abs() < 1e-12 * (1.0 + pv[i].abs()),
+                    "{fq:?} {pq:?} {fv:?} {pv:?}"
+                );
+            }
+            if v[1] == 9.6 {
+                assert!(
+                    pv[1] > 9.9,
+                    "the case does not cross 2^-10 rad a substep: {pv:?}"
+                );
+            }
         }
     }
 
