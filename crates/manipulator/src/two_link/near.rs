@@ -252,22 +252,6 @@ fn substep<T: Real>(
     })
 }
 
-/// The series form, out of line: inlined, it moved the loop's registers (300 more
-/// instructions a period of the paper run under callgrind).
-#[cold]
-#[inline(never)]
-fn fast<T: Real>(
-    t: &TwoLinkTerms<T>,
-    base: [(T, T); 2],
-    q: &[T; 2],
-    v: &[T; 2],
-    tau: &[T; 2],
-    h: T,
-    n: u32,
-) -> ([T; 2], [T; 2]) {
-    series_steps_from(t, base, q, v, tau, h, n)
-}
-
 /// `n` RK4 substeps of `h` from (q, v) with constant `tau`.
 pub(super) fn rk4_steps<T: Real>(
     t: &TwoLinkTerms<T>,
@@ -282,7 +266,7 @@ pub(super) fn rk4_steps<T: Real>(
     let limit = T::lit(SHORT_LIMIT);
     if v[0].abs() * h >= limit || v[1].abs() * h >= limit {
         // Already too fast for the first substep: no attempt to throw away.
-        return fast(t, base, q, v, tau, h, n);
+        return series_steps_from(t, base, q, v, tau, h, n);
     }
     let mut near = Near::new(t, &base, tau);
     let mut first = near.stage(t.a2, zero, zero);
@@ -291,7 +275,7 @@ pub(super) fn rk4_steps<T: Real>(
         let Some(((nq, nv, nb), next)) = substep(t, &near, &first, &q, &v, h) else {
             // Faster than about 10 rad/s: the rest of the period by the series form, which
             // holds to 200 rad/s (and beyond by `sin_cos`).
-            return fast(t, base, &q, &v, tau, h, n - done);
+            return series_steps_from(t, base, &q, &v, tau, h, n - done);
         };
         (q, v, base) = (nq, nv, nb);
         near = Near::new(t, &base, tau);
