@@ -77,7 +77,8 @@ fn bench_plant(c: &mut Criterion) {
     });
     // The torques above spin the frictionless arm up: 80 % of its periods run faster than
     // 10 rad/s, where the host's plant takes its fallback. The paper's motion is this one:
-    // q_d = [sin 0.3 t, 2 cos 0.3 t] (under 1 rad/s) tracked by PD with gravity compensation.
+    // the reference's q_d (under 1 rad/s) tracked by PD with gravity compensation.
+    let reference = Reference::paper();
     let arm = TwoLinkArm::<f64>::paper();
     let start = PlantState {
         q_rad: [0.0, 2.0],
@@ -88,12 +89,12 @@ fn bench_plant(c: &mut Criterion) {
     c.bench_function("plant_period_tracking", |b| {
         b.iter(|| {
             t_s += 1e-3;
-            let (s, c) = (0.3 * t_s).sin_cos();
-            let (qd, vd) = ([s, 2.0 * c], [0.3 * c, -0.6 * s]);
+            let r = reference.sample::<f64>(t_s);
             let x = p.state();
             let g = arm.gravity(&x.q_rad);
             let tau: [f64; 2] = core::array::from_fn(|i| {
-                g[i] + 100.0 * (qd[i] - x.q_rad[i]) + 20.0 * (vd[i] - x.q_dot_rad_s[i])
+                g[i] + 100.0 * (r.q_rad[i] - x.q_rad[i])
+                    + 20.0 * (r.q_dot_rad_s[i] - x.q_dot_rad_s[i])
             });
             let split = tau.map(|t| [0.5 * t, 0.5 * t]);
             black_box(p.step(0.0, &split, 1e-3))
