@@ -2,17 +2,22 @@
 # Speed against an earlier build, measured in one session: this machine's speed varies two- to
 # threefold between days, so only benchmarks run alternately on the same day compare.
 #
-#   bash scripts/bench-vs.sh REV [ROUNDS]
+#   bash scripts/bench-vs.sh REV [ROUNDS] [FILTER]
 #
 # Builds REV's `step` benchmark in a worktree (with REV's own build settings) and this tree's,
-# then runs them in turn ROUNDS times (default 4): REV's `paper_scenario_20s/f64` and this
-# tree's `paper_scenario_20s/f64` and `f64_streamed`. Prints each round's criterion medians,
-# the median over rounds and the ratios to REV, as simulated seconds per wall second (the run
-# is 20 s of simulated time).
+# then runs them in turn ROUNDS times (default 4), REV first in odd rounds and this tree first in
+# even ones (ABBA), and prints each round's criterion medians, the median over rounds and the
+# ratio of speeds to REV.
+# - Without FILTER: REV's `paper_scenario_20s/f64` and this tree's `paper_scenario_20s/f64` and
+#   `f64_streamed`, all as ratios to REV's `f64`, and as simulated seconds per wall second (the
+#   run is 20 s of simulated time).
+# - With FILTER (a criterion filter, a regular expression): both builds run the benchmarks it
+#   selects, and each is the ratio to REV's benchmark of the same name.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-rev="${1:?usage: bash scripts/bench-vs.sh REV [ROUNDS]}"
+rev="${1:?usage: bash scripts/bench-vs.sh REV [ROUNDS] [FILTER]}"
 rounds="${2:-4}"
+filter="${3:-}"
 sha="$(git rev-parse --verify "$rev^{commit}")"
 wt="target/bench-vs/src-${sha:0:12}"
 if [ ! -d "$wt" ]; then
@@ -36,31 +41,40 @@ cur="$(bench_exe . "$PWD/target")"
 
 log=target/bench-vs/rounds.log
 : >"$log"
+ref_filter=${filter:-'paper_scenario_20s/f64$'}
+cur_filter=${filter:-'paper_scenario_20s/f64(_streamed)?$'}
+run_ref() { (cd "$wt/host-sim" && "$ref" --bench "$ref_filter" --noplot) | sed "s|^|ref $1 |" >>"$log"; }
+run_cur() { (cd host-sim && "$cur" --bench "$cur_filter" --noplot) | sed "s|^|cur $1 |" >>"$log"; }
 for r in $(seq 1 "$rounds"); do
   echo "round $r/$rounds" >&2
-  (cd "$wt/host-sim" && "$ref" --bench 'paper_scenario_20s/f64$' --noplot) | sed "s|^|ref $r |" >>"$log"
-  (cd host-sim && "$cur" --bench 'paper_scenario_20s/f64(_streamed)?$' --noplot) | sed "s|^|cur $r |" >>"$log"
+  if [ $((r % 2)) -eq 1 ]; then run_ref "$r"; run_cur "$r"; else run_cur "$r"; run_ref "$r"; fi
 done
 
-python3 - "$log" "$rev" <<'EOF'
+python3 - "$log" "$rev" "$filter" <<'EOF'
 import re, statistics, sys
-path, rev = sys.argv[1], sys.argv[2]
+path, rev, filtered = sys.argv[1], sys.argv[2], sys.argv[3] != ""
 unit = {"ns": 1e-6, "µs": 1e-3, "us": 1e-3, "ms": 1.0, "s": 1e3}
 runs, name = {}, None
 for line in open(path):
     who, rnd, rest = line.split(" ", 2)
-    m = re.match(r"(paper_scenario_20s/\S+)", rest)
-    if m:
+    # A benchmark's name starts its line (criterion puts its result on the same line when the
+    # name is short, on the next when it is long).
+    m = re.match(r"([A-Za-z]\S*)", rest)
+    if m and m.group(1) not in ("Benchmarking", "Found", "Warning:", "change:", "time:", "thrpt:"):
         name = m.group(1)
     t = re.search(r"time:\s+\[\S+ \S+ (\S+) (\S+) \S+ \S+\]", rest)
     if t and name:
         runs.setdefault((who, name), []).append(float(t.group(1)) * unit[t.group(2)])
+        name = None
 if not runs:
     sys.exit("no criterion results in " + path)
-base = statistics.median(runs[("ref", "paper_scenario_20s/f64")])
-print(f"{'build':<5} {'benchmark':<32} {'rounds (ms)':<40} median      ratio to {rev} f64")
-for (who, name), ms in sorted(runs.items()):
+def t(ms):  # a time in the unit criterion would print it in
+    return next(f"{ms / f:.4g} {u}" for f, u in ((1e3, "s"), (1, "ms"), (1e-3, "us"), (1e-6, "ns")) if ms >= f or u == "ns")
+print(f"{'build':<5} {'benchmark':<40} {'rounds':<56} median       ratio to {rev}")
+for (who, name), ms in sorted(runs.items(), key=lambda kv: (kv[0][1], kv[0][0] != "ref")):
+    base = runs.get(("ref", name if filtered else "paper_scenario_20s/f64"))
     med = statistics.median(ms)
-    print(f"{who:<5} {name:<32} {' '.join(f'{x:.1f}' for x in ms):<40} "
-          f"{med:.2f} ms ({20e3 / med:.0f} s/s)  x{base / med:.3f}")
+    ratio = f"x{statistics.median(base) / med:.3f}" if base else "-"
+    rate = f" ({20e3 / med:.0f} s/s)" if name.startswith("paper_scenario_20s/") else ""
+    print(f"{who:<5} {name:<40} {', '.join(t(x) for x in ms):<56} {t(med)}{rate}  {ratio}")
 EOF
