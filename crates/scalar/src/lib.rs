@@ -104,6 +104,12 @@ pub trait Real: nalgebra::RealField + Copy {
 }
 
 impl Real for f64 {
+    /// [`exp_nonpos_f64`], inlined (the C library's `exp` gives the same to within one ulp).
+    #[inline(always)]
+    fn exp_nonpos(self) -> f64 {
+        exp_nonpos_f64(self)
+    }
+
     #[inline]
     fn sin_cos_2pi(self) -> (f64, f64) {
         nalgebra::ComplexField::sin_cos(self)
@@ -263,6 +269,9 @@ pub fn root_f32(x: f32) -> f32 {
     let s = x * y;
     s + (0.5 * y) * (x - s * s)
 }
+
+mod exp_f64;
+pub use exp_f64::exp_nonpos_f64;
 
 #[cfg(test)]
 mod tests {
