@@ -6,8 +6,8 @@
 #
 # Builds REV's `step` benchmark in a worktree (with REV's own build settings) and this tree's,
 # then runs them in turn ROUNDS times (default 4), REV first in odd rounds and this tree first in
-# even ones (ABBA), and prints each round's criterion medians, the median over rounds and the
-# ratio of speeds to REV.
+# even ones (ABBA), and prints each round's criterion medians, the median over rounds, the
+# ratio of speeds to REV, and the median over rounds of each round's ratio.
 # - Without FILTER: REV's `paper_scenario_20s/f64` and this tree's `paper_scenario_20s/f64` and
 #   `f64_streamed`, all as ratios to REV's `f64`, and as simulated seconds per wall second (the
 #   run is 20 s of simulated time).
@@ -70,11 +70,14 @@ if not runs:
     sys.exit("no criterion results in " + path)
 def t(ms):  # a time in the unit criterion would print it in
     return next(f"{ms / f:.4g} {u}" for f, u in ((1e3, "s"), (1, "ms"), (1e-3, "us"), (1e-6, "ns")) if ms >= f or u == "ns")
-print(f"{'build':<5} {'benchmark':<40} {'rounds':<56} median       ratio to {rev}")
+print(f"{'build':<5} {'benchmark':<40} {'rounds':<56} median       ratio to {rev}  (median of the rounds' ratios)")
 for (who, name), ms in sorted(runs.items(), key=lambda kv: (kv[0][1], kv[0][0] != "ref")):
     base = runs.get(("ref", name if filtered else "paper_scenario_20s/f64"))
     med = statistics.median(ms)
     ratio = f"x{statistics.median(base) / med:.3f}" if base else "-"
+    # Round by round (the two builds ran minutes apart): steadier when the machine drifts.
+    if base and len(base) == len(ms):
+        ratio += f"  (x{statistics.median(b / c for b, c in zip(base, ms)):.3f})"
     rate = f" ({20e3 / med:.0f} s/s)" if name.startswith("paper_scenario_20s/") else ""
     print(f"{who:<5} {name:<40} {', '.join(t(x) for x in ms):<56} {t(med)}{rate}  {ratio}")
 EOF
