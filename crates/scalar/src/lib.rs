@@ -74,6 +74,13 @@ pub trait Real: nalgebra::RealField + Copy {
     /// (sin x, cos x) for x in [0, 2 pi); other arguments fall back to the general `sin_cos`.
     fn sin_cos_2pi(self) -> (Self, Self);
 
+    /// (sin x, cos x) for any x, within one ulp: [`sin_cos_f64`] inlined for `f64`, the general
+    /// `sin_cos` otherwise.
+    #[inline(always)]
+    fn sin_cos_any(self) -> (Self, Self) {
+        nalgebra::ComplexField::sin_cos(self)
+    }
+
     /// e^x for x <= 0 (Gaussians and decaying bounds, the only exponentials here); a positive
     /// argument falls back to the general `exp`.
     #[inline(always)]
@@ -110,9 +117,15 @@ impl Real for f64 {
         exp_nonpos_f64(self)
     }
 
-    #[inline]
+    /// [`sin_cos_f64`], inlined.
+    #[inline(always)]
     fn sin_cos_2pi(self) -> (f64, f64) {
-        nalgebra::ComplexField::sin_cos(self)
+        sin_cos_f64(self)
+    }
+
+    #[inline(always)]
+    fn sin_cos_any(self) -> (f64, f64) {
+        sin_cos_f64(self)
     }
 
     #[inline(always)]
@@ -271,7 +284,9 @@ pub fn root_f32(x: f32) -> f32 {
 }
 
 mod exp_f64;
+mod trig_f64;
 pub use exp_f64::exp_nonpos_f64;
+pub use trig_f64::sin_cos_f64;
 
 #[cfg(test)]
 mod tests {

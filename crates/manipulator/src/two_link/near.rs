@@ -262,7 +262,7 @@ pub(super) fn rk4_steps<T: Real>(
     n: u32,
 ) -> ([T; 2], [T; 2]) {
     let zero = T::zero();
-    let mut base = [q[0].sin_cos(), q[1].sin_cos()];
+    let mut base = [q[0].sin_cos_any(), q[1].sin_cos_any()];
     let limit = T::lit(SHORT_LIMIT);
     if v[0].abs() * h >= limit || v[1].abs() * h >= limit {
         // Already too fast for the first substep: no attempt to throw away.
