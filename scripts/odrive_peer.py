@@ -462,12 +462,15 @@ def judge(rx, events, axes, nodes, sc, err_node, silent_node):
     if t_cut is not None and t_back is not None:
         fault_checks(silent_node, t_cut, t_back, silent_after, "silent")
     # The stop: when the scenario's duration is over, counted from the start of control (all
-    # drives armed, within a heartbeat of the first arming), and nothing but Estop after it.
+    # drives armed, within a heartbeat of the first arming), and nothing but Estop after it. The
+    # controller counts whole periods on its tick clock, and the frame that arms a drive leaves
+    # as late as that period's wake-up (up to 8 ms under QEMU here): so the span seen here may be
+    # short of the duration by up to one period (once 0.5 ms, in a run whose p99 wake-up was 4.5 ms).
     t_arm = next((t for t, _, e in events if e == "first arming"), None)
     zero_end = max((t for t, m, v in torques if v == 0.0 and m in axes), default=None)
     first_estop = next((t for t, m, c, *_ in rx if c == "Estop"), None)
     dur = sc["run"]["duration_s"]
-    check(t_arm is not None and first_estop is not None and dur <= first_estop - t_arm <= dur + hb + slack,
+    check(t_arm is not None and first_estop is not None and dur - period <= first_estop - t_arm <= dur + hb + slack,
           f"the stop came {None if first_estop is None or t_arm is None else round(first_estop - t_arm, 3)} s "
           f"after the first arming (duration {dur} s)")
     after = [c for t, m, c, *_ in rx if first_estop is not None and t > first_estop and c != "Estop"]
