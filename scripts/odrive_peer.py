@@ -465,7 +465,8 @@ def judge(rx, events, axes, nodes, sc, err_node, silent_node):
     # drives armed, within a heartbeat of the first arming), and nothing but Estop after it. The
     # controller counts whole periods on its tick clock, and the frame that arms a drive leaves
     # as late as that period's wake-up (up to 8 ms under QEMU here): so the span seen here may be
-    # short of the duration by up to one period (once 0.5 ms, in a run whose p99 wake-up was 4.5 ms).
+    # short of the duration by up to one period (once by under 0.5 ms, in a run whose p99
+    # wake-up was 4.5 ms).
     t_arm = next((t for t, _, e in events if e == "first arming"), None)
     zero_end = max((t for t, m, v in torques if v == 0.0 and m in axes), default=None)
     first_estop = next((t for t, m, c, *_ in rx if c == "Estop"), None)
