@@ -9,6 +9,8 @@
 //! `decimal` arithmetic on 20,000 random arguments in [-30, 0]: at most 0.5044 ulp off (the C
 //! library's 0.5040), and equal to the C library's result in all but 13.
 
+use crate::{Real, SHIFT};
+
 /// For j in 0..128: the bits of the tail, (2^(j / 128) - T_j) / T_j, then the bits of T_j, the
 /// `f64` nearest 2^(j / 128), minus j << 45 (what adding k << 45 for k = 128 m + j leaves is T_j
 /// scaled by 2^m). Generated with Python's `decimal` at 80 digits.
@@ -277,42 +279,26 @@ const INV_LN2_N: f64 = f64::from_bits(0x4067_1547_652b_82fe); // 0x1.71547652b82
 /// exact for |k| < 2^16 even without a fused multiply-add.
 const NEG_LN2_HI_N: f64 = f64::from_bits(0xbf76_2e42_fefa_0000); // -0x1.62e42fefa0000p-8
 const NEG_LN2_LO_N: f64 = f64::from_bits(0xbd0c_f79a_bc9e_3b3a); // -0x1.cf79abc9e3b3ap-47
-/// 1.5 * 2^52: x + SHIFT rounds x to an integer held in the low bits.
-const SHIFT: f64 = 6_755_399_441_055_744.0;
-
-/// `a * b + c`, fused where the CPU has the instruction.
-#[inline(always)]
-fn mul_plus(a: f64, b: f64, c: f64) -> f64 {
-    #[cfg(target_feature = "fma")]
-    {
-        nalgebra::ComplexField::mul_add(a, b, c)
-    }
-    #[cfg(not(target_feature = "fma"))]
-    {
-        a * b + c
-    }
-}
-
 /// e^x for x in [-708, 0]; any other argument (NaN included) goes to the general `exp`.
 #[inline(always)]
 pub fn exp_nonpos_f64(x: f64) -> f64 {
     if !(-708.0..=0.0).contains(&x) {
         return nalgebra::ComplexField::exp(x);
     }
-    let kd = mul_plus(x, INV_LN2_N, SHIFT);
+    let kd = Real::mul_plus(x, INV_LN2_N, SHIFT);
     let ki = kd.to_bits();
     let kd = kd - SHIFT;
-    let r = mul_plus(kd, NEG_LN2_LO_N, mul_plus(kd, NEG_LN2_HI_N, x));
+    let r = Real::mul_plus(kd, NEG_LN2_LO_N, Real::mul_plus(kd, NEG_LN2_HI_N, x));
     let j = (ki & 127) as usize;
     let tail = f64::from_bits(TABLE[2 * j]);
     let scale = f64::from_bits(TABLE[2 * j + 1].wrapping_add(ki << 45));
     let r2 = r * r;
-    let p = mul_plus(
+    let p = Real::mul_plus(
         r2 * r2,
-        mul_plus(r, 1.0 / 120.0, 1.0 / 24.0),
-        mul_plus(r2, mul_plus(r, 1.0 / 6.0, 0.5), tail + r),
+        Real::mul_plus(r, 1.0 / 120.0, 1.0 / 24.0),
+        Real::mul_plus(r2, Real::mul_plus(r, 1.0 / 6.0, 0.5), tail + r),
     );
-    mul_plus(scale, p, scale)
+    Real::mul_plus(scale, p, scale)
 }
 
 #[cfg(test)]

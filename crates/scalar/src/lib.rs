@@ -20,7 +20,8 @@
 /// the reference needs every period, has its own polynomial (everywhere), because `libm`'s
 /// `sinf`/`cosf` compute in `f64`, which a Cortex-M4F emulates in software (about 1,300
 /// instructions each); [`Real::exp_nonpos`] and [`Real::root`] use [`exp_nonpos_f32`] and
-/// [`root_f32`] on ARM and the host's own functions elsewhere.
+/// [`root_f32`] on ARM and the host's own functions elsewhere. For `f64`, `exp_nonpos` and the
+/// sines and cosines are the crate's inlined [`exp_nonpos_f64`] and [`sin_cos_f64`].
 pub trait Real: nalgebra::RealField + Copy {
     /// Converts an `f64` literal or configuration value into this scalar (rounding for `f32`).
     #[inline(always)]
@@ -282,6 +283,10 @@ pub fn root_f32(x: f32) -> f32 {
     let s = x * y;
     s + (0.5 * y) * (x - s * s)
 }
+
+/// 1.5 * 2^52: x + SHIFT rounds x to an integer held in the low bits (the exponential's and
+/// the sine's argument reductions).
+const SHIFT: f64 = 6_755_399_441_055_744.0;
 
 mod exp_f64;
 mod trig_f64;

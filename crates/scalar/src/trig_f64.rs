@@ -9,6 +9,8 @@
 //! cos on [-pi/4, pi/4] (degree 13 and 14, error below 2^-58 of the result), with the tail's
 //! first-order correction. Each result is within one ulp.
 
+use crate::SHIFT;
+
 /// 2 / pi.
 const INV_PIO2: f64 = f64::from_bits(0x3fe4_5f30_6dc9_c883);
 /// pi/2 in four parts: the first and third with 33 significant bits, so that n times them is
@@ -16,8 +18,6 @@ const INV_PIO2: f64 = f64::from_bits(0x3fe4_5f30_6dc9_c883);
 const PIO2_1: f64 = f64::from_bits(0x3ff9_21fb_5440_0000);
 const PIO2_2: f64 = f64::from_bits(0x3dd0_b461_1a60_0000);
 const PIO2_2T: f64 = f64::from_bits(0x3ba3_198a_2e03_7073);
-/// 1.5 * 2^52: x + SHIFT rounds x to an integer held in the low bits.
-const SHIFT: f64 = 6_755_399_441_055_744.0;
 /// The largest |x| reduced here: 2^19 pi/2.
 const LIMIT: f64 = 823_550.0;
 
