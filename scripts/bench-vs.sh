@@ -13,6 +13,9 @@
 #   run is 20 s of simulated time).
 # - With FILTER (a criterion filter, a regular expression): both builds run the benchmarks it
 #   selects, and each is the ratio to REV's benchmark of the same name.
+# - ROUND_S=S (environment): each benchmark measured for S seconds a round after 0.3 s of
+#   warm-up, instead of criterion's 5 s after 3 s. Short rounds put the two builds' runs seconds
+#   apart rather than tens of seconds, which this machine's drift needs; take more of them.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rev="${1:?usage: bash scripts/bench-vs.sh REV [ROUNDS] [FILTER]}"
@@ -43,8 +46,12 @@ log=target/bench-vs/rounds.log
 : >"$log"
 ref_filter=${filter:-'paper_scenario_20s/f64$'}
 cur_filter=${filter:-'paper_scenario_20s/f64(_streamed)?$'}
-run_ref() { (cd "$wt/host-sim" && "$ref" --bench "$ref_filter" --noplot) | sed "s|^|ref $1 |" >>"$log"; }
-run_cur() { (cd host-sim && "$cur" --bench "$cur_filter" --noplot) | sed "s|^|cur $1 |" >>"$log"; }
+times=()
+if [ -n "${ROUND_S:-}" ]; then
+  times=(--warm-up-time 0.3 --measurement-time "$ROUND_S" --nresamples 2000)
+fi
+run_ref() { (cd "$wt/host-sim" && "$ref" --bench "$ref_filter" --noplot "${times[@]}") | sed "s|^|ref $1 |" >>"$log"; }
+run_cur() { (cd host-sim && "$cur" --bench "$cur_filter" --noplot "${times[@]}") | sed "s|^|cur $1 |" >>"$log"; }
 for r in $(seq 1 "$rounds"); do
   echo "round $r/$rounds" >&2
   if [ $((r % 2)) -eq 1 ]; then run_ref "$r"; run_cur "$r"; else run_cur "$r"; run_ref "$r"; fi
@@ -79,5 +86,9 @@ for (who, name), ms in sorted(runs.items(), key=lambda kv: (kv[0][1], kv[0][0] !
     if base and len(base) == len(ms):
         ratio += f"  (x{statistics.median(b / c for b, c in zip(base, ms)):.3f})"
     rate = f" ({20e3 / med:.0f} s/s)" if name.startswith("paper_scenario_20s/") else ""
-    print(f"{who:<5} {name:<40} {', '.join(t(x) for x in ms):<56} {t(med)}{rate}  {ratio}")
+    # Many rounds: their range and quartiles instead of each.
+    each = ', '.join(t(x) for x in ms) if len(ms) <= 12 else (
+        f"{len(ms)} rounds, {t(min(ms))} .. {t(max(ms))}, quartiles "
+        + " / ".join(t(q) for q in statistics.quantiles(ms, n=4)))
+    print(f"{who:<5} {name:<40} {each:<56} {t(med)}{rate}  {ratio}")
 EOF

@@ -7,6 +7,9 @@
 //!
 //! `cargo bench -p host-sim --bench paired [-- NAME,NAME...]`: `PAIRED_ROUNDS` rounds (default
 //! 60, about 15 s), the variants named (all if none; `f64` always); `-- --test` runs one round.
+//! `PAIRED_BLOCK=K` runs each variant K times in a row a round (default 1), as criterion does
+//! (one benchmark's iterations back to back): a round's time is then its block's median, and the
+//! first run of each block is reported apart, so that a cost one run leaves to the next shows.
 
 use std::hint::black_box;
 use std::time::Instant as Wall;
@@ -98,27 +101,65 @@ fn main() -> Result<(), host_sim::Error> {
     for (_, f) in &chosen {
         black_box(f(&s)?);
     }
+    let block: usize = if test {
+        1
+    } else {
+        std::env::var("PAIRED_BLOCK")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(1)
+            .max(1)
+    };
+    // Per variant: each round's median over its block, and each block's first run.
     let mut ms = vec![Vec::new(); chosen.len()];
+    let mut first = vec![Vec::new(); chosen.len()];
     for _ in 0..rounds {
         for (k, (_, f)) in chosen.iter().enumerate() {
-            let t = Wall::now();
-            black_box(f(&s)?);
-            ms[k].push(t.elapsed().as_secs_f64() * 1e3);
+            let mut runs = Vec::with_capacity(block);
+            for _ in 0..block {
+                let t = Wall::now();
+                black_box(f(&s)?);
+                runs.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            first[k].push(runs[0]);
+            ms[k].push(median(&mut runs));
         }
     }
     let sim_s = s.duration_s;
-    println!("{rounds} rounds, each variant in turn; the paper run, {sim_s} s simulated");
     println!(
-        "{:<24} {:>10} {:>8} {:>12}",
-        "variant", "median ms", "sim s/s", "ratio to f64"
+        "{rounds} rounds, each variant in turn, {block} run(s) in a row; the paper run, {sim_s} s simulated"
     );
+    println!(
+        "{:<24} {:>10} {:>8} {:>12}{}",
+        "variant",
+        "median ms",
+        "sim s/s",
+        "ratio to f64",
+        if block > 1 {
+            "   first of a block: ms, ratio to f64's"
+        } else {
+            ""
+        }
+    );
+    let ratio = |a: &[f64], b: &[f64]| {
+        let mut r: Vec<f64> = a.iter().zip(b).map(|(a, b)| a / b).collect();
+        median(&mut r)
+    };
     for (k, (n, _)) in chosen.iter().enumerate() {
-        let mut r: Vec<f64> = ms[k].iter().zip(&ms[0]).map(|(a, b)| a / b).collect();
         let m = median(&mut ms[k].clone());
+        let firsts = if block > 1 {
+            format!(
+                "   {:>10.3} {:>8.4}",
+                median(&mut first[k].clone()),
+                ratio(&first[k], &first[0])
+            )
+        } else {
+            String::new()
+        };
         println!(
-            "{n:<24} {m:>10.3} {:>8.0} {:>12.4}",
+            "{n:<24} {m:>10.3} {:>8.0} {:>12.4}{firsts}",
             sim_s / (m / 1e3),
-            median(&mut r)
+            ratio(&ms[k], &ms[0])
         );
     }
     Ok(())
