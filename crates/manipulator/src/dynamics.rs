@@ -101,6 +101,19 @@ pub fn rk4_step_with<T: Real, const J: usize>(
     rk4_step_stages(q, v, h, accel)
 }
 
+/// RK4's weighted sum of four stage values, `k1 + 2 (k2 + k3) + k4` per component (the step
+/// adds h / 6 times it), one multiply-add each: the one combination of the three RK4 forms
+/// ([`rk4_step_stages`] and the 2-link arm's two).
+#[inline(always)]
+pub(crate) fn rk4_sum<T: Real, const J: usize>(
+    k1: &[T; J],
+    k2: &[T; J],
+    k3: &[T; J],
+    k4: &[T; J],
+) -> [T; J] {
+    core::array::from_fn(|i| T::lit(2.0).mul_plus(k2[i] + k3[i], k1[i] + k4[i]))
+}
+
 /// [`rk4_step_with`] for any [`StageAccel`], its multiply-adds fused where the target has FMA
 /// ([`Real::mul_plus`]: the stages are a chain of them, each on the one before).
 #[inline(always)]
@@ -112,7 +125,6 @@ pub fn rk4_step_stages<T: Real, const J: usize>(
 ) -> ([T; J], [T; J]) {
     let half = h * T::lit(0.5);
     let sixth = h / T::lit(6.0);
-    let two = T::lit(2.0);
     let add = |x: &[T; J], k: &[T; J], s: T| -> [T; J] {
         core::array::from_fn(|i| k[i].mul_plus(s, x[i]))
     };
@@ -123,8 +135,9 @@ pub fn rk4_step_stages<T: Real, const J: usize>(
     let a3 = accel.at(&q3, &v3);
     let (q4, v4) = (add(q, &v3, h), add(v, &a3, h));
     let a4 = accel.at(&q4, &v4);
+    let (sq, sv) = (rk4_sum(v, &v2, &v3, &v4), rk4_sum(&a1, &a2, &a3, &a4));
     (
-        core::array::from_fn(|i| sixth.mul_plus(two.mul_plus(v2[i] + v3[i], v[i] + v4[i]), q[i])),
-        core::array::from_fn(|i| sixth.mul_plus(two.mul_plus(a2[i] + a3[i], a1[i] + a4[i]), v[i])),
+        core::array::from_fn(|i| sixth.mul_plus(sq[i], q[i])),
+        core::array::from_fn(|i| sixth.mul_plus(sv[i], v[i])),
     )
 }

@@ -11,6 +11,7 @@
 //! G1  = (m1 lc1 + m2 l1) g cos q1 + m2 lc2 g cos(q1 + q2),   G2 = m2 lc2 g cos(q1 + q2)
 //! ```
 
+use crate::dynamics::rk4_sum;
 use crate::{Dynamics, Real};
 
 /// Physical parameters of the 2-link arm (a scenario's `[plant]`, feature `serde`).
@@ -345,10 +346,11 @@ fn general_step<T: Real>(
 /// cosines those of the step's start rotated by `rot`. The stage points enter only through
 /// their offsets from the start, which are the stage velocities times the stage's fraction of h:
 /// taken as such, rather than as (q + s v) - q, they do not carry the rounding of q and are two
-/// operations shorter on the chain of dependent operations that sets the step's time. (The RK4
-/// combination is written here again rather than through `rk4_step_stages` with offsets passed
-/// to its stages: that form gave byte-identical outputs but moved the M4F's worst control cycle
-/// in the variant scenario to 10,005 instructions, over the 10,000 budget, through fat LTO.)
+/// operations shorter on the chain of dependent operations that sets the step's time. (The stages
+/// are written here again rather than through `rk4_step_stages` with offsets passed to them:
+/// that form gave byte-identical outputs but moved the M4F's worst control cycle in the variant
+/// scenario to 10,005 instructions, over the 10,000 budget, through fat LTO; the combination is
+/// the shared [`rk4_sum`].)
 #[inline(always)]
 fn offset_step<T: Real>(
     terms: &TwoLinkTerms<T>,
@@ -361,7 +363,6 @@ fn offset_step<T: Real>(
 ) -> Step<T> {
     let half = h * T::lit(0.5);
     let sixth = h / T::lit(6.0);
-    let two = T::lit(2.0);
     let add = |x: &[T; 2], k: &[T; 2], s: T| [k[0].mul_plus(s, x[0]), k[1].mul_plus(s, x[1])];
     let mut at =
         |d: [T; 2], v: &[T; 2]| terms.accel(rot(base[0], d[0]), rot(base[1], d[1]), v, tau);
@@ -372,8 +373,7 @@ fn offset_step<T: Real>(
     let a3 = at([v2[0] * half, v2[1] * half], &v3);
     let v4 = add(v, &a3, h);
     let a4 = at([v3[0] * h, v3[1] * h], &v4);
-    let sq: [T; 2] = core::array::from_fn(|i| two.mul_plus(v2[i] + v3[i], v[i] + v4[i]));
-    let sv: [T; 2] = core::array::from_fn(|i| two.mul_plus(a2[i] + a3[i], a1[i] + a4[i]));
+    let (sq, sv) = (rk4_sum(v, &v2, &v3, &v4), rk4_sum(&a1, &a2, &a3, &a4));
     let next = [rot(base[0], sixth * sq[0]), rot(base[1], sixth * sq[1])];
     (
         [sixth.mul_plus(sq[0], q[0]), sixth.mul_plus(sq[1], q[1])],

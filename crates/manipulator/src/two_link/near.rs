@@ -26,6 +26,7 @@
 
 use super::{SHORT_LIMIT, Step, TwoLinkTerms, series_steps_from};
 use crate::Real;
+use crate::dynamics::rk4_sum;
 
 /// An offset and its square and fourth power, shared by the polynomials of one variable.
 #[derive(Clone, Copy)]
@@ -221,7 +222,6 @@ fn substep<T: Real>(
 ) -> Option<(Step<T>, Stage<T>)> {
     let half = h * T::lit(0.5);
     let sixth = h / T::lit(6.0);
-    let two = T::lit(2.0);
     let limit = T::lit(SHORT_LIMIT);
     let mut small = true;
     let mut at = |d: [T; 2]| {
@@ -236,8 +236,7 @@ fn substep<T: Real>(
     let a3 = at([v2[0] * half, v2[1] * half]).accel(t.a2, &v3);
     let v4 = add(v, &a3, h);
     let a4 = at([v3[0] * h, v3[1] * h]).accel(t.a2, &v4);
-    let sq: [T; 2] = core::array::from_fn(|i| two.mul_plus(v2[i] + v3[i], v[i] + v4[i]));
-    let sv: [T; 2] = core::array::from_fn(|i| two.mul_plus(a2[i] + a3[i], a1[i] + a4[i]));
+    let (sq, sv) = (rk4_sum(v, &v2, &v3, &v4), rk4_sum(&a1, &a2, &a3, &a4));
     let d = [sixth * sq[0], sixth * sq[1]];
     let next = at(d);
     small.then(|| {
