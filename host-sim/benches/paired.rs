@@ -25,16 +25,22 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
+/// A count from the environment variable `name` (at least 1), `default` if it is unset or not a
+/// number, and 1 under `--test`.
+fn count(test: bool, name: &str, default: usize) -> usize {
+    if test {
+        return 1;
+    }
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+        .max(1)
+}
+
 fn main() -> Result<(), host_sim::Error> {
     let test = std::env::args().any(|a| a == "--test");
-    let rounds: usize = if test {
-        1
-    } else {
-        std::env::var("PAIRED_ROUNDS")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(60)
-    };
+    let rounds = count(test, "PAIRED_ROUNDS", 60);
     let s = Scenario::paper();
     type Variant = (&'static str, Box<dyn Fn(&Scenario) -> Rows>);
     let variants: Vec<Variant> = vec![
@@ -101,15 +107,7 @@ fn main() -> Result<(), host_sim::Error> {
     for (_, f) in &chosen {
         black_box(f(&s)?);
     }
-    let block: usize = if test {
-        1
-    } else {
-        std::env::var("PAIRED_BLOCK")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(1)
-            .max(1)
-    };
+    let block = count(test, "PAIRED_BLOCK", 1);
     // Per variant: each round's median over its block, and each block's first run.
     let mut ms = vec![Vec::new(); chosen.len()];
     let mut first = vec![Vec::new(); chosen.len()];
