@@ -432,6 +432,13 @@ impl Message {
 
     /// Encodes this message to or from `node`.
     pub fn emit(&self, node: NodeId) -> RawFrame {
+        self.emit_inline(node)
+    }
+
+    /// [`Message::emit`] inlined: where the message's kind is known at the call, its match
+    /// folds away (the torque command every period: no call and no jump table a frame).
+    #[inline(always)]
+    pub(crate) fn emit_inline(&self, node: NodeId) -> RawFrame {
         let mut d = [0u8; 8];
         let mut put = |at: usize, bytes: [u8; 4]| {
             if let Some(s) = d.get_mut(at..at + 4) {

@@ -90,6 +90,9 @@ impl Default for OdriveCanSimple {
 
 impl DriveProtocol for OdriveCanSimple {
     fn encode(&self, node: NodeId, cmd: DriveCommand) -> RawFrame {
+        if let DriveCommand::Torque(t) = cmd {
+            return Message::SetInputTorque { torque_nm: t }.emit_inline(node);
+        }
         let m = match cmd {
             DriveCommand::Torque(t) => Message::SetInputTorque { torque_nm: t },
             DriveCommand::TorqueMode => Message::SetControllerMode {
@@ -167,6 +170,27 @@ impl DriveProtocol for OdriveCanSimple {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// The torque command, built on its own path: Set_Input_Torque (0x00E) from the node,
+        /// four bytes of the f32 as given (any bit pattern), nothing after them.
+        #[test]
+        fn a_torque_command_is_set_input_torque_with_its_bits(node in 0u8..=0x3F, bits: u32) {
+            let n = NodeId::new(node).unwrap();
+            let f = OdriveCanSimple::default().encode(n, DriveCommand::Torque(f32::from_bits(bits)));
+            prop_assert_eq!(f.id(), u16::from(node) << 5 | 0x00E);
+            prop_assert_eq!(f.data(), &bits.to_le_bytes()[..]);
+            prop_assert!(!f.is_remote());
+            match Message::parse(&f) {
+                Ok((m, Message::SetInputTorque { torque_nm })) => {
+                    prop_assert_eq!(m, n);
+                    prop_assert_eq!(torque_nm.to_bits(), bits);
+                }
+                other => prop_assert!(false, "{:?}", other),
+            }
+        }
+    }
 
     #[test]
     fn commands_map_to_can_simple_frames_and_feedback_to_joint_units() {
