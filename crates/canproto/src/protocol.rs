@@ -90,11 +90,11 @@ impl Default for OdriveCanSimple {
 
 impl DriveProtocol for OdriveCanSimple {
     fn encode(&self, node: NodeId, cmd: DriveCommand) -> RawFrame {
-        if let DriveCommand::Torque(t) = cmd {
-            return Message::SetInputTorque { torque_nm: t }.emit_inline(node);
-        }
         let m = match cmd {
-            DriveCommand::Torque(t) => Message::SetInputTorque { torque_nm: t },
+            // Every period's command: its frame built inline, the match over the kinds folded.
+            DriveCommand::Torque(t) => {
+                return Message::SetInputTorque { torque_nm: t }.emit_inline(node);
+            }
             DriveCommand::TorqueMode => Message::SetControllerMode {
                 control_mode: CONTROL_MODE_TORQUE,
                 input_mode: INPUT_MODE_PASSTHROUGH,
