@@ -109,9 +109,16 @@ pub trait Real: nalgebra::RealField + Copy {
     /// An angle in [0, 2 pi) from a 64-bit fixed-point phase (one turn = 2^64), keeping as many
     /// of its top bits as the scalar holds.
     fn turns_to_rad(turns: u64) -> Self;
+
+    /// Four lanes of this scalar in one SIMD register (the host only).
+    #[cfg(not(target_arch = "arm"))]
+    type Quad: Quad<Self>;
 }
 
 impl Real for f64 {
+    #[cfg(not(target_arch = "arm"))]
+    type Quad = wide::f64x4;
+
     /// [`exp_nonpos_f64`], inlined (the C library's `exp` gives the same to within one ulp).
     #[inline(always)]
     fn exp_nonpos(self) -> f64 {
@@ -152,6 +159,9 @@ impl Real for f64 {
 }
 
 impl Real for f32 {
+    #[cfg(not(target_arch = "arm"))]
+    type Quad = wide::f32x4;
+
     #[inline(always)]
     fn exact_from_f32(x: f32) -> f32 {
         x
@@ -289,8 +299,12 @@ pub fn root_f32(x: f32) -> f32 {
 const SHIFT: f64 = 6_755_399_441_055_744.0;
 
 mod exp_f64;
+#[cfg(not(target_arch = "arm"))]
+mod quad;
 mod trig_f64;
 pub use exp_f64::exp_nonpos_f64;
+#[cfg(not(target_arch = "arm"))]
+pub use quad::Quad;
 pub use trig_f64::sin_cos_f64;
 
 #[cfg(test)]

@@ -23,22 +23,33 @@
 //! so the plant alone is no faster (`plant_period_tracking` x1.00, 6 alternations), but the
 //! paper run in memory took x0.94-x0.96 of the series form's time (criterion medians over 8 and
 //! 12 alternations), presumably as the extra work, off the chain, overlaps the control step's.
+//!
+//! The polynomials are evaluated four to a register ([`Poly4`], `scalar::Quad`: AVX2 on the
+//! host): the gravity terms, D11 and D12 in one, det D, b sin q2 and the next start's sin q2 and
+//! cos q2 in another, and their coefficients are set the same way. Each lane does the scalar
+//! form's operations in its order, so the bits are the same (a test compares every coefficient
+//! and value); the plant's instructions fell by a fifth (`rk4_steps` 117.3 M -> 92.6 M in
+//! callgrind of the paper run), which it needed, as it issues more than it waits.
+
+use core::ops::Mul;
 
 use super::{SHORT_LIMIT, Step, TwoLinkTerms, series_steps_from};
 use crate::Real;
 use crate::dynamics::rk4_sum;
+use scalar::Quad;
 
-/// An offset and its square and fourth power, shared by the polynomials of one variable.
+/// An offset and its square and fourth power, shared by the polynomials of one variable (or,
+/// in lanes, of four).
 #[derive(Clone, Copy)]
-struct Powers<T> {
-    d: T,
-    d2: T,
-    d4: T,
+struct Powers<X> {
+    d: X,
+    d2: X,
+    d4: X,
 }
 
-impl<T: Real> Powers<T> {
+impl<X: Copy + Mul<Output = X>> Powers<X> {
     #[inline(always)]
-    fn of(d: T) -> Self {
+    fn of(d: X) -> Self {
         let d2 = d * d;
         Self { d, d2, d4: d2 * d2 }
     }
@@ -88,15 +99,6 @@ impl<T: Real> Poly<T> {
         }))
     }
 
-    #[inline(always)]
-    fn plus(self, other: Self) -> Self {
-        let mut out = self.0;
-        for (o, p) in out.iter_mut().zip(other.0) {
-            *o += p;
-        }
-        Self(out)
-    }
-
     /// The value at `x.d` (Estrin: three multiply-adds deep after d^4).
     #[inline(always)]
     fn at(&self, x: &Powers<T>) -> T {
@@ -108,19 +110,63 @@ impl<T: Real> Poly<T> {
     }
 }
 
+/// Four lanes of `T` (one AVX register for `f64`).
+type Q<T> = <T as Real>::Quad;
+
+/// Four polynomials in lanes, coefficient-major: lane l of `.0[k]` is polynomial l's
+/// coefficient of d^k. [`Poly4::at`] is [`Poly::at`] in every lane, the same operations in the
+/// same order, so the same bits, in a fifth of the instructions.
+#[derive(Clone, Copy)]
+struct Poly4<T: Real>([Q<T>; 6]);
+
+impl<T: Real> Poly4<T> {
+    /// [`Poly::sin_of`] of `k` in the lanes where `sin`, [`Poly::cos_of`] of `k` and `add` in
+    /// the others: the same operations lane by lane (a sine's first coefficient `k s` as
+    /// `k s + -0`, which is `k s` exactly; negations as products with -1, exact).
+    #[inline(always)]
+    fn trig_of(k: [T; 4], sc: [(T, T); 4], add: [T; 4], sin: [bool; 4]) -> Self {
+        let pick = |f: fn(bool, (T, T), T) -> T| {
+            Q::<T>::new(core::array::from_fn(|l| f(sin[l], sc[l], add[l])))
+        };
+        // k times what the first coefficient multiplies (x) and the second (y).
+        let x = pick(|sin, (s, c), _| if sin { s } else { c });
+        let y = pick(|sin, (s, c), _| if sin { c } else { s });
+        let add = pick(|sin, _, a| if sin { -T::zero() } else { a });
+        let sign = |on_sin: f64| Q::<T>::new(sin.map(|s| T::lit(if s { on_sin } else { -on_sin })));
+        let k = Q::<T>::new(k);
+        let (kx, ky) = (k * x, k * y);
+        let lit = |v: f64| Q::<T>::splat(T::lit(v));
+        Self([
+            k.mul_plus(x, add),
+            ky * sign(1.0),
+            kx * lit(-0.5),
+            ky * sign(-1.0 / 6.0),
+            kx * lit(1.0 / 24.0),
+            ky * sign(1.0 / 120.0),
+        ])
+    }
+
+    /// Lane l at `x.d`'s lane l.
+    #[inline(always)]
+    fn at(&self, x: &Powers<Q<T>>) -> [T; 4] {
+        let p = &self.0;
+        let lo = p[1].mul_plus(x.d, p[0]);
+        let mid = p[3].mul_plus(x.d, p[2]);
+        let hi = p[5].mul_plus(x.d, p[4]);
+        x.d4.mul_plus(hi, x.d2.mul_plus(mid, lo)).to_array()
+    }
+}
+
 /// One substep's polynomials, set from the sines and cosines at its start.
-struct Near<T> {
-    /// `tau1 - tau2 - g1 cos q1`, in the offset of q1.
-    g1: Poly<T>,
-    /// `tau2 - g2 cos(q1 + q2)`, in the offset of q1 + q2.
-    g12: Poly<T>,
-    /// D11, D12, `b sin q2` and det D, in the offset of q2.
-    d11: Poly<T>,
-    d12: Poly<T>,
-    bs: Poly<T>,
-    det: Poly<T>,
-    /// (sin, cos) of q1 and q2, for the next substep's start.
-    sc: [(Poly<T>, Poly<T>); 2],
+struct Near<T: Real> {
+    /// `tau1 - tau2 - g1 cos q1` in the offset of q1, `tau2 - g2 cos(q1 + q2)` in the offset of
+    /// q1 + q2, D11 and D12 in the offset of q2.
+    by_q: Poly4<T>,
+    /// det D, `b sin q2`, sin q2 and cos q2, in the offset of q2 (the last two for the next
+    /// substep's start, free in the lanes the stages leave over).
+    by_q2: Poly4<T>,
+    /// (sin, cos) of q1, for the next substep's start.
+    sc1: (Poly<T>, Poly<T>),
 }
 
 impl<T: Real> Near<T> {
@@ -135,52 +181,68 @@ impl<T: Real> Near<T> {
         let bb = t.b * t.b * T::lit(0.5);
         let k0 = t.a2 * (t.a1 - t.a2) - bb;
         let k1 = t.a2 * (t.d11_b - two * t.b);
+        // det D's coefficients are k1 cos(q2 + d)'s plus those of -bb cos(2 q2 + 2 d): the
+        // first in lane 0 of `by_q2`, the second added there (-0 to the others: x + -0 is x,
+        // whatever the sign of a zero x).
+        let twice = Poly::cos_of(-bb, sc22, T::zero()).of_twice();
+        let mut by_q2 = Poly4::trig_of(
+            [k1, t.b, one, one],
+            [(s2, c2); 4],
+            [k0, T::zero(), T::zero(), T::zero()],
+            [false, true, true, false],
+        );
+        for (p, b) in by_q2.0.iter_mut().zip(twice.0) {
+            *p = *p + Q::<T>::new([b, -T::zero(), -T::zero(), -T::zero()]);
+        }
         Self {
-            g1: Poly::cos_of(-t.g1, (s1, c1), tau[0] - tau[1]),
-            g12: Poly::cos_of(-t.g2, sc12, tau[1]),
-            d11: Poly::cos_of(t.d11_b, (s2, c2), t.a1),
-            d12: Poly::cos_of(t.b, (s2, c2), t.a2),
-            bs: Poly::sin_of(t.b, (s2, c2)),
-            det: Poly::cos_of(k1, (s2, c2), k0).plus(Poly::cos_of(-bb, sc22, T::zero()).of_twice()),
-            sc: [
-                (
-                    Poly::sin_of(one, (s1, c1)),
-                    Poly::cos_of(one, (s1, c1), T::zero()),
-                ),
-                (
-                    Poly::sin_of(one, (s2, c2)),
-                    Poly::cos_of(one, (s2, c2), T::zero()),
-                ),
-            ],
+            by_q: Poly4::trig_of(
+                [-t.g1, -t.g2, t.d11_b, t.b],
+                [(s1, c1), sc12, (s2, c2), (s2, c2)],
+                [tau[0] - tau[1], tau[1], t.a1, t.a2],
+                [false; 4],
+            ),
+            by_q2,
+            sc1: (
+                Poly::sin_of(one, (s1, c1)),
+                Poly::cos_of(one, (s1, c1), T::zero()),
+            ),
         }
     }
 
-    /// The position-dependent part of the acceleration at offsets (d1, d2).
+    /// Every polynomial at offsets (d1, d2): [`Near::by_q`]'s lanes and [`Near::by_q2`]'s.
     #[inline(always)]
-    fn stage(&self, a2: T, d1: T, d2: T) -> Stage<T> {
-        let (x1, x2, x12) = (Powers::of(d1), Powers::of(d2), Powers::of(d1 + d2));
-        let r2 = self.g12.at(&x12);
-        let r1 = self.g1.at(&x1) + r2;
-        let (d11, d12) = (self.d11.at(&x2), self.d12.at(&x2));
-        let inv = T::one() / self.det.at(&x2);
-        Stage {
-            p: [
-                a2.mul_plus(r1, -(d12 * r2)) * inv,
-                d11.mul_plus(r2, -(d12 * r1)) * inv,
-            ],
-            bs_inv: self.bs.at(&x2) * inv,
-            d11,
-            d12,
-        }
+    fn lanes(&self, d1: T, d2: T) -> ([T; 4], [T; 4]) {
+        let x = Powers::of(Q::<T>::new([d1, d1 + d2, d2, d2]));
+        let x2 = Powers::of(Q::<T>::splat(d2));
+        (self.by_q.at(&x), self.by_q2.at(&x2))
     }
 
-    /// (sin, cos) of q1 and q2 at offsets d.
+    /// The position-dependent part of the acceleration at offsets (d1, d2), and (sin, cos) of
+    /// q2 there.
     #[inline(always)]
-    fn sin_cos(&self, d: &[T; 2]) -> [(T, T); 2] {
-        core::array::from_fn(|i| {
-            let x = Powers::of(d[i]);
-            (self.sc[i].0.at(&x), self.sc[i].1.at(&x))
-        })
+    fn stage(&self, a2: T, d1: T, d2: T) -> (Stage<T>, (T, T)) {
+        let ([g1, r2, d11, d12], [det, bs, s2, c2]) = self.lanes(d1, d2);
+        let r1 = g1 + r2;
+        let inv = T::one() / det;
+        (
+            Stage {
+                p: [
+                    a2.mul_plus(r1, -(d12 * r2)) * inv,
+                    d11.mul_plus(r2, -(d12 * r1)) * inv,
+                ],
+                bs_inv: bs * inv,
+                d11,
+                d12,
+            },
+            (s2, c2),
+        )
+    }
+
+    /// (sin, cos) of q1 at offset d1.
+    #[inline(always)]
+    fn sin_cos1(&self, d1: T) -> (T, T) {
+        let x = Powers::of(d1);
+        (self.sc1.0.at(&x), self.sc1.1.at(&x))
     }
 }
 
@@ -226,7 +288,7 @@ fn substep<T: Real>(
     let mut small = true;
     let mut at = |d: [T; 2]| {
         small &= d[0].abs() < limit && d[1].abs() < limit;
-        near.stage(t.a2, d[0], d[1])
+        near.stage(t.a2, d[0], d[1]).0
     };
     let add = |x: &[T; 2], k: &[T; 2], s: T| [k[0].mul_plus(s, x[0]), k[1].mul_plus(s, x[1])];
     let a1 = first.accel(t.a2, v);
@@ -238,13 +300,14 @@ fn substep<T: Real>(
     let a4 = at([v3[0] * h, v3[1] * h]).accel(t.a2, &v4);
     let (sq, sv) = (rk4_sum(v, &v2, &v3, &v4), rk4_sum(&a1, &a2, &a3, &a4));
     let d = [sixth * sq[0], sixth * sq[1]];
-    let next = at(d);
+    small &= d[0].abs() < limit && d[1].abs() < limit;
+    let (next, sc2) = near.stage(t.a2, d[0], d[1]);
     small.then(|| {
         (
             (
                 [sixth.mul_plus(sq[0], q[0]), sixth.mul_plus(sq[1], q[1])],
                 [sixth.mul_plus(sv[0], v[0]), sixth.mul_plus(sv[1], v[1])],
-                near.sin_cos(&d),
+                [near.sin_cos1(d[0]), sc2],
             ),
             next,
         )
@@ -268,7 +331,7 @@ pub(super) fn rk4_steps<T: Real>(
         return series_steps_from(t, base, q, v, tau, h, n);
     }
     let mut near = Near::new(t, &base, tau);
-    let mut first = near.stage(t.a2, zero, zero);
+    let mut first = near.stage(t.a2, zero, zero).0;
     let (mut q, mut v) = (*q, *v);
     for done in 0..n {
         let Some(((nq, nv, nb), next)) = substep(t, &near, &first, &q, &v, h) else {
@@ -288,6 +351,84 @@ mod tests {
     use super::*;
     use crate::{Dynamics, TwoLinkArm};
 
+    /// The lanes compute what the polynomials one at a time compute, bit for bit: each lane's
+    /// coefficients as [`Poly::cos_of`] and [`Poly::sin_of`] make them (det D's as the sum of
+    /// its two), evaluated by [`Poly::at`].
+    fn lanes_equal_scalars<T: Real>() {
+        let lit = T::lit;
+        let mut checked = 0;
+        for (coupling, mass) in [(2.0, 1.0), (1.0, 1.3), (2.0, 0.4)] {
+            let mut arm = TwoLinkArm::<T>::paper().scaled_mass(lit(mass));
+            arm.d11_coupling = lit(coupling);
+            let t = arm.terms();
+            for (q1, q2) in [
+                (0.3, -1.2),
+                (2.0, 0.1),
+                (-3.0, 3.1),
+                (0.0, 0.0),
+                (-0.0, -1e-9),
+                (0.0, -0.0),
+            ] {
+                let (sc1, sc2) = (lit(q1).sin_cos(), lit(q2).sin_cos());
+                let tau = [lit(3.0 * q2), lit(-1.5)];
+                let near = Near::new(&t, &[sc1, sc2], &tau);
+                let ((s1, c1), (s2, c2)) = (sc1, sc2);
+                let two = lit(2.0);
+                let sc12 = (s1.mul_plus(c2, c1 * s2), c1.mul_plus(c2, -(s1 * s2)));
+                let sc22 = (two * s2 * c2, (c2 - s2) * (c2 + s2));
+                let bb = t.b * t.b * lit(0.5);
+                let k0 = t.a2 * (t.a1 - t.a2) - bb;
+                let k1 = t.a2 * (t.d11_b - two * t.b);
+                let twice = Poly::cos_of(-bb, sc22, T::zero()).of_twice();
+                let mut det = Poly::cos_of(k1, sc2, k0);
+                det.0.iter_mut().zip(twice.0).for_each(|(d, b)| *d += b);
+                let by_q = [
+                    Poly::cos_of(-t.g1, sc1, tau[0] - tau[1]),
+                    Poly::cos_of(-t.g2, sc12, tau[1]),
+                    Poly::cos_of(t.d11_b, sc2, t.a1),
+                    Poly::cos_of(t.b, sc2, t.a2),
+                ];
+                let by_q2 = [
+                    det,
+                    Poly::sin_of(t.b, sc2),
+                    Poly::sin_of(T::one(), sc2),
+                    Poly::cos_of(T::one(), sc2, T::zero()),
+                ];
+                let coefficients = |p: &Poly4<T>| -> [[u64; 4]; 6] {
+                    p.0.map(|c| c.to_array().map(|x| x.to_f64().to_bits()))
+                };
+                let want = |p: &[Poly<T>; 4]| -> [[u64; 4]; 6] {
+                    core::array::from_fn(|k| p.each_ref().map(|p| p.0[k].to_f64().to_bits()))
+                };
+                assert_eq!(coefficients(&near.by_q), want(&by_q), "q {q1} {q2}");
+                assert_eq!(coefficients(&near.by_q2), want(&by_q2), "q {q1} {q2}");
+                for k in -8..=8 {
+                    let d1 = lit(f64::from(k) / 8.0 * SHORT_LIMIT);
+                    let d2 = lit(-0.37 * f64::from(k * k - 16) / 40.0 * SHORT_LIMIT);
+                    let (got_q, got_q2) = near.lanes(d1, d2);
+                    let at = |p: &Poly<T>, d: T| p.at(&Powers::of(d)).to_f64().to_bits();
+                    let bits = |v: [T; 4]| v.map(|x| x.to_f64().to_bits());
+                    let want_q = [
+                        at(&by_q[0], d1),
+                        at(&by_q[1], d1 + d2),
+                        at(&by_q[2], d2),
+                        at(&by_q[3], d2),
+                    ];
+                    assert_eq!(bits(got_q), want_q, "q {q1} {q2} d {d1:?} {d2:?}");
+                    assert_eq!(bits(got_q2), by_q2.map(|p| at(&p, d2)), "q {q1} {q2}");
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, 3 * 6 * 17);
+    }
+
+    #[test]
+    fn the_lanes_equal_the_scalar_polynomials() {
+        lanes_equal_scalars::<f64>();
+        lanes_equal_scalars::<f32>();
+    }
+
     /// Every polynomial equals its function to rounding over the offsets it is used for.
     #[test]
     fn the_polynomials_equal_their_functions() {
@@ -301,11 +442,11 @@ mod tests {
                 for k in -40..=40 {
                     let d = f64::from(k) / 40.0 * SHORT_LIMIT;
                     let (d1, d2) = (d, -0.7 * d);
-                    let s = near.stage(t.a2, d1, d2);
+                    let (s, sc2) = near.stage(t.a2, d1, d2);
                     let (x1, x2) = (q1 + d1, q2 + d2);
                     let direct = arm.accel(&[x1, x2], &[0.0, 0.0], &tau);
                     let det = (t.d11_b * x2.cos() + t.a1) * t.a2 - (t.b * x2.cos() + t.a2).powi(2);
-                    let got_det = near.det.at(&Powers::of(d2));
+                    let got_det = near.lanes(d1, d2).1[0];
                     assert!((got_det - det).abs() < 4e-16, "det {got_det} {det}");
                     // Both forms round terms of the size of the larger acceleration.
                     let scale = 1.0 + direct[0].abs().max(direct[1].abs());
@@ -316,7 +457,7 @@ mod tests {
                         );
                     }
                     assert!((s.bs_inv * det - t.b * x2.sin()).abs() < 4e-16);
-                    let sc = near.sin_cos(&[d1, d2]);
+                    let sc = [near.sin_cos1(d1), sc2];
                     for (got, x) in sc.iter().zip([x1, x2]) {
                         assert!((got.0 - x.sin()).abs() <= 2.0 * f64::EPSILON);
                         assert!((got.1 - x.cos()).abs() <= 2.0 * f64::EPSILON);
@@ -341,7 +482,7 @@ mod tests {
         let (q, v): ([f64; 2], [f64; 2]) = ([0.4, 1.1], [0.7, -1.3]);
         let near = Near::new(&t, &[q[0].sin_cos(), q[1].sin_cos()], &tau);
         let (d1, d2) = (3e-4, -5e-4);
-        let got = near.stage(t.a2, d1, d2).accel(t.a2, &v);
+        let got = near.stage(t.a2, d1, d2).0.accel(t.a2, &v);
         let want = arm.accel(&[q[0] + d1, q[1] + d2], &v, &tau);
         for i in 0..2 {
             assert!(
