@@ -222,8 +222,9 @@ impl<T: Real, A: Dynamics<T, J>, const J: usize, const M: usize> EmulatedArm<T, 
                 });
             }
         }
-        for f in out {
-            if let Some(f) = self.hold_or(now, Dir::ToHost, f) {
+        // By reference: moving the vector into its iterator copied all its capacity (1.5 KB).
+        for f in &out {
+            if let Some(f) = self.hold_or(now, Dir::ToHost, *f) {
                 self.send(bus, &f);
             }
         }
