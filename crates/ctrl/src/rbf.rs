@@ -261,8 +261,8 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
 
     /// On a target without vector floating point (the Cortex-M4F) the structured pass of
     /// [`GridBasis::weights_pass_fused`] is the cheaper one (4,575 instructions for both joints
-    /// against 6,520 materialised); on the host, one long pass over the materialised S
-    /// vectorises better and is faster.
+    /// against 6,520 materialised); on the host, one long sweep over S vectorises better and is
+    /// faster ([`GridBasis::weights_pass_swept`], S made as the sweep goes).
     fn weights_pass(
         &self,
         z: &[[T; J]; 4],
@@ -270,13 +270,16 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
         w: &mut [[T; N]; J],
         add: &[T; J],
     ) -> NnPass<T, J> {
-        if cfg!(target_arch = "arm") {
+        #[cfg(target_arch = "arm")]
+        {
             NnPass {
                 dot: self.weights_pass_fused(z, s, w, add),
                 w_sq: None,
             }
-        } else {
-            materialised_pass(self, z, s, w, add)
+        }
+        #[cfg(not(target_arch = "arm"))]
+        {
+            self.weights_pass_swept(z, s, w, add)
         }
     }
 
@@ -295,6 +298,65 @@ impl<T: Real, const J: usize, const N: usize> Basis<T, J, N> for GridBasis<T> {
 }
 
 impl<T: Real> GridBasis<T> {
+    /// [`materialised_pass`] with S's entries made four at a time as the sweep reaches them
+    /// (`S[a q + b] = P[a] Q[b]`, as [`Basis::eval`] makes them), in one register
+    /// (`scalar::Quad`), and both joints' weights swept together: every weight sees the same
+    /// operations in the same order, so the results are the same bits, without S's N stores and
+    /// 2 N loads. (Left to LLVM, the same loop was vectorised across the two joints instead,
+    /// with shuffles: 65.7 M -> 114 M instructions.) The materialised pass where the suffix
+    /// grid is not whole chunks of four (an odd number of levels). The host only.
+    #[cfg(not(target_arch = "arm"))]
+    pub fn weights_pass_swept<const J: usize, const N: usize>(
+        &self,
+        z: &[[T; J]; 4],
+        s: &mut [T; N],
+        w: &mut [[T; N]; J],
+        add: &[T; J],
+    ) -> NnPass<T, J> {
+        use scalar::Quad;
+        type Q<T> = <T as Real>::Quad;
+        if !self.n_levels.is_multiple_of(2) {
+            return materialised_pass(self, z, s, w, add);
+        }
+        let Some((p, q)) = self.halves(z, s) else {
+            return materialised_pass(self, z, s, w, add);
+        };
+        let (head, suffix) = s.split_at(N - q);
+        let (suffix, _) = suffix.as_chunks::<4>();
+        let rows = w.each_mut().map(|r| r.as_chunks_mut::<4>().0);
+        let add = add.map(Q::<T>::splat);
+        let mut f = [Q::<T>::splat(T::zero()); J];
+        let mut sq = f;
+        let mut k = 0;
+        for &base in head.iter().take(p) {
+            let base = Q::<T>::splat(base);
+            for h in suffix {
+                let s4 = base * Q::<T>::new(*h);
+                for i in 0..J {
+                    let Some(wk) = rows[i].get_mut(k) else {
+                        continue;
+                    };
+                    let old = Q::<T>::new(*wk);
+                    f[i] = f[i] + old * s4;
+                    let new = old + add[i] * s4;
+                    *wk = new.to_array();
+                    sq[i] = sq[i] + new * new;
+                }
+                k += 1;
+            }
+        }
+        NnPass {
+            dot: f.map(|f| {
+                let f = f.to_array();
+                (f[0] + f[1]) + (f[2] + f[3])
+            }),
+            w_sq: Some(sq.map(|q| {
+                let q = q.to_array();
+                (q[0] + q[2]) + (q[1] + q[3])
+            })),
+        }
+    }
+
     /// The NN pass without materialising S: with S[a q + b] = P\[a\] Q\[b\],
     /// `w . S = sum_a P[a] (w_a . Q)` and `w_a += (add P[a]) Q`, so each row of the weights is
     /// swept against the small suffix grid Q. Saves the N multiplications and stores of S.

@@ -79,6 +79,47 @@ fn grid_weights_pass_equals_the_materialised_pass() {
     check_fused_pass::<1, 81>(&g3, &[[0.2], [-0.7], [1.1], [0.0]]);
 }
 
+/// The host's swept pass equals the materialised pass bit for bit: the dot products, |w|^2
+/// and every updated weight.
+#[cfg(not(target_arch = "arm"))]
+fn check_swept_pass<T: Real, const J: usize, const N: usize>(g: &GridBasis<T>, z: &[[T; J]; 4]) {
+    let mut w1 = [[T::zero(); N]; J];
+    for (k, x) in w1.iter_mut().flatten().enumerate() {
+        *x = T::lit((k as f64 * 0.37).sin());
+    }
+    let mut w2 = w1;
+    let add: [T; J] = core::array::from_fn(|i| T::lit(0.3 - i as f64 * 1.7));
+    let got = g.weights_pass_swept(z, &mut [T::zero(); N], &mut w1, &add);
+    let want = materialised_pass(g, z, &mut [T::zero(); N], &mut w2, &add);
+    let bits = |x: &T| x.to_f64().to_bits();
+    assert_eq!(got.dot.map(|x| bits(&x)), want.dot.map(|x| bits(&x)));
+    assert_eq!(
+        got.w_sq.map(|q| q.map(|x| bits(&x))),
+        want.w_sq.map(|q| q.map(|x| bits(&x)))
+    );
+    assert!(
+        w1.iter()
+            .flatten()
+            .zip(w2.iter().flatten())
+            .all(|(a, b)| bits(a) == bits(b))
+    );
+}
+
+/// The paper's grid in both precisions, four levels (rows of 256), and three (not whole
+/// chunks of four: the materialised pass itself).
+#[cfg(not(target_arch = "arm"))]
+#[test]
+fn grid_swept_pass_equals_the_materialised_pass_bit_for_bit() {
+    let z = z_sample();
+    check_swept_pass::<f64, 2, 256>(&GridBasis::new(&[-1.0, 1.0], 2.0).unwrap(), &z);
+    let z32 = z.map(|r| r.map(|x| x as f32));
+    check_swept_pass::<f32, 2, 256>(&GridBasis::new(&[-1.0, 1.0], 2.0).unwrap(), &z32);
+    let g4 = GridBasis::new(&[-1.5, -0.5, 0.5, 1.5], 1.2).unwrap();
+    check_swept_pass::<f64, 1, 256>(&g4, &[[0.2], [-0.7], [1.1], [0.0]]);
+    let g3 = GridBasis::new(&[-1.0, 0.0, 1.0], 1.5).unwrap();
+    check_swept_pass::<f64, 1, 81>(&g3, &[[0.2], [-0.7], [1.1], [0.0]]);
+}
+
 #[test]
 fn grid_size_mismatch_is_rejected() {
     let g = GridBasis::new(&[-1.0, 0.0, 1.0], 2.0).unwrap();
