@@ -1,6 +1,7 @@
 //! Four lanes of a scalar in one SIMD register (the host only: `wide`'s `f64x4` and `f32x4`,
 //! AVX2 and FMA in the host build), for code that evaluates four independent expressions of the
-//! same form at once: the 2-link plant's near form evaluates its polynomials four to a register.
+//! same form at once: the 2-link plant's near form evaluates its polynomials four to a register,
+//! and the NN pass over a grid makes and sweeps four of its Gaussian products at a time.
 //!
 //! Every lane is rounded exactly as the scalar operation would be, [`Quad::mul_plus`] included
 //! (fused where [`crate::Real::mul_plus`] is), so code moved into lanes computes the same bits.
