@@ -137,6 +137,13 @@ pub fn dot_add_square<T: Real>(w: &mut [T], s: &[T], a: T) -> (T, T) {
         *wk += a * *sk;
         q[0] += *wk * *wk;
     }
+    fold_lanes(f, q)
+}
+
+/// The four partial sums of [`dot_add_square`] folded into its two results, in its order: any
+/// sweep that is to give the same bits (`GridBasis::weights_pass_swept`) folds through this.
+#[inline(always)]
+pub fn fold_lanes<T: Real>(f: [T; 4], q: [T; 4]) -> (T, T) {
     ((f[0] + f[1]) + (f[2] + f[3]), (q[0] + q[2]) + (q[1] + q[3]))
 }
 

@@ -345,15 +345,11 @@ impl<T: Real> GridBasis<T> {
                 k += 1;
             }
         }
+        let sums: [(T, T); J] =
+            core::array::from_fn(|i| crate::adapt::fold_lanes(f[i].to_array(), sq[i].to_array()));
         NnPass {
-            dot: f.map(|f| {
-                let f = f.to_array();
-                (f[0] + f[1]) + (f[2] + f[3])
-            }),
-            w_sq: Some(sq.map(|q| {
-                let q = q.to_array();
-                (q[0] + q[2]) + (q[1] + q[3])
-            })),
+            dot: sums.map(|s| s.0),
+            w_sq: Some(sums.map(|s| s.1)),
         }
     }
 

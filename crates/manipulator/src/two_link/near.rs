@@ -28,7 +28,7 @@
 //! host): the gravity terms, D11 and D12 in one, det D, b sin q2 and the next start's sin q2 and
 //! cos q2 in another, and their coefficients are set the same way. Each lane does the scalar
 //! form's operations in its order, so the bits are the same (a test compares every coefficient
-//! and value); the plant's instructions fell by a fifth (`rk4_steps` 117.3 M -> 92.6 M in
+//! and value); the plant's instructions fell by a quarter (`rk4_steps` 117.3 M -> 87.0 M in
 //! callgrind of the paper run), which it needed, as it issues more than it waits.
 
 use core::ops::Mul;
@@ -157,6 +157,33 @@ impl<T: Real> Poly4<T> {
     }
 }
 
+/// What [`Near::new`] derives from a substep's start before its polynomials: the sines and
+/// cosines of q1 + q2 and of 2 q2, and det D's constants.
+struct Angles<T> {
+    sc12: (T, T),
+    sc22: (T, T),
+    bb: T,
+    k0: T,
+    k1: T,
+}
+
+impl<T: Real> Angles<T> {
+    #[inline(always)]
+    fn of(t: &TwoLinkTerms<T>, base: &[(T, T); 2]) -> Self {
+        let [(s1, c1), (s2, c2)] = *base;
+        let two = T::lit(2.0);
+        // det D = a2 (d11_b c2 + a1) - (b c2 + a2)^2, with c2^2 = (1 + cos 2 q2) / 2.
+        let bb = t.b * t.b * T::lit(0.5);
+        Self {
+            sc12: (s1.mul_plus(c2, c1 * s2), c1.mul_plus(c2, -(s1 * s2))),
+            sc22: (two * s2 * c2, (c2 - s2) * (c2 + s2)),
+            bb,
+            k0: t.a2 * (t.a1 - t.a2) - bb,
+            k1: t.a2 * (t.d11_b - two * t.b),
+        }
+    }
+}
+
 /// One substep's polynomials, set from the sines and cosines at its start.
 struct Near<T: Real> {
     /// `tau1 - tau2 - g1 cos q1` in the offset of q1, `tau2 - g2 cos(q1 + q2)` in the offset of
@@ -174,13 +201,13 @@ impl<T: Real> Near<T> {
     fn new(t: &TwoLinkTerms<T>, base: &[(T, T); 2], tau: &[T; 2]) -> Self {
         let [(s1, c1), (s2, c2)] = *base;
         let one = T::one();
-        let two = T::lit(2.0);
-        let sc12 = (s1.mul_plus(c2, c1 * s2), c1.mul_plus(c2, -(s1 * s2)));
-        let sc22 = (two * s2 * c2, (c2 - s2) * (c2 + s2));
-        // det D = a2 (d11_b c2 + a1) - (b c2 + a2)^2, with c2^2 = (1 + cos 2 q2) / 2.
-        let bb = t.b * t.b * T::lit(0.5);
-        let k0 = t.a2 * (t.a1 - t.a2) - bb;
-        let k1 = t.a2 * (t.d11_b - two * t.b);
+        let Angles {
+            sc12,
+            sc22,
+            bb,
+            k0,
+            k1,
+        } = Angles::of(t, base);
         // det D's coefficients are k1 cos(q2 + d)'s plus those of -bb cos(2 q2 + 2 d): the
         // first in lane 0 of `by_q2`, the second added there (-0 to the others: x + -0 is x,
         // whatever the sign of a zero x).
@@ -288,20 +315,19 @@ fn substep<T: Real>(
     let mut small = true;
     let mut at = |d: [T; 2]| {
         small &= d[0].abs() < limit && d[1].abs() < limit;
-        near.stage(t.a2, d[0], d[1]).0
+        near.stage(t.a2, d[0], d[1])
     };
     let add = |x: &[T; 2], k: &[T; 2], s: T| [k[0].mul_plus(s, x[0]), k[1].mul_plus(s, x[1])];
     let a1 = first.accel(t.a2, v);
     let v2 = add(v, &a1, half);
-    let a2 = at([v[0] * half, v[1] * half]).accel(t.a2, &v2);
+    let a2 = at([v[0] * half, v[1] * half]).0.accel(t.a2, &v2);
     let v3 = add(v, &a2, half);
-    let a3 = at([v2[0] * half, v2[1] * half]).accel(t.a2, &v3);
+    let a3 = at([v2[0] * half, v2[1] * half]).0.accel(t.a2, &v3);
     let v4 = add(v, &a3, h);
-    let a4 = at([v3[0] * h, v3[1] * h]).accel(t.a2, &v4);
+    let a4 = at([v3[0] * h, v3[1] * h]).0.accel(t.a2, &v4);
     let (sq, sv) = (rk4_sum(v, &v2, &v3, &v4), rk4_sum(&a1, &a2, &a3, &a4));
     let d = [sixth * sq[0], sixth * sq[1]];
-    small &= d[0].abs() < limit && d[1].abs() < limit;
-    let (next, sc2) = near.stage(t.a2, d[0], d[1]);
+    let (next, sc2) = at(d);
     small.then(|| {
         (
             (
@@ -372,13 +398,14 @@ mod tests {
                 let (sc1, sc2) = (lit(q1).sin_cos(), lit(q2).sin_cos());
                 let tau = [lit(3.0 * q2), lit(-1.5)];
                 let near = Near::new(&t, &[sc1, sc2], &tau);
-                let ((s1, c1), (s2, c2)) = (sc1, sc2);
-                let two = lit(2.0);
-                let sc12 = (s1.mul_plus(c2, c1 * s2), c1.mul_plus(c2, -(s1 * s2)));
-                let sc22 = (two * s2 * c2, (c2 - s2) * (c2 + s2));
-                let bb = t.b * t.b * lit(0.5);
-                let k0 = t.a2 * (t.a1 - t.a2) - bb;
-                let k1 = t.a2 * (t.d11_b - two * t.b);
+                // The scalar form from the same derived angles and constants.
+                let Angles {
+                    sc12,
+                    sc22,
+                    bb,
+                    k0,
+                    k1,
+                } = Angles::of(&t, &[sc1, sc2]);
                 let twice = Poly::cos_of(-bb, sc22, T::zero()).of_twice();
                 let mut det = Poly::cos_of(k1, sc2, k0);
                 det.0.iter_mut().zip(twice.0).for_each(|(d, b)| *d += b);
